@@ -1,0 +1,319 @@
+"""Controller profiles: load, validate and hash a profile TOML.
+
+A profile holds everything that goes into the firmware (gains, bounds, dead-zone
+breakpoints, fuzzy sets, estimator, reference shaping, loop rate, numeric format).
+Validation is strict: a missing key, an unknown key or a value out of its domain is
+refused with one line that names the key and says how to fix it.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+PROFILE_DIR = Path(__file__).parent / "profiles"
+
+
+class ProfileError(ValueError):
+    """A profile (or plant file) that cannot be used; the message names the key."""
+
+
+# --- schema -----------------------------------------------------------------
+# Each leaf is (kind, rule) where kind is one of "str", "bool", "num", "pos",
+# "nonneg", "pair", "list_str", "matrix", "list_pos", "enum:a|b".
+SCHEMA: dict[str, Any] = {
+    "name": "str",
+    "numeric": "enum:fixed|f32",
+    "loop": {"rate_hz": "pos"},
+    "units": {"length_unit_m": "pos"},
+    "gains": {"lambda": "pos", "gamma": "pos", "kappa": "pos", "epsilon": "pos"},
+    "bounds": {"omega1": "pos", "omega2": "pos"},
+    "initial": {"theta_us": "num", "d_m_us": "nonneg"},
+    "thruster": {
+        "neutral_us": "pos",
+        "deadzone_us": "pair",
+        "saturation_us": "pair",
+        "deadzone_compensation": "bool",
+    },
+    "fuzzy": {"inputs": "list_str", "sets": "pos_int", "centres": "matrix", "widths": "list_pos"},
+    "estimator": {"bandwidth_hz": "pos"},
+    "reference": {"shaping": "enum:filter|step", "natural_frequency_rad_s": "pos"},
+    "sensor": {"depth_range_m": "pair"},
+    "pid": {
+        "kp_us_per_m": "nonneg",
+        "ki_us_per_m_s": "nonneg",
+        "kd_us_s_per_m": "nonneg",
+        "integral_limit_us": "pos",
+    },
+    "ardusub": {
+        "pos_p": "pos",
+        "vel_p": "pos",
+        "acc_p": "pos",
+        "acc_i": "nonneg",
+        "acc_d": "nonneg",
+        "acc_imax": "pos",
+        "acc_filter_hz": "pos",
+        "throttle_filter_hz": "pos",
+        "speed_max_m_s": "pos",
+        "pwm_span_us": "pos",
+    },
+}
+
+FUZZY_INPUTS = ("e", "de")
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_leaf(where: str, kind: str, v: Any, src: str) -> None:
+    """Check one value against its schema kind; raise ProfileError naming `where`."""
+
+    def bad(msg: str) -> ProfileError:
+        return ProfileError(f"{src}: {where} {msg}")
+
+    if kind == "str":
+        if not isinstance(v, str) or not v:
+            raise bad(f"must be a non-empty string (got {v!r})")
+    elif kind.startswith("enum:"):
+        opts = kind[5:].split("|")
+        if v not in opts:
+            raise bad(f"must be one of {', '.join(repr(o) for o in opts)} (got {v!r})")
+    elif kind == "bool":
+        if not isinstance(v, bool):
+            raise bad(f"must be true or false (got {v!r})")
+    elif kind in ("num", "pos", "nonneg"):
+        if not _is_num(v):
+            raise bad(f"must be a finite number (got {v!r})")
+        if kind == "pos" and not v > 0:
+            raise bad(f"must be > 0 (got {v!r}); use a positive value")
+        if kind == "nonneg" and v < 0:
+            raise bad(f"must be >= 0 (got {v!r})")
+    elif kind == "pos_int":
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise bad(f"must be a positive integer (got {v!r})")
+    elif kind == "pair":
+        if not (isinstance(v, list) and len(v) == 2 and all(_is_num(x) for x in v)):
+            raise bad(f"must be a list of two numbers [low, high] (got {v!r})")
+        if not v[0] < v[1]:
+            raise bad(f"must be [low, high] with low < high (got {v!r})")
+    elif kind == "list_str":
+        if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+            raise bad(f"must be a non-empty list of strings (got {v!r})")
+    elif kind == "list_pos":
+        if not (isinstance(v, list) and v and all(_is_num(x) and x > 0 for x in v)):
+            raise bad(f"must be a non-empty list of positive numbers (got {v!r})")
+    elif kind == "matrix":
+        if not (isinstance(v, list) and v and all(isinstance(r, list) and r and all(_is_num(x) for x in r) for r in v)):
+            raise bad(f"must be a list of lists of numbers (got {v!r})")
+    else:  # pragma: no cover - schema bug
+        raise AssertionError(kind)
+
+
+def check_schema(data: dict, schema: dict, src: str, prefix: str = "") -> None:
+    """Refuse missing and unknown keys, then check every leaf."""
+    for key in data:
+        if key not in schema:
+            where = f"[{prefix}] {key}" if prefix else key
+            known = ", ".join(sorted(schema))
+            raise ProfileError(f"{src}: unknown key {where}; known keys here: {known}")
+    for key, kind in schema.items():
+        where = f"[{prefix}] {key}" if prefix else f"[{key}]" if isinstance(kind, dict) else key
+        if key not in data:
+            raise ProfileError(f"{src}: missing key {where}; add it (see codegen/profiles/paper.toml)")
+        if isinstance(kind, dict):
+            if not isinstance(data[key], dict):
+                raise ProfileError(f"{src}: {where} must be a table")
+            check_schema(data[key], kind, src, key)
+        else:
+            check_leaf(where, kind, data[key], src)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A validated controller profile (all lengths in the TOML's units; PWM in µs)."""
+
+    name: str
+    numeric: str
+    rate_hz: float
+    length_unit_m: float
+    lam: float
+    gamma: float
+    kappa: float
+    epsilon: float
+    omega1: float
+    omega2: float
+    theta0_us: float
+    d_m0_us: float
+    neutral_us: float
+    u_l: float
+    u_r: float
+    u_cl: float
+    u_cr: float
+    deadzone_compensation: bool
+    fuzzy_inputs: tuple[str, ...]
+    fuzzy_sets: int
+    fuzzy_centres: tuple[tuple[float, ...], ...]
+    fuzzy_widths: tuple[float, ...]
+    estimator_bandwidth_hz: float
+    reference_shaping: str
+    reference_wn: float
+    depth_range_m: tuple[float, float]
+    pid: dict = field(hash=False, compare=False)
+    ardusub: dict = field(hash=False, compare=False)
+    source: str = ""
+    sha256: str = ""
+    raw: dict = field(default_factory=dict, hash=False, compare=False, repr=False)
+
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def n_rules(self) -> int:
+        return self.fuzzy_sets ** len(self.fuzzy_inputs)
+
+    @property
+    def omega_limit(self) -> float:
+        """min(u_cr - u_r, u_l - u_cl): the largest omega1 + omega2 (Remark 7)."""
+        return min(self.u_cr - self.u_r, self.u_l - self.u_cl)
+
+    def with_changes(self, **sections: dict) -> "Profile":
+        """A new validated profile with some keys replaced, e.g. gains={"lambda": 1.0}."""
+        data = _deep_copy(self.raw)
+        for sec, vals in sections.items():
+            if isinstance(vals, dict):
+                data.setdefault(sec, {}).update(vals)
+            else:
+                data[sec] = vals
+        return profile_from_dict(data, src=f"{self.source} (modified)")
+
+
+def _deep_copy(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _deep_copy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deep_copy(v) for v in d]
+    return d
+
+
+def canonical_hash(data: dict) -> str:
+    """SHA-256 of a canonical rendering of the profile data (key order does not matter)."""
+    import json
+
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def profile_from_dict(data: dict, src: str = "profile") -> Profile:
+    """Validate a parsed profile and return a Profile; raise ProfileError on the first problem."""
+    check_schema(data, SCHEMA, src)
+    th = data["thruster"]
+    u_l, u_r = th["deadzone_us"]
+    u_cl, u_cr = th["saturation_us"]
+    if not (u_cl < u_l < 0.0 < u_r < u_cr):
+        raise ProfileError(
+            f"{src}: [thruster] deadzone_us {th['deadzone_us']} must lie strictly inside saturation_us "
+            f"{th['saturation_us']} with u_l < 0 < u_r; widen saturation_us or narrow deadzone_us"
+        )
+    b = data["bounds"]
+    lim = min(u_cr - u_r, u_l - u_cl)
+    if b["omega1"] + b["omega2"] > lim + 1e-12:
+        raise ProfileError(
+            f"{src}: [bounds] omega1 + omega2 = {b['omega1'] + b['omega2']:g} µs exceeds "
+            f"min(u_cr - u_r, u_l - u_cl) = {lim:g} µs (Remark 7); lower omega1 or omega2"
+        )
+    if data["initial"]["d_m_us"] > b["omega2"]:
+        raise ProfileError(f"{src}: [initial] d_m_us must be <= [bounds] omega2 = {b['omega2']:g}")
+    fz = data["fuzzy"]
+    for name in fz["inputs"]:
+        if name not in FUZZY_INPUTS:
+            raise ProfileError(f"{src}: [fuzzy] inputs has {name!r}; allowed: {', '.join(FUZZY_INPUTS)}")
+    n_in = len(fz["inputs"])
+    if len(fz["centres"]) != n_in or len(fz["widths"]) != n_in:
+        raise ProfileError(f"{src}: [fuzzy] centres and widths need one entry per input ({n_in})")
+    for i, row in enumerate(fz["centres"]):
+        if len(row) != fz["sets"]:
+            raise ProfileError(f"{src}: [fuzzy] centres[{i}] has {len(row)} values; sets = {fz['sets']}")
+        if any(b2 <= a for a, b2 in zip(row, row[1:])):
+            raise ProfileError(f"{src}: [fuzzy] centres[{i}] must be strictly increasing")
+    n_rules = fz["sets"] ** n_in
+    theta0 = data["initial"]["theta_us"]
+    if abs(theta0) * math.sqrt(n_rules) > b["omega1"] + 1e-12:
+        raise ProfileError(
+            f"{src}: [initial] theta_us = {theta0:g} gives ||Theta-hat(0)|| > omega1; use |theta_us| <= "
+            f"{b['omega1'] / math.sqrt(n_rules):.4g}"
+        )
+    if n_rules > 64:
+        raise ProfileError(f"{src}: [fuzzy] sets ** inputs = {n_rules} rules; at most 64 are supported")
+    rate = data["loop"]["rate_hz"]
+    if data["estimator"]["bandwidth_hz"] >= rate / 4:
+        raise ProfileError(f"{src}: [estimator] bandwidth_hz must be below rate_hz / 4 = {rate / 4:g}")
+    lo, hi = data["sensor"]["depth_range_m"]
+    if lo < -1.0:
+        raise ProfileError(f"{src}: [sensor] depth_range_m low end must be >= -1 m")
+    return Profile(
+        name=data["name"],
+        numeric=data["numeric"],
+        rate_hz=float(rate),
+        length_unit_m=float(data["units"]["length_unit_m"]),
+        lam=float(data["gains"]["lambda"]),
+        gamma=float(data["gains"]["gamma"]),
+        kappa=float(data["gains"]["kappa"]),
+        epsilon=float(data["gains"]["epsilon"]),
+        omega1=float(b["omega1"]),
+        omega2=float(b["omega2"]),
+        theta0_us=float(theta0),
+        d_m0_us=float(data["initial"]["d_m_us"]),
+        neutral_us=float(th["neutral_us"]),
+        u_l=float(u_l),
+        u_r=float(u_r),
+        u_cl=float(u_cl),
+        u_cr=float(u_cr),
+        deadzone_compensation=th["deadzone_compensation"],
+        fuzzy_inputs=tuple(fz["inputs"]),
+        fuzzy_sets=int(fz["sets"]),
+        fuzzy_centres=tuple(tuple(float(x) for x in r) for r in fz["centres"]),
+        fuzzy_widths=tuple(float(x) for x in fz["widths"]),
+        estimator_bandwidth_hz=float(data["estimator"]["bandwidth_hz"]),
+        reference_shaping=data["reference"]["shaping"],
+        reference_wn=float(data["reference"]["natural_frequency_rad_s"]),
+        depth_range_m=(float(lo), float(hi)),
+        pid={k: float(v) for k, v in data["pid"].items()},
+        ardusub={k: float(v) for k, v in data["ardusub"].items()},
+        source=src,
+        sha256=canonical_hash(data),
+        raw=_deep_copy(data),
+    )
+
+
+def resolve(path_or_name: str | Path, directory: Path, kind: str) -> Path:
+    """A file path, or the name of a bundled file ("paper" -> profiles/paper.toml)."""
+    p = Path(path_or_name)
+    if p.suffix != ".toml" and not p.exists():
+        cand = directory / f"{p.name}.toml"
+        if cand.exists():
+            return cand
+    if not p.exists():
+        names = ", ".join(sorted(x.stem for x in directory.glob("*.toml")))
+        raise ProfileError(f"{kind} {str(path_or_name)!r} not found; give a path or one of: {names}")
+    return p
+
+
+def read_toml(path: Path, kind: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{kind} {path.name}: not valid TOML ({exc}); fix the syntax") from None
+    except OSError as exc:
+        raise ProfileError(f"{kind} {path}: cannot read ({exc.strerror})") from None
+
+
+def load_profile(path_or_name: str | Path = "paper") -> Profile:
+    """Load and validate a controller profile by path or bundled name."""
+    path = resolve(path_or_name, PROFILE_DIR, "profile")
+    return profile_from_dict(read_toml(path, "profile"), src=path.name)

@@ -1,0 +1,376 @@
+"""Python float64 reference of the depth controllers.
+
+The adaptive bounded controller (ABC) of the seed paper, eqs. (20)-(31), written as one
+small pure function per equation so that the fixed-point twin (codegen) and the generated
+C follow the same sequence of operations.  No hidden state: every step takes a state
+object and returns a new one together with the step's signals.
+
+Conventions: SI internally (m, s), depth z positive down; PWM as an increment u in µs
+around neutral; a positive u pushes the vehicle down.  The error signals e, e', e''
+that the paper's gains act on are expressed in the profile's length unit
+(``[units] length_unit_m``).
+
+Also here: the paper's PID baseline (with dead-zone compensation and anti-windup) and an
+ArduSub-style depth-hold cascade, both on the same estimator and reference shaping.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from .profile import Profile
+
+# --------------------------------------------------------------------------- helpers
+
+
+def sat(x: float) -> float:
+    """Unit saturation: sat(x) = x for |x| <= 1, sign(x) otherwise."""
+    return 1.0 if x > 1.0 else -1.0 if x < -1.0 else x
+
+
+def clamp(x: float, lo: float, hi: float) -> float:
+    """Clamp x to [lo, hi]."""
+    return lo if x < lo else hi if x > hi else x
+
+
+# --------------------------------------------------------------------------- estimator
+
+
+def estimator_gains(bandwidth_hz: float, dt: float) -> tuple[float, float, float]:
+    """Gains (g, h, k) of the critically damped fading-memory alpha-beta-gamma filter.
+
+    All three poles of the estimation error sit at theta = exp(-2 pi f dt) (Morrison's
+    fading-memory polynomial filter of degree 2):
+    g = 1 - theta^3, h = 1.5 (1 - theta)^2 (1 + theta), k = 0.5 (1 - theta)^3.
+    """
+    th = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
+    return 1.0 - th**3, 1.5 * (1.0 - th) ** 2 * (1.0 + th), 0.5 * (1.0 - th) ** 3
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Depth, rate and acceleration estimates (m, m/s, m/s^2)."""
+
+    z: float = 0.0
+    v: float = 0.0
+    a: float = 0.0
+
+
+def estimator_update(est: Estimate, z_meas: float, gains: tuple[float, float, float], dt: float) -> Estimate:
+    """One predict-correct step of the alpha-beta-gamma filter (Remark 2: derivatives from depth)."""
+    g, h, k = gains
+    zp = est.z + dt * est.v + 0.5 * dt * dt * est.a
+    vp = est.v + dt * est.a
+    r = z_meas - zp
+    return Estimate(zp + g * r, vp + (h / dt) * r, est.a + (2.0 * k / (dt * dt)) * r)
+
+
+# --------------------------------------------------------------------------- reference
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Shaped set-point z_d and its first two derivatives (m, m/s, m/s^2)."""
+
+    r: float = 0.0
+    r1: float = 0.0
+    r2: float = 0.0
+
+
+def reference_update(ref: Reference, z_d: float, wn: float, dt: float, shaping: str) -> Reference:
+    """Critically damped 2nd-order shaping filter r'' = wn^2 (z_d - r) - 2 wn r' (semi-implicit Euler).
+
+    With shaping = "step" the set-point passes raw (r = z_d, r' = r'' = 0).
+    """
+    if shaping == "step":
+        return Reference(z_d, 0.0, 0.0)
+    r2 = wn * wn * (z_d - ref.r) - 2.0 * wn * ref.r1
+    r1 = ref.r1 + dt * r2
+    return Reference(ref.r + dt * r1, r1, r2)
+
+
+# --------------------------------------------------------------------------- ABC equations
+
+
+def tracking_errors(est: Estimate, ref: Reference, unit_m: float) -> tuple[float, float, float]:
+    """e = z - z_d and its derivatives, in length units (eq. 20's inputs)."""
+    return (est.z - ref.r) / unit_m, (est.v - ref.r1) / unit_m, (est.a - ref.r2) / unit_m
+
+
+def sliding_surface(e: float, e1: float, e2: float, lam: float) -> float:
+    """Eq. (20) with n = 3: s = (d/dt + lambda)^2 e = e'' + 2 lambda e' + lambda^2 e."""
+    return e2 + 2.0 * lam * e1 + lam * lam * e
+
+
+def tuning_error(s: float, epsilon: float) -> float:
+    """Eq. (21): s_eps = s - epsilon sat(s / epsilon) (zero inside the boundary layer)."""
+    return s - epsilon * sat(s / epsilon)
+
+
+def memberships(x: float, centres: tuple[float, ...], width: float) -> list[float]:
+    """Gaussian memberships exp(-((x - c)/sigma)^2 / 2); x clamped to the outer centres."""
+    xc = clamp(x, centres[0], centres[-1])
+    return [math.exp(-0.5 * ((xc - c) / width) ** 2) for c in centres]
+
+
+def fuzzy_basis(mus: list[list[float]]) -> list[float]:
+    """Eqs. (22)-(23): Wang's normalised basis xi_l = prod_i mu_i,l_i / sum over rules.
+
+    Rules enumerate the cartesian product of the inputs' sets, first input outermost.
+    xi_l >= 0 and sum xi_l = 1, hence ||Xi||_2 <= 1.
+    """
+    w = [1.0]
+    for mu in mus:
+        w = [a * b for a in w for b in mu]
+    total = sum(w)
+    return [x / total for x in w]
+
+
+def fuzzy_output(theta: tuple[float, ...], xi: list[float]) -> float:
+    """Eq. (24): the approximator Theta-hat^T Xi (µs)."""
+    return sum(t * x for t, x in zip(theta, xi))
+
+
+def control_law(theta: tuple[float, ...], xi: list[float], d_m: float, s: float, epsilon: float) -> float:
+    """Eq. (28) (typo sat(s/s) read as sat(s/epsilon)): u_c0 = -Theta-hat^T Xi - D_m-hat sat(s/epsilon)."""
+    return -fuzzy_output(theta, xi) - d_m * sat(s / epsilon)
+
+
+def theta_update(theta: tuple[float, ...], xi: list[float], s_eps: float, gamma: float, omega1: float, dt: float) -> tuple[float, ...]:
+    """Eq. (29) in discrete time: Theta += dt gamma s_eps Xi, then project back onto ||Theta|| <= omega1."""
+    t = [a + dt * gamma * s_eps * x for a, x in zip(theta, xi)]
+    norm = math.sqrt(sum(a * a for a in t))
+    if norm > omega1:
+        f = omega1 / norm
+        t = [a * f for a in t]
+    return tuple(t)
+
+
+def d_update(d_m: float, s_eps: float, kappa: float, omega2: float, dt: float) -> float:
+    """Eq. (30): D_m-hat' = kappa |s_eps|, held in [0, omega2]."""
+    return clamp(d_m + dt * kappa * abs(s_eps), 0.0, omega2)
+
+
+def deadzone_translation(u_c0: float, u_l: float, u_r: float) -> float:
+    """Eq. (31): shift the command past the dead-zone (u_l, u_r); u_c0 = 0 maps to u_r."""
+    return u_c0 + u_r if u_c0 >= 0.0 else u_c0 + u_l
+
+
+def saturation(u_c: float, u_cl: float, u_cr: float) -> float:
+    """Eq. (17): u = sat(u_c) to [u_cl, u_cr]."""
+    return clamp(u_c, u_cl, u_cr)
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+@dataclass(frozen=True)
+class ABCState:
+    """Everything the ABC carries from one step to the next."""
+
+    started: bool
+    est: Estimate
+    ref: Reference
+    theta: tuple[float, ...]
+    d_m: float
+
+
+@dataclass(frozen=True)
+class StepOut:
+    """Signals of one controller step (lengths in the profile's length unit, commands in µs)."""
+
+    e: float
+    e1: float
+    e2: float
+    s: float
+    s_eps: float
+    u_c0: float
+    u: float
+    pwm: float
+    theta_norm: float
+    d_m: float
+    z_hat: float
+    z_ref: float
+
+
+class ABC:
+    """The adaptive bounded controller of the seed paper (float64 reference).
+
+    Parameters
+    ----------
+    profile : Profile
+    compensation : bool, optional
+        Dead-zone translation (eq. 31); defaults to the profile's setting.
+    """
+
+    name = "ABC"
+
+    def __init__(self, profile: Profile, compensation: bool | None = None):
+        self.p = profile
+        self.compensation = profile.deadzone_compensation if compensation is None else compensation
+        self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
+        L = profile.length_unit_m
+        self.centres = tuple(tuple(c / L for c in row) for row in profile.fuzzy_centres)
+        self.widths = tuple(w / L for w in profile.fuzzy_widths)
+
+    def init(self) -> ABCState:
+        p = self.p
+        return ABCState(False, Estimate(), Reference(), (p.theta0_us,) * p.n_rules, p.d_m0_us)
+
+    def step(self, st: ABCState, z_meas: float, z_d: float) -> tuple[ABCState, StepOut]:
+        """One control period: measured depth z_meas (m) and set-point z_d (m) -> command."""
+        p = self.p
+        if not st.started:  # first sample: estimator at the measurement, reference from here
+            est = Estimate(z_meas, 0.0, 0.0)
+            ref = Reference(z_meas, 0.0, 0.0) if p.reference_shaping == "filter" else Reference(z_d)
+            st = replace(st, started=True, est=est, ref=ref)
+        else:
+            st = replace(st, est=estimator_update(st.est, z_meas, self.gains, p.dt))
+        ref = reference_update(st.ref, z_d, p.reference_wn, p.dt, p.reference_shaping)
+        e, e1, e2 = tracking_errors(st.est, ref, p.length_unit_m)
+        s = sliding_surface(e, e1, e2, p.lam)
+        s_eps = tuning_error(s, p.epsilon)
+        inputs = {"e": e, "de": e1}
+        mus = [memberships(inputs[n], c, w) for n, c, w in zip(p.fuzzy_inputs, self.centres, self.widths)]
+        xi = fuzzy_basis(mus)
+        u_c0 = control_law(st.theta, xi, st.d_m, s, p.epsilon)
+        u_c = deadzone_translation(u_c0, p.u_l, p.u_r) if self.compensation else u_c0
+        u = saturation(u_c, p.u_cl, p.u_cr)
+        theta = theta_update(st.theta, xi, s_eps, p.gamma, p.omega1, p.dt)
+        d_m = d_update(st.d_m, s_eps, p.kappa, p.omega2, p.dt)
+        new = ABCState(True, st.est, ref, theta, d_m)
+        out = StepOut(e, e1, e2, s, s_eps, u_c0, u, p.neutral_us + u,
+                      math.sqrt(sum(t * t for t in theta)), d_m, st.est.z, ref.r)
+        return new, out
+
+
+@dataclass(frozen=True)
+class PIDState:
+    started: bool
+    est: Estimate
+    ref: Reference
+    integral: float  # µs (ki * integral of e)
+
+
+class PID:
+    """The paper's PID baseline: PID on e (m), dead-zone compensation, conditional-integration anti-windup."""
+
+    name = "PID"
+
+    def __init__(self, profile: Profile, compensation: bool = True):
+        self.p = profile
+        self.compensation = compensation
+        self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
+
+    def init(self) -> PIDState:
+        return PIDState(False, Estimate(), Reference(), 0.0)
+
+    def step(self, st: PIDState, z_meas: float, z_d: float) -> tuple[PIDState, StepOut]:
+        p, g = self.p, self.p.pid
+        if not st.started:
+            st = replace(st, started=True, est=Estimate(z_meas), ref=Reference(z_meas) if p.reference_shaping == "filter" else Reference(z_d))
+        else:
+            st = replace(st, est=estimator_update(st.est, z_meas, self.gains, p.dt))
+        ref = reference_update(st.ref, z_d, p.reference_wn, p.dt, p.reference_shaping)
+        e, e1 = st.est.z - ref.r, st.est.v - ref.r1
+        lim = g["integral_limit_us"]
+        u_c0 = -(g["kp_us_per_m"] * e + st.integral + g["kd_us_s_per_m"] * e1)
+        u_c = deadzone_translation(u_c0, p.u_l, p.u_r) if self.compensation else u_c0
+        u = saturation(u_c, p.u_cl, p.u_cr)
+        # anti-windup: integrate only if the command is not saturated in the direction the error pushes
+        push = -e  # sign of the integrator's contribution to u
+        saturated = (u >= p.u_cr and push > 0) or (u <= p.u_cl and push < 0)
+        integral = st.integral if saturated else clamp(st.integral + p.dt * g["ki_us_per_m_s"] * e, -lim, lim)
+        out = StepOut(e / p.length_unit_m, e1 / p.length_unit_m, 0.0, 0.0, 0.0, u_c0, u, p.neutral_us + u,
+                      abs(integral), 0.0, st.est.z, ref.r)
+        return PIDState(True, st.est, ref, integral), out
+
+
+@dataclass(frozen=True)
+class CascadeState:
+    started: bool
+    est: Estimate
+    ref: Reference
+    acc_err_f: float  # filtered acceleration error, cm/s^2
+    integ: float      # accel-PID integrator, throttle*1000
+    thr_f: float      # filtered throttle, [-1, 1]
+
+
+def lowpass_alpha(fc_hz: float, dt: float) -> float:
+    """First-order low-pass coefficient as ArduPilot computes it: dt / (dt + 1/(2 pi fc))."""
+    return dt / (dt + 1.0 / (2.0 * math.pi * fc_hz))
+
+
+# ArduSub's stock Sub gains (FACTS.md: PSC_POSZ_P, PSC_VELZ_P, PSC_ACCZ_P/I/D/IMAX/FILT).
+ARDUSUB_STOCK = {"pos_p": 3.0, "vel_p": 8.0, "acc_p": 0.5, "acc_i": 0.1, "acc_d": 0.0, "acc_imax": 100.0,
+                 "acc_filter_hz": 20.0, "throttle_filter_hz": 2.0}
+
+
+class ArduSubCascade:
+    """ArduSub-style depth hold: position P -> velocity P -> acceleration PID -> linear PWM map.
+
+    Units follow ArduPilot (cm, cm/s, cm/s^2; PID output in throttle*1000), NED here
+    (down positive).  Throttle in [-1, 1] maps linearly to u = throttle * pwm_span_us; no
+    dead-zone compensation.  The acceleration feedback is the estimator's (the vehicle
+    has no IMU in this model).
+    """
+
+    name = "ArduSub"
+
+    def __init__(self, profile: Profile, stock: bool = False):
+        self.p = profile
+        self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
+        self.g = dict(profile.ardusub)
+        if stock:
+            self.g.update(ARDUSUB_STOCK)
+            self.name = "ArduSub_default"
+
+    def init(self) -> CascadeState:
+        return CascadeState(False, Estimate(), Reference(), 0.0, 0.0, 0.0)
+
+    def step(self, st: CascadeState, z_meas: float, z_d: float) -> tuple[CascadeState, StepOut]:
+        p, g = self.p, self.g
+        if not st.started:
+            st = replace(st, started=True, est=Estimate(z_meas), ref=Reference(z_meas) if p.reference_shaping == "filter" else Reference(z_d))
+        else:
+            st = replace(st, est=estimator_update(st.est, z_meas, self.gains, p.dt))
+        ref = reference_update(st.ref, z_d, p.reference_wn, p.dt, p.reference_shaping)
+        vmax = g["speed_max_m_s"] * 100.0
+        vel_t = ref.r1 * 100.0 + clamp(g["pos_p"] * (ref.r - st.est.z) * 100.0, -vmax, vmax)
+        acc_t = ref.r2 * 100.0 + g["vel_p"] * (vel_t - st.est.v * 100.0)
+        err = acc_t - st.est.a * 100.0
+        a_f = st.acc_err_f + lowpass_alpha(g["acc_filter_hz"], p.dt) * (err - st.acc_err_f)
+        d_term = g["acc_d"] * (a_f - st.acc_err_f) / p.dt
+        pid = g["acc_p"] * a_f + st.integ + d_term
+        thr_raw = pid * 0.001
+        thr_f = st.thr_f + lowpass_alpha(g["throttle_filter_hz"], p.dt) * (thr_raw - st.thr_f)
+        thr = clamp(thr_f, -1.0, 1.0)
+        u_c0 = thr * g["pwm_span_us"]
+        u = saturation(u_c0, p.u_cl, p.u_cr)
+        # integrator stops at the output limits (ArduPilot's limit flags)
+        at_top, at_bottom = u >= p.u_cr, u <= p.u_cl
+        integ = st.integ
+        if not ((at_top and a_f > 0) or (at_bottom and a_f < 0)):
+            integ = clamp(integ + g["acc_i"] * a_f * p.dt, -g["acc_imax"], g["acc_imax"])
+        e = st.est.z - ref.r
+        out = StepOut(e / p.length_unit_m, (st.est.v - ref.r1) / p.length_unit_m, 0.0, 0.0, 0.0, u_c0, u,
+                      p.neutral_us + u, abs(integ), 0.0, st.est.z, ref.r)
+        return CascadeState(True, st.est, ref, a_f, integ, thr_f), out
+
+
+CONTROLLERS = ("abc", "abc-woc", "pid", "ardusub", "ardusub-stock")
+
+
+def make_controller(kind: str, profile: Profile):
+    """Build a controller by CLI name: abc (with compensation), abc-woc, pid, ardusub."""
+    if kind == "abc":
+        return ABC(profile, compensation=True)
+    if kind == "abc-woc":
+        return ABC(profile, compensation=False)
+    if kind == "pid":
+        return PID(profile)
+    if kind == "ardusub":
+        return ArduSubCascade(profile)
+    if kind == "ardusub-stock":
+        return ArduSubCascade(profile, stock=True)
+    raise ValueError(f"controller {kind!r} unknown; use one of: {', '.join(CONTROLLERS)}")

@@ -1,0 +1,107 @@
+"""Command line: a thin layer over the library; one place where errors become exit codes."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from codegen.profile import ProfileError, load_profile
+from codegen.reference import CONTROLLERS
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("scenario")
+    g.add_argument("--profile", default="paper", help="controller profile: path or bundled name (default: %(default)s)")
+    g.add_argument("--plant", default="paper_vehicle", help="plant file: path or bundled name (default: %(default)s)")
+
+
+def cmd_sim(a) -> int:
+    from host.metrics import last_max_abs_error, window_metrics
+    from host.plant import load_plant
+    from host.sim import parse_setpoint, simulate
+
+    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    if a.duration <= 0:
+        raise ProfileError("--duration must be > 0 s")
+    if a.warmup < 0:
+        raise ProfileError("--warmup must be >= 0 s")
+    sched = parse_setpoint(a.setpoint)
+    run = simulate(prof, plant, a.controller, a.initial_depth, sched, a.duration, warmup=a.warmup)
+    if a.out:
+        run.write_csv(a.out)
+        print(f"wrote {a.out}", file=sys.stderr)
+    if a.plot:
+        from host.plots import plot_run
+
+        plot_run(run, prof, Path(a.plot))
+        print(f"wrote {a.plot}", file=sys.stderr)
+    m = window_metrics(run, 0.0, a.duration, a.initial_depth)
+    m["last20s_max_abs_error_m"] = last_max_abs_error(run)
+    if a.json:
+        print(json.dumps(m, sort_keys=True))
+    else:
+        print(f"{a.controller}: RMSE {m['rmse_m'] * 100:.2f} cm, IA {m['ia_m']:.2f} m, last 20 s max |e| "
+              f"{m['last20s_max_abs_error_m'] * 100:.2f} cm, PWM {m['pwm_min_us']:.1f}..{m['pwm_max_us']:.1f} µs",
+              file=sys.stderr)
+    return 0
+
+
+def cmd_experiments(a) -> int:
+    from host.experiments import WARMUP_S, run_all, write_outputs
+    from host.plant import load_plant
+
+    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    out = Path(a.out)
+    metrics, runs = run_all(prof, plant, warmup=WARMUP_S if a.warmup is None else a.warmup)
+    rep = write_outputs(out, metrics, runs, prof, plant)
+    print(f"report: {rep}", file=sys.stderr)
+    print(str(rep))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="abcdepth", description="Adaptive bounded depth control: reference, simulation, experiments.",
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("sim", help="run one closed loop", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _common(s)
+    s.add_argument("--controller", choices=CONTROLLERS, default="abc")
+    s.add_argument("--initial-depth", type=float, default=0.5, help="z(0), m")
+    s.add_argument("--setpoint", default="0.65", help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65")
+    s.add_argument("--duration", type=float, default=85.0, help="s")
+    s.add_argument("--warmup", type=float, default=0.0, help="depth hold at z(0) before t = 0, s")
+    o = s.add_argument_group("output")
+    o.add_argument("--out", help="CSV of the run")
+    o.add_argument("--plot", help="PNG of the run")
+    o.add_argument("--json", action="store_true", help="metrics as JSON on stdout")
+    s.set_defaults(func=cmd_sim)
+
+    e = sub.add_parser("experiments", help="run E1-E3 and write metrics.json, figures and report.md",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _common(e)
+    e.add_argument("--out", default="out/experiments", help="output directory")
+    e.add_argument("--warmup", type=float, default=None, help="depth hold before each run, s (default 120)")
+    e.set_defaults(func=cmd_experiments)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except (ProfileError, ValueError, OSError) as exc:
+        if a.debug:
+            raise
+        print(f"abcdepth: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("abcdepth: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

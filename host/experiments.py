@@ -1,0 +1,143 @@
+"""The seed paper's three experiments in simulation, with its metrics, figures and a report.
+
+E1: z(0) = 0.5 m, z_d = 0.65 m, 85 s: ABC with (wic) and without (woc) dead-zone compensation.
+E2: z(0) = 0.5 m; z_d = 0.5, 0.65 (t >= 10 s), 0.85 (t >= 112 s), 0.55 (t >= 191 s); 267 s;
+    ABC vs PID vs the ArduSub-style cascade (tuned, and with its stock gains); windows T1-T3.
+E3: z_d = 0.65 m from initial errors 0.30, 0.13, -0.31, -0.16 m; 85 s; ABC wic.
+Every run starts after a WARMUP_S depth hold at z(0) (docs/model.md, "Initial estimates").
+"""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+from codegen.profile import Profile
+
+from .metrics import last_max_abs_error, window_metrics, in_deadzone_count
+from .plant import PlantParams
+from .sim import simulate
+
+WARMUP_S = 120.0
+E1_SCHEDULE = [(0.0, 0.65)]
+E2_SCHEDULE = [(0.0, 0.5), (10.0, 0.65), (112.0, 0.85), (191.0, 0.55)]
+E2_WINDOWS = [(10.0, 93.0, 0.5), (112.0, 185.0, 0.65), (191.0, 267.0, 0.85)]  # (t0, t1, depth before)
+E3_ERRORS = (0.30, 0.13, -0.31, -0.16)
+PAPER_TABLES = Path(__file__).resolve().parents[1] / "docs" / "paper_tables.csv"
+
+
+def _progress(label: str, i: int, n: int) -> None:
+    sys.stderr.write(f"\r[{i}/{n}] {label:<40s}")
+    sys.stderr.flush()
+
+
+def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | None = None,
+            warmup: float = WARMUP_S, quiet: bool = False):
+    """Run E1-E3; return (metrics dict, runs dict).
+
+    `controllers` maps roles to controller names, e.g. {"abc": "abc", "abc-woc": "abc-woc",
+    "pid": "pid", "ardusub": "ardusub"} (the C build substitutes its own names).
+    """
+    c = {"abc": "abc", "abc-woc": "abc-woc", "pid": "pid", "ardusub": "ardusub", "ardusub-default": "ardusub-stock"}
+    c.update(controllers or {})
+    jobs = [("E1", "ABC_wic", c["abc"], 0.5, E1_SCHEDULE, 85.0),
+            ("E1", "ABC_woc", c["abc-woc"], 0.5, E1_SCHEDULE, 85.0),
+            ("E2", "ABC", c["abc"], 0.5, E2_SCHEDULE, 267.0),
+            ("E2", "PID", c["pid"], 0.5, E2_SCHEDULE, 267.0),
+            ("E2", "ArduSub", c["ardusub"], 0.5, E2_SCHEDULE, 267.0)]
+    if c["ardusub-default"] is not None:
+        jobs.append(("E2", "ArduSub_default", c["ardusub-default"], 0.5, E2_SCHEDULE, 267.0))
+    for e0 in E3_ERRORS:
+        jobs.append(("E3", f"{e0:.2f}", c["abc"], 0.65 + e0, E1_SCHEDULE, 85.0))
+    metrics: dict = {"E1": {}, "E2": {}, "E3": {}}
+    runs: dict = {}
+    for i, (exp, label, ctl, z0, sched, dur) in enumerate(jobs):
+        if not quiet:
+            _progress(f"{exp} {label}", i + 1, len(jobs))
+        r = simulate(profile, plant, ctl, z0, sched, dur, warmup=warmup)
+        runs[(exp, label)] = r
+        if exp == "E1":
+            m = window_metrics(r, 0.0, dur, z0)
+            m["deadzone_samples"] = in_deadzone_count(r, profile.u_l, profile.u_r)
+            metrics["E1"][label] = {"all": m, "last20s_max_abs_error_m": last_max_abs_error(r)}
+        elif exp == "E2":
+            metrics["E2"][label] = {f"T{k + 1}": window_metrics(r, a, b, f) for k, (a, b, f) in enumerate(E2_WINDOWS)}
+            metrics["E2"][label]["all"] = window_metrics(r, 0.0, dur)
+            metrics["E2"][label]["all"]["deadzone_samples"] = in_deadzone_count(r, profile.u_l, profile.u_r)
+        else:
+            m = window_metrics(r, 0.0, dur, z0)
+            m["deadzone_samples"] = in_deadzone_count(r, profile.u_l, profile.u_r)
+            metrics["E3"][label] = {"ABC_wic": {"all": m, "last20s_max_abs_error_m": last_max_abs_error(r)}}
+    if not quiet:
+        sys.stderr.write("\n")
+    return metrics, runs
+
+
+def read_paper_tables(path: Path = PAPER_TABLES) -> list[dict]:
+    """The paper's Tables 1-2 (comment lines start with #)."""
+    if not path.exists():
+        return []
+    with open(path) as f:
+        rows = [ln for ln in f if not ln.startswith("#")]
+    return list(csv.DictReader(rows))
+
+
+def _fmt(x, scale=1.0, nd=2):
+    return "–" if x is None else f"{x * scale:.{nd}f}"
+
+
+def report_md(metrics: dict, profile: Profile, plant: PlantParams, controller_note: str = "Python float64 reference") -> str:
+    """The report: our tables next to the paper's."""
+    paper = read_paper_tables()
+    P1 = {r["controller"]: r for r in paper if r["table"] == "1"}
+    P2 = {(r["run"], r["controller"], r["window"]): r for r in paper if r["table"] == "2"}
+    L = [f"# Experiments in simulation: profile `{profile.name}`, plant `{plant.name}`", "",
+         f"Controller implementation: {controller_note}. Profile hash `{profile.sha256[:12]}`.",
+         "Metrics as defined in docs/model.md; IA and RMSE over the 2 Hz telemetry samples.", "",
+         "## E1: step 0.5 -> 0.65 m (Table 1)", "",
+         "| controller | overshoot cm | rise s | IA m | RMSE cm | paper overshoot cm | paper rise s | paper IA m | paper RMSE cm | energy µs·s | sign changes/s | Δu RMS µs | PWM range µs |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lab, key in (("ABC_wic", "ABC_wic"), ("ABC_woc", "ABC_woc")):
+        m = metrics["E1"][lab]["all"]
+        pr = P1.get(key, {})
+        L.append(f"| {lab} | {_fmt(m['overshoot_m'], 100, 1)} | {_fmt(m['rise_time_s'])} | {m['ia_m']:.2f} | {m['rmse_m'] * 100:.2f} "
+                 f"| {pr.get('overshoot_cm', '–')} | {pr.get('rise_time_s', '–')} | {pr.get('ia', '–')} | {pr.get('rmse_cm', '–')} "
+                 f"| {m['energy_us_s']:.0f} | {m['sign_changes_per_s']:.2f} | {m['du_rms_us']:.2f} | {m['pwm_min_us']:.1f}–{m['pwm_max_us']:.1f} |")
+    L += ["", "## E2: set-point sequence (Table 2; paper runs a and b)", "",
+          "| controller | window | overshoot cm | IA cm | RMSE cm | paper (a) RMSE cm | paper (b) RMSE cm | paper (a) IA cm | energy µs·s | sign changes/s | Δu RMS µs |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for lab, m2 in metrics["E2"].items():
+        pkey = "ABC" if lab == "ABC" else "PID" if lab == "PID" else None
+        for w in ("T1", "T2", "T3"):
+            m = m2[w]
+            pa = P2.get(("a", pkey, w), {}) if pkey else {}
+            pb = P2.get(("b", pkey, w), {}) if pkey else {}
+            L.append(f"| {lab} | {w} | {_fmt(m['overshoot_m'], 100, 1)} | {m['ia_m'] * 100:.0f} | {m['rmse_m'] * 100:.2f} "
+                     f"| {pa.get('rmse_cm', '–')} | {pb.get('rmse_cm', '–')} | {pa.get('ia', '–')} "
+                     f"| {m['energy_us_s']:.0f} | {m['sign_changes_per_s']:.2f} | {m['du_rms_us']:.2f} |")
+    L += ["", "## E3: initial errors about 0.65 m (Fig. 13: within about ±0.04 m)", "",
+          "| initial error m | max abs error, last 20 s, cm | RMSE cm | PWM range µs |", "|---|---|---|---|"]
+    for lab, m3 in metrics["E3"].items():
+        m = m3["ABC_wic"]
+        L.append(f"| {lab} | {m['last20s_max_abs_error_m'] * 100:.2f} | {m['all']['rmse_m'] * 100:.2f} "
+                 f"| {m['all']['pwm_min_us']:.1f}–{m['all']['pwm_max_us']:.1f} |")
+    L += ["", "Figures: e1.png, e2.png, e3.png in this directory.", ""]
+    return "\n".join(L)
+
+
+def write_outputs(out: Path, metrics: dict, runs: dict, profile: Profile, plant: PlantParams,
+                  controller_note: str = "Python float64 reference") -> Path:
+    """Write metrics.json, report.md, e1-e3.png and one CSV per run into `out`; return the report path."""
+    from .plots import plot_experiment
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
+    for (exp, label), r in runs.items():
+        r.write_csv(out / f"{exp.lower()}_{label.replace('.', 'p').replace('-', 'm')}.csv")
+    for exp in ("E1", "E2", "E3"):
+        plot_experiment({lab: r for (e, lab), r in runs.items() if e == exp}, profile, out / f"{exp.lower()}.png",
+                        title=f"{exp} ({controller_note})")
+    rep = out / "report.md"
+    rep.write_text(report_md(metrics, profile, plant, controller_note))
+    return rep
