@@ -32,21 +32,21 @@ def training_plants():
 
 GRIDS = {
     "abc": {
-        "units.length_unit_m": [1e-4, 3e-5, 1e-5],
-        "estimator.bandwidth_hz": [0.5, 0.8],
-        "bounds.omega": [(20.0, 5.5), (17.5, 8.0), (15.5, 10.0)],
-        "fuzzy.width": [0.033, 0.05],
+        "units.length_unit_m": [1e-4, 5e-5, 3e-5, 1e-5],
+        "estimator.bandwidth_hz": [0.3, 0.5, 0.8],
+        "bounds.omega": [(20.0, 5.5), (17.5, 8.0)],
+        "fuzzy.sets": [(0.1, 0.033), (0.3, 0.1)],
     },
     "pid": {
-        "pid.kp_us_per_m": [60.0, 120.0, 200.0, 300.0],
-        "pid.ki_us_per_m_s": [5.0, 20.0, 50.0],
-        "pid.kd_us_s_per_m": [60.0, 120.0, 240.0, 400.0],
+        "pid.kp_us_per_m": [120.0, 200.0, 300.0, 450.0, 600.0],
+        "pid.ki_us_per_m_s": [20.0, 50.0, 100.0],
+        "pid.kd_us_s_per_m": [240.0, 400.0, 600.0],
     },
     "ardusub": {
-        "ardusub.pos_p": [1.0, 2.0, 3.0],
-        "ardusub.vel_p": [2.0, 4.0, 8.0],
-        "ardusub.acc_i": [0.1, 0.5],
-        "ardusub.acc_imax": [100.0, 400.0],
+        "ardusub.pos_p": [3.0, 5.0],
+        "ardusub.vel_p": [8.0, 12.0],
+        "ardusub.acc_i": [0.1, 0.5, 1.0],
+        "ardusub.acc_imax": [400.0, 1000.0],
     },
 }
 
@@ -57,8 +57,9 @@ def apply(profile, combo: dict):
         sec, name = key.split(".")
         if key == "bounds.omega":
             sections.setdefault("bounds", {}).update({"omega1": val[0], "omega2": val[1]})
-        elif key == "fuzzy.width":
-            sections.setdefault("fuzzy", {})["widths"] = [val, val]
+        elif key == "fuzzy.sets":  # (outer centre, sigma) for both inputs
+            c, w = val
+            sections.setdefault("fuzzy", {}).update({"centres": [[-c, 0.0, c]] * 2, "widths": [w, w]})
         else:
             sections.setdefault(sec, {})[name] = val
     return profile.with_changes(**sections)

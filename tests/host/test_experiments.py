@@ -25,6 +25,8 @@ def test_e1_compensation_lowers_rmse_and_ia(results):
     assert wic["ia_m"] < woc["ia_m"]
 
 
+@pytest.mark.xfail(strict=True, reason="the paper's claim does not hold in simulation against a PID tuned by the "
+                   "same procedure (bench/tune.py): PID's E2 RMSE is lower in T1 and T2; see docs/results.md")
 def test_e2_abc_rmse_below_pid_in_each_window(results):
     _, _, m, _ = results
     for w in ("T1", "T2", "T3"):
@@ -35,6 +37,7 @@ def test_e3_every_case_settles_within_4cm(results):
     _, _, m, runs = results
     assert len(m["E3"]) == 4
     for label, v in m["E3"].items():
+        v = v["ABC_wic"]
         assert v["last20s_max_abs_error_m"] <= 0.04, label
         r = runs[("E3", label)]
         assert last_max_abs_error(r) == v["last20s_max_abs_error_m"]
