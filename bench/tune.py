@@ -38,14 +38,14 @@ GRIDS = {
         "fuzzy.sets": [(0.1, 0.033), (0.3, 0.1)],
     },
     "pid": {
-        "pid.kp_us_per_m": [120.0, 200.0, 300.0, 450.0, 600.0],
-        "pid.ki_us_per_m_s": [20.0, 50.0, 100.0],
-        "pid.kd_us_s_per_m": [240.0, 400.0, 600.0],
+        "pid.kp_us_per_m": [300.0, 600.0, 900.0, 1200.0],
+        "pid.ki_us_per_m_s": [50.0, 100.0, 200.0],
+        "pid.kd_us_s_per_m": [240.0, 400.0, 600.0, 900.0],
     },
     "ardusub": {
-        "ardusub.pos_p": [3.0, 5.0],
-        "ardusub.vel_p": [8.0, 12.0],
-        "ardusub.acc_i": [0.1, 0.5, 1.0],
+        "ardusub.pos_p": [3.0, 5.0, 8.0],
+        "ardusub.vel_p": [8.0, 12.0, 18.0],
+        "ardusub.acc_i": [0.05, 0.1, 0.2],
         "ardusub.acc_imax": [400.0, 1000.0],
     },
 }

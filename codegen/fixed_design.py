@@ -1,0 +1,327 @@
+"""Fixed-point design of the ABC step: declared ranges, interval analysis, Q formats, constants.
+
+Every signal of the controller step gets a range in real units, derived from the profile
+(the sensor's depth range, the estimator and reference filters, the projection bounds
+omega1 and omega2), and from it a Q format in int32: value = integer / 2^frac.  The
+linear filters (estimator, reference shaping) are bounded by the l1 norm of their impulse
+responses (a true bound for any input sequence inside the sensor range); everything after
+them by interval arithmetic.  A profile whose signals cannot fit is refused with a line
+naming the signal and its range, before anything is written.
+
+Units in the integer domain: depth in µm (input), estimator and reference states in
+µm, µm/s, µm/s^2; errors and s in the profile's length unit; memberships, basis and
+sat(s/epsilon) dimensionless; Theta-hat, D_m-hat and u in µs.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from . import fixedpoint as fx
+from .profile import Profile, ProfileError
+from .reference import estimator_gains
+
+INT32_MAX = 2**31 - 1
+MARGIN = 1.25          # headroom on every analysed range (covers rounding growth)
+Q_SAT = 30             # sat(s/epsilon) and Xi: Q30
+TABLE_STEP_LOG2 = 5    # exp(-q) table: points 1/32 apart in q
+
+
+def _l1_bounds(step, n: int = 4000) -> list[tuple[float, float]]:
+    """(DC gain, l1 norm of the impulse response) of each output of a linear recurrence.
+
+    `step(state, u) -> (state, outputs)` with state starting at rest for input 0.
+    """
+    # DC gain: run with a constant input 1 until settled
+    st, out = None, None
+    for _ in range(n):
+        st, out = step(st, 1.0)
+    dc = list(out)
+    st = None
+    acc = [0.0] * len(dc)
+    prev = None
+    for k in range(n):
+        st, out = step(st, 1.0 if k == 0 else 0.0)
+        acc = [a + abs(o) for a, o in zip(acc, out)]
+        prev = out
+    del prev
+    return list(zip(dc, acc))
+
+
+def estimator_l1(profile: Profile) -> dict[str, tuple[float, float]]:
+    """DC gains and l1 norms from the depth input to z_p, v_p, residual, z, v, a."""
+    g, h, k = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
+    dt = profile.dt
+
+    def step(st, u):
+        z, v, a = st or (0.0, 0.0, 0.0)
+        zp = z + dt * v + 0.5 * dt * dt * a
+        vp = v + dt * a
+        r = u - zp
+        z2, v2, a2 = zp + g * r, vp + (h / dt) * r, a + (2 * k / dt**2) * r
+        return (z2, v2, a2), (zp, vp, r, z2, v2, a2)
+
+    names = ("zp", "vp", "res", "z", "v", "a")
+    return dict(zip(names, _l1_bounds(step)))
+
+
+def reference_l1(profile: Profile) -> dict[str, tuple[float, float]]:
+    """DC gains and l1 norms from the set-point input to r2, r1, r (and the error z_d - r)."""
+    wn, dt = profile.reference_wn, profile.dt
+
+    def step(st, u):
+        r, r1 = st or (0.0, 0.0)
+        r2 = wn * wn * (u - r) - 2 * wn * r1
+        r1n = r1 + dt * r2
+        rn = r + dt * r1n
+        return (rn, r1n), (r2, r1n, rn, u - r)
+
+    return dict(zip(("r2", "r1", "r", "dr"), _l1_bounds(step)))
+
+
+def _bound(dcl1: tuple[float, float], lo: float, hi: float) -> tuple[float, float]:
+    dc, l1 = dcl1
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    return dc * mid - l1 * half, dc * mid + l1 * half
+
+
+@dataclass
+class Signal:
+    """A signal of the step: name, real range (lo, hi) in `unit`, Q frac bits, and its meaning."""
+
+    name: str
+    lo: float
+    hi: float
+    frac: int
+    unit: str
+    doc: str
+
+    @property
+    def lsb(self) -> float:
+        return 2.0 ** -self.frac
+
+
+@dataclass
+class Const:
+    """A constant: real value, Q frac bits, integer value."""
+
+    name: str
+    value: float
+    frac: int
+    doc: str
+
+    @property
+    def q(self) -> int:
+        return fx.QFormat(self.frac, -abs(self.value), abs(self.value)).to_int(self.value)
+
+
+@dataclass
+class FixedDesign:
+    """Q formats, shifts, constants and tables of the fixed-point ABC for one profile."""
+
+    profile: Profile
+    compensation: bool
+    signals: dict[str, Signal] = field(default_factory=dict)
+    consts: dict[str, Const] = field(default_factory=dict)
+    ints: dict[str, int] = field(default_factory=dict)        # integer constants (shifts, limits)
+    exp_table: tuple[int, ...] = ()
+
+    def f(self, name: str) -> int:
+        return self.signals[name].frac
+
+    def c(self, name: str) -> int:
+        return self.consts[name].q
+
+    def shift(self, a: str, c: str | None, out: str, extra: int = 0) -> int:
+        fa = self.f(a) if a in self.signals else int(a)
+        fc = 0 if c is None else self.consts[c].frac if c in self.consts else int(c)
+        n = fa + fc - self.f(out) + extra
+        if n < 0 or n > 62:
+            raise ProfileError(f"fixed-point design: shift {a}*{c}->{out} = {n} out of 0..62; adjust ranges")
+        return n
+
+
+def _fmt(name: str, lo: float, hi: float, unit: str, doc: str, max_frac: int = 30) -> Signal:
+    try:
+        q = fx.format_for_range(lo, hi, margin=MARGIN, max_frac=max_frac)
+    except ValueError:
+        raise ProfileError(
+            f"fixed point: signal {name} range [{lo:.6g}, {hi:.6g}] {unit} does not fit int32 even with 0 "
+            f"fraction bits; narrow [sensor] depth_range_m or the bounds that set it"
+        ) from None
+    return Signal(name, lo, hi, q.frac_bits, unit, doc)
+
+
+def _const(name: str, value: float, doc: str, bits: int = 30) -> Const:
+    """A constant with as many fraction bits as int32 allows (at most `bits`)."""
+    a = abs(value)
+    frac = bits if a == 0 else max(0, min(bits, 30 - max(0, math.ceil(math.log2(a + 1e-300)) )))
+    while frac > 0 and round(a * 2**frac) > INT32_MAX:
+        frac -= 1
+    if round(a * 2**frac) > INT32_MAX:
+        raise ProfileError(f"fixed point: constant {name} = {value:g} does not fit int32")
+    return Const(name, value, frac, doc)
+
+
+def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
+    """Derive every signal's range and format for `profile`; raise ProfileError if any cannot fit."""
+    p = profile
+    comp = p.deadzone_compensation if compensation is None else compensation
+    d = FixedDesign(p, comp)
+    S, C = d.signals, d.consts
+    L_um = p.length_unit_m * 1e6
+    z_lo, z_hi = (x * 1e6 for x in p.depth_range_m)
+    if z_hi > INT32_MAX or z_lo < -INT32_MAX:
+        raise ProfileError(f"fixed point: [sensor] depth_range_m {p.depth_range_m} m does not fit int32 µm")
+    d.ints.update(Z_LO=int(math.ceil(z_lo)), Z_HI=int(math.floor(z_hi)))
+
+    # --- estimator (l1 bounds over any input sequence inside the sensor range)
+    est = estimator_l1(p)
+    ref = reference_l1(p)
+    zb = [_bound(est[k], z_lo, z_hi) for k in ("zp", "z")] + [_bound(ref["r"], z_lo, z_hi), (z_lo, z_hi)]
+    lo, hi = min(b[0] for b in zb), max(b[1] for b in zb)
+    S["z"] = _fmt("z", lo, hi, "µm", "depth estimate z-hat, predicted depth, shaped set-point r, residual")
+    vb = [_bound(est[k], z_lo, z_hi) for k in ("vp", "v")] + [_bound(ref["r1"], z_lo, z_hi)]
+    S["v"] = _fmt("v", min(b[0] for b in vb), max(b[1] for b in vb), "µm/s", "rate estimate, r'")
+    ab = [_bound(est["a"], z_lo, z_hi), _bound(ref["r2"], z_lo, z_hi)]
+    S["a"] = _fmt("a", min(b[0] for b in ab), max(b[1] for b in ab), "µm/s^2", "acceleration estimate, r''")
+    rb = _bound(est["res"], z_lo, z_hi)
+    if max(abs(rb[0]), abs(rb[1])) > max(abs(S["z"].lo), abs(S["z"].hi)):
+        S["z"] = _fmt("z", min(S["z"].lo, rb[0]), max(S["z"].hi, rb[1]), "µm", S["z"].doc)
+
+    g, h, k = estimator_gains(p.estimator_bandwidth_hz, p.dt)
+    dt = p.dt
+    C["DT"] = _const("DT", dt, "control period, s")
+    C["DT2H"] = _const("DT2H", 0.5 * dt * dt, "dt^2/2, s^2")
+    C["EST_G"] = _const("EST_G", g, "estimator gain g")
+    C["EST_H"] = _const("EST_H", h / dt, "estimator gain h/dt, 1/s")
+    C["EST_K"] = _const("EST_K", 2 * k / dt**2, "estimator gain 2k/dt^2, 1/s^2")
+    C["WN2"] = _const("WN2", p.reference_wn**2, "reference wn^2, 1/s^2")
+    C["TWO_WN"] = _const("TWO_WN", 2 * p.reference_wn, "reference 2 wn, 1/s")
+
+    # --- errors in the profile's length unit
+    dz = max(abs(S["z"].lo - S["z"].hi), abs(S["z"].hi - S["z"].lo))
+    dv = max(abs(S["v"].lo), abs(S["v"].hi)) * 2
+    da = max(abs(S["a"].lo), abs(S["a"].hi)) * 2
+    S["dz"] = _fmt("dz", -dz, dz, "µm", "z-hat - r")
+    S["dv"] = _fmt("dv", -dv, dv, "µm/s", "v-hat - r'")
+    S["da"] = _fmt("da", -da, da, "µm/s^2", "a-hat - r''")
+    # z - r, v - r', a - r'' are formed in the formats of z, v, a: those must hold the differences
+    for base, diff in (("z", "dz"), ("v", "dv"), ("a", "da")):
+        S[base].frac = min(S[base].frac, S[diff].frac)
+        S[diff].frac = S[base].frac
+    C["INV_L"] = _const("INV_L", 1.0 / L_um, "1 / length unit, per µm")
+    S["e"] = _fmt("e", -dz / L_um, dz / L_um, "L", "e = z - z_d")
+    S["e1"] = _fmt("e1", -dv / L_um, dv / L_um, "L/s", "e'")
+    S["e2"] = _fmt("e2", -da / L_um, da / L_um, "L/s^2", "e''")
+    lam = p.lam
+    s_max = da / L_um + 2 * lam * dv / L_um + lam * lam * dz / L_um
+    S["s"] = _fmt("s", -s_max, s_max, "L/s^2", "sliding surface s (eq. 20), also s_eps")
+    C["TWO_LAM"] = _const("TWO_LAM", 2 * lam, "2 lambda")
+    C["LAM2"] = _const("LAM2", lam * lam, "lambda^2")
+    C["EPS"] = _const("EPS", p.epsilon, "epsilon (L/s^2)")
+    C["INV_EPS"] = _const("INV_EPS", 1.0 / p.epsilon, "1/epsilon")
+    d.ints["EPS_S"] = fx.QFormat(S["s"].frac, -p.epsilon, p.epsilon).to_int(p.epsilon)
+    S["sat"] = Signal("sat", -1.0, 1.0, Q_SAT, "1", "sat(s/epsilon)")
+
+    # --- fuzzy memberships: d = (x - c)/sigma, q = d^2/2, mu = exp(-q) from a table
+    n_in = len(p.fuzzy_inputs)
+    n_rules = p.n_rules
+    dmax = max((row[-1] - row[0]) / w for row, w in zip(p.fuzzy_centres, p.fuzzy_widths))
+    q_max = dmax * dmax / 2
+    f_mu = min(30, int(math.floor(math.log2(INT32_MAX / (q_max * 1.01 + 1)))),
+               int(math.floor(math.log2(INT32_MAX / (n_rules * 1.01)))))
+    if f_mu < 12:
+        raise ProfileError(f"fixed point: fuzzy system of {n_rules} rules over {dmax:.3g} sigma leaves {f_mu} "
+                           f"fraction bits for memberships; use fewer rules or wider sets")
+    S["mu"] = Signal("mu", 0.0, 1.0, f_mu, "1", "memberships, rule weights, q = d^2/2 (same format)")
+    S["q"] = Signal("q", 0.0, q_max, f_mu, "1", "q = ((x - c)/sigma)^2 / 2")
+    S["d"] = _fmt("d", -dmax, dmax, "sigma", "(x - c)/sigma")
+    S["xi"] = Signal("xi", 0.0, 1.0, Q_SAT, "1", "normalised basis Xi")
+    d.ints["N_IN"] = n_in
+    d.ints["N_SETS"] = p.fuzzy_sets
+    d.ints["N_RULES"] = n_rules
+    kx = f_mu - TABLE_STEP_LOG2
+    n_pts = int(math.ceil(q_max * 2**TABLE_STEP_LOG2)) + 2
+    d.ints["EXP_K"] = kx
+    d.ints["EXP_N"] = n_pts
+    d.exp_table = fx.exp_neg_table(f_mu, kx, n_pts)
+    src = {"e": "e", "de": "e1"}
+    d.ints["IN_SRC"] = [0 if src[n] == "e" else 1 for n in p.fuzzy_inputs]  # type: ignore[assignment]
+    cent, invs = [], []
+    for i, (name, row, w) in enumerate(zip(p.fuzzy_inputs, p.fuzzy_centres, p.fuzzy_widths)):
+        fsig = S[src[name]]
+        # centres in the input's format; inputs are in L (e) or L/s (e')
+        cent.append([fx.QFormat(fsig.frac, -1e12, 1e12).to_int(c * 1e6 / L_um) for c in row])
+        C[f"INV_SIG{i}"] = _const(f"INV_SIG{i}", L_um / (w * 1e6), f"1/sigma of input {i} ({name}), per L")
+        invs.append(f"INV_SIG{i}")
+    d.ints["CENTRES"] = cent  # type: ignore[assignment]
+
+    # --- adaptive states and command
+    om1, om2 = p.omega1, p.omega2
+    C["DT_GAMMA"] = _const("DT_GAMMA", dt * p.gamma, "dt gamma")
+    C["DT_KAPPA"] = _const("DT_KAPPA", dt * p.kappa, "dt kappa")
+    a_max = dt * p.gamma * s_max
+    S["ga"] = _fmt("ga", -a_max, a_max, "µs", "dt gamma s_eps (Theta-hat step before Xi)")
+    S["theta"] = _fmt("theta", -(om1 + a_max), om1 + a_max, "µs", "Theta-hat (before and after projection)")
+    inc_max = dt * p.kappa * s_max
+    S["dm"] = _fmt("dm", 0.0, om2 + inc_max, "µs", "D_m-hat (before and after the clamp)")
+    u_abs = max(abs(p.u_cl), abs(p.u_cr), abs(p.u_l) + om1 + om2, abs(p.u_r) + om1 + om2, om1 + om2)
+    S["u"] = _fmt("u", -u_abs, u_abs, "µs", "u_c0, u_c, u, fuzzy output")
+    fq = S["theta"].frac
+    # projection: norm over theta >> sh so that the sum of squares fits in 63 bits
+    t_max = (om1 + a_max) * 2**fq
+    sh = 0
+    while n_rules * (t_max / 2**sh) ** 2 >= 2**62:
+        sh += 1
+    d.ints["PROJ_SH"] = sh
+    d.ints["OM1_R"] = int(round(om1 * 2 ** (fq - sh)))
+    d.ints["OM2_Q"] = fx.QFormat(S["dm"].frac, 0, om2).to_int(om2)
+    uq = lambda x: fx.QFormat(S["u"].frac, -u_abs, u_abs).to_int(x)  # noqa: E731
+    d.ints.update(U_L=uq(p.u_l), U_R=uq(p.u_r), U_CL=uq(p.u_cl), U_CR=uq(p.u_cr))
+    d.ints["PWM_NEUTRAL"] = int(round(p.neutral_us))
+    d.ints["PWM_LO_INC"] = int(math.ceil(p.u_cl))
+    d.ints["PWM_HI_INC"] = int(math.floor(p.u_cr))
+    d.ints["COMP"] = 1 if comp else 0
+    d.ints["SHAPING_STEP"] = 1 if p.reference_shaping == "step" else 0
+    d.ints["THETA0"] = fx.QFormat(fq, -om1, om1).to_int(p.theta0_us)
+    d.ints["DM0"] = fx.QFormat(S["dm"].frac, 0, om2).to_int(p.d_m0_us)
+
+    # shifts (all checked to lie in 0..62)
+    sh_ = d.shift
+    d.ints.update(
+        SH_V_DT_Z=sh_("v", "DT", "z"), SH_A_DT2H_Z=sh_("a", "DT2H", "z"), SH_A_DT_V=sh_("a", "DT", "v"),
+        SH_Z_G_Z=sh_("z", "EST_G", "z"), SH_Z_H_V=sh_("z", "EST_H", "v"), SH_Z_K_A=sh_("z", "EST_K", "a"),
+        SH_Z_WN2_A=sh_("z", "WN2", "a"), SH_V_2WN_A=sh_("v", "TWO_WN", "a"), SH_A_DT_V2=sh_("a", "DT", "v"),
+        SH_V_DT_Z2=sh_("v", "DT", "z"),
+        SH_DZ_E=sh_("z", "INV_L", "e"), SH_DV_E1=sh_("v", "INV_L", "e1"), SH_DA_E2=sh_("a", "INV_L", "e2"),
+        SH_E2_S=sh_("e2", None, "s"), SH_E1_S=sh_("e1", "TWO_LAM", "s"), SH_E_S=sh_("e", "LAM2", "s"),
+        SH_S_SAT=sh_("s", "INV_EPS", "sat"), SH_SAT_S=sh_("sat", "EPS", "s"),
+        SH_MU_MU=S["mu"].frac, SH_XI=Q_SAT,
+        SH_FZ=S["theta"].frac + Q_SAT - S["u"].frac, SH_DSAT=S["dm"].frac + Q_SAT - S["u"].frac,
+        SH_S_GA=sh_("s", "DT_GAMMA", "ga"), SH_GA_XI=S["ga"].frac + Q_SAT - S["theta"].frac,
+        SH_S_DK=sh_("s", "DT_KAPPA", "dm"), SH_U_PWM=S["u"].frac,
+    )
+    for i, name in enumerate(p.fuzzy_inputs):
+        fin = S[src[name]].frac
+        n = fin + C[f"INV_SIG{i}"].frac - S["d"].frac
+        if not 0 <= n <= 62:
+            raise ProfileError(f"fixed point: membership shift for input {name} = {n}; adjust [fuzzy] widths")
+        d.ints[f"SH_X_D{i}"] = n
+    d.ints["SH_D_Q"] = 2 * S["d"].frac - f_mu + 1
+    for key in ("SH_GA_XI", "SH_FZ", "SH_DSAT", "SH_D_Q"):
+        if not 0 <= d.ints[key] <= 62:
+            raise ProfileError(f"fixed point: {key} = {d.ints[key]} out of 0..62; adjust the profile's bounds")
+    # the zm << f_z input and the e2 -> s rescale must fit
+    if max(abs(z_lo), abs(z_hi)) * 2 ** S["z"].frac > INT32_MAX:
+        raise ProfileError(f"fixed point: depth range {p.depth_range_m} m in Q{S['z'].frac} µm overflows")
+    # the normalisation's sum fits int32 and every rule has weight > 0 somewhere
+    if n_rules * 2**f_mu > INT32_MAX:
+        raise ProfileError(f"fixed point: {n_rules} rules overflow the weight sum")
+    return d
+
+
+def format_table(d: FixedDesign) -> list[dict]:
+    """Rows for docs/fixed-point.md and `abcdepth verify --json`: name, range, Q format, LSB."""
+    return [{"signal": s.name, "lo": s.lo, "hi": s.hi, "unit": s.unit, "q": f"Q{31 - s.frac}.{s.frac}",
+             "frac_bits": s.frac, "lsb": s.lsb, "meaning": s.doc} for s in d.signals.values()]

@@ -1,0 +1,259 @@
+"""Fixed-point twin of the ABC step: Python integers, the exact arithmetic of the generated C.
+
+Same sequence of operations as codegen/reference.py (`ABC.step`) and as the template
+codegen/templates/abc_controller.c.j2, on the formats of codegen/fixed_design.py, with the
+primitives of codegen/fixedpoint.py.  Inputs are the depth and set-point in integer µm;
+the output is the whole state after the step (every signal), so that a lockstep
+comparison can look at each one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from . import fixedpoint as fx
+from .fixed_design import FixedDesign, design
+from .profile import Profile
+
+# field order = the C struct's order (abc_state_t); lists are arrays there
+STATE_FIELDS = ("started", "sat_events", "input_clamps", "z", "v", "a", "r", "r1", "r2", "theta", "dm",
+                "zm", "zd", "e", "e1", "e2", "s", "s_eps", "satv", "mu", "w_sum", "xi", "fz", "u_c0", "u_c",
+                "u", "pwm", "norm", "projected")
+
+
+@dataclass(frozen=True)
+class FState:
+    """The fixed-point controller state (all int; sequences are tuples)."""
+
+    started: int
+    sat_events: int
+    input_clamps: int
+    z: int
+    v: int
+    a: int
+    r: int
+    r1: int
+    r2: int
+    theta: tuple
+    dm: int
+    zm: int
+    zd: int
+    e: int
+    e1: int
+    e2: int
+    s: int
+    s_eps: int
+    satv: int
+    mu: tuple
+    w_sum: int
+    xi: tuple
+    fz: int
+    u_c0: int
+    u_c: int
+    u: int
+    pwm: int
+    norm: int
+    projected: int
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _clamp(x: int, lo: int, hi: int) -> int:
+    return lo if x < lo else hi if x > hi else x
+
+
+class FixedABC:
+    """The ABC in fixed point (Python twin of the generated C)."""
+
+    name = "ABC_fixed"
+
+    def __init__(self, profile: Profile, compensation: bool | None = None, fd: FixedDesign | None = None):
+        self.p = profile
+        self.d = fd or design(profile, compensation)
+        self.I = self.d.ints
+        self.K = {n: c.q for n, c in self.d.consts.items()}
+
+    def init(self) -> FState:
+        I = self.I
+        n, m = I["N_RULES"], I["N_IN"] * I["N_SETS"]
+        return FState(0, 0, 0, 0, 0, 0, 0, 0, 0, (I["THETA0"],) * n, I["DM0"], 0, 0, 0, 0, 0, 0, 0, 0,
+                      (0,) * m, 0, (0,) * n, 0, 0, 0, 0, I["PWM_NEUTRAL"], 0, 0)
+
+    # ---- one function per stage, mirrored one to one in the C template ----------------
+    def estimator(self, z, v, a, zm, sat):
+        """Alpha-beta-gamma predict-correct (Remark 2)."""
+        I, K = self.I, self.K
+        zp = fx.add_sat(z, fx.add_sat(fx.mul_q(v, K["DT"], I["SH_V_DT_Z"], sat),
+                                      fx.mul_q(a, K["DT2H"], I["SH_A_DT2H_Z"], sat), sat), sat)
+        vp = fx.add_sat(v, fx.mul_q(a, K["DT"], I["SH_A_DT_V"], sat), sat)
+        res = fx.sub_sat(fx.sat32(zm << self.d.f("z"), sat), zp, sat)
+        z2 = fx.add_sat(zp, fx.mul_q(res, K["EST_G"], I["SH_Z_G_Z"], sat), sat)
+        v2 = fx.add_sat(vp, fx.mul_q(res, K["EST_H"], I["SH_Z_H_V"], sat), sat)
+        a2 = fx.add_sat(a, fx.mul_q(res, K["EST_K"], I["SH_Z_K_A"], sat), sat)
+        return z2, v2, a2
+
+    def reference(self, r, r1, zd, sat):
+        """Critically damped shaping filter (semi-implicit Euler), or the raw set-point."""
+        I, K = self.I, self.K
+        zdq = fx.sat32(zd << self.d.f("z"), sat)
+        if I["SHAPING_STEP"]:
+            return zdq, 0, 0
+        r2 = fx.sub_sat(fx.mul_q(fx.sub_sat(zdq, r, sat), K["WN2"], I["SH_Z_WN2_A"], sat),
+                        fx.mul_q(r1, K["TWO_WN"], I["SH_V_2WN_A"], sat), sat)
+        r1n = fx.add_sat(r1, fx.mul_q(r2, K["DT"], I["SH_A_DT_V2"], sat), sat)
+        rn = fx.add_sat(r, fx.mul_q(r1n, K["DT"], I["SH_V_DT_Z2"], sat), sat)
+        return rn, r1n, r2
+
+    def errors(self, z, v, a, r, r1, r2, sat):
+        """e, e', e'' in the length unit."""
+        I, K = self.I, self.K
+        e = fx.mul_q(fx.sub_sat(z, r, sat), K["INV_L"], I["SH_DZ_E"], sat)
+        e1 = fx.mul_q(fx.sub_sat(v, r1, sat), K["INV_L"], I["SH_DV_E1"], sat)
+        e2 = fx.mul_q(fx.sub_sat(a, r2, sat), K["INV_L"], I["SH_DA_E2"], sat)
+        return e, e1, e2
+
+    def surface(self, e, e1, e2, sat):
+        """Eq. (20)."""
+        I, K = self.I, self.K
+        t = fx.add_sat(fx.sat32(fx.shr_round(e2, I["SH_E2_S"]), sat), fx.mul_q(e1, K["TWO_LAM"], I["SH_E1_S"], sat), sat)
+        return fx.add_sat(t, fx.mul_q(e, K["LAM2"], I["SH_E_S"], sat), sat)
+
+    def saturation_s(self, s, sat):
+        """sat(s/epsilon) in Q30 and eq. (21) s_eps."""
+        I, K = self.I, self.K
+        if s >= I["EPS_S"]:
+            sv = 1 << 30
+        elif s <= -I["EPS_S"]:
+            sv = -(1 << 30)
+        else:
+            sv = fx.mul_q(s, K["INV_EPS"], I["SH_S_SAT"], sat)
+        return sv, fx.sub_sat(s, fx.mul_q(sv, K["EPS"], I["SH_SAT_S"], sat), sat)
+
+    def memberships(self, e, e1, sat):
+        """Gaussian memberships of each input's sets (inputs clamped to the outer centres)."""
+        I, K = self.I, self.K
+        out = []
+        for i in range(I["N_IN"]):
+            x = e if I["IN_SRC"][i] == 0 else e1
+            cen = I["CENTRES"][i]
+            xc = _clamp(x, cen[0], cen[-1])
+            for c in cen:
+                dd = fx.mul_q(fx.sub_sat(xc, c, sat), K[f"INV_SIG{i}"], I[f"SH_X_D{i}"], sat)
+                q = fx.sat32(fx.shr_round(dd * dd, I["SH_D_Q"]), sat)
+                out.append(fx.interp_u(self.d.exp_table, I["EXP_N"], q, I["EXP_K"]))
+        return tuple(out)
+
+    def basis(self, mu, sat):
+        """Eqs. (22)-(23): rule weights (product, first input outermost), then normalisation."""
+        I = self.I
+        ns = I["N_SETS"]
+        w = [1 << self.d.f("mu")]
+        first = True
+        for i in range(I["N_IN"]):
+            m = mu[i * ns:(i + 1) * ns]
+            if first:
+                w = list(m)
+                first = False
+            else:
+                w = [fx.mul_q(a, b, I["SH_MU_MU"], sat) for a in w for b in m]
+        total = fx.sat32(sum(w), sat)
+        return total, tuple(fx.div_q(x, total, I["SH_XI"], sat) for x in w)
+
+    def control(self, theta, xi, dm, satv, sat):
+        """Eq. (28) u_c0, eq. (31) translation, eq. (17) saturation, PWM."""
+        I = self.I
+        acc = 0
+        for t, x in zip(theta, xi):
+            acc += t * x
+        fz = fx.sat32(fx.shr_round(acc, I["SH_FZ"]), sat)
+        u_c0 = fx.sub_sat(fx.sub_sat(0, fz, sat), fx.mul_q(dm, satv, I["SH_DSAT"], sat), sat)
+        if I["COMP"]:
+            u_c = fx.add_sat(u_c0, I["U_R"] if u_c0 >= 0 else I["U_L"], sat)
+        else:
+            u_c = u_c0
+        u = _clamp(u_c, I["U_CL"], I["U_CR"])
+        pwm = I["PWM_NEUTRAL"] + _clamp(fx.shr_round(u, I["SH_U_PWM"]), I["PWM_LO_INC"], I["PWM_HI_INC"])
+        return fz, u_c0, u_c, u, pwm
+
+    def adapt(self, theta, xi, dm, s_eps, sat):
+        """Eq. (29) step + projection onto the ball, eq. (30) D_m-hat step + clamp."""
+        I, K = self.I, self.K
+        ga = fx.mul_q(s_eps, K["DT_GAMMA"], I["SH_S_GA"], sat)
+        th = [fx.add_sat(t, fx.mul_q(ga, x, I["SH_GA_XI"], sat), sat) for t, x in zip(theta, xi)]
+        n2 = 0
+        for t in th:
+            tr = fx.shr_round(t, I["PROJ_SH"])
+            n2 += tr * tr
+        norm = fx.isqrt64(n2)
+        projected = 0
+        if norm > I["OM1_R"]:
+            projected = 1
+            th = [fx.div_q(t * I["OM1_R"], norm, 0, sat) for t in th]
+        inc = fx.mul_q(abs(s_eps), K["DT_KAPPA"], I["SH_S_DK"], sat)
+        dm2 = _clamp(fx.add_sat(dm, inc, sat), 0, I["OM2_Q"])
+        return tuple(th), dm2, norm, projected
+
+    def step(self, st: FState, z_um: int, zd_um: int) -> FState:
+        """One control period: depth and set-point in µm -> the whole new state."""
+        I = self.I
+        sat = fx.SatCounter(st.sat_events)
+        clamps = st.input_clamps
+        zm = _clamp(z_um, I["Z_LO"], I["Z_HI"])
+        zd = _clamp(zd_um, I["Z_LO"], I["Z_HI"])
+        clamps += (zm != z_um) + (zd != zd_um)
+        if not st.started:
+            z, v, a = fx.sat32(zm << self.d.f("z"), sat), 0, 0
+            r0 = zd if I["SHAPING_STEP"] else zm
+            r, r1 = fx.sat32(r0 << self.d.f("z"), sat), 0
+        else:
+            z, v, a = self.estimator(st.z, st.v, st.a, zm, sat)
+            r, r1 = st.r, st.r1
+        r, r1, r2 = self.reference(r, r1, zd, sat)
+        e, e1, e2 = self.errors(z, v, a, r, r1, r2, sat)
+        s = self.surface(e, e1, e2, sat)
+        satv, s_eps = self.saturation_s(s, sat)
+        mu = self.memberships(e, e1, sat)
+        w_sum, xi = self.basis(mu, sat)
+        fz, u_c0, u_c, u, pwm = self.control(st.theta, xi, st.dm, satv, sat)
+        theta, dm, norm, projected = self.adapt(st.theta, xi, st.dm, s_eps, sat)
+        return FState(1, sat.count, clamps, z, v, a, r, r1, r2, theta, dm, zm, zd, e, e1, e2, s, s_eps, satv,
+                      mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected)
+
+
+class FixedAdapter:
+    """Runs a fixed-point controller (Python twin or C build) behind the float controllers' interface.
+
+    step(state, z_meas_m, z_d_m) -> (state, StepOut); the command handed to the plant is the
+    integer PWM minus neutral, which is what the ESC receives.
+    """
+
+    def __init__(self, impl, name: str):
+        self.impl = impl
+        self.name = name
+        self.d = impl.d
+
+    def init(self):
+        return self.impl.init()
+
+    def step(self, st, z_meas: float, z_d: float):
+        from .reference import StepOut
+
+        st = self.impl.step(st, int(round(z_meas * 1e6)), int(round(z_d * 1e6)))
+        s = st if isinstance(st, FState) else self.impl.to_fstate(st)
+        f = self.d.signals
+        L = 2.0 ** -f["e"].frac
+        th = 2.0 ** -f["theta"].frac
+        norm = (sum((t * th) ** 2 for t in s.theta)) ** 0.5
+        out = StepOut(s.e * L, s.e1 * 2.0 ** -f["e1"].frac, s.e2 * 2.0 ** -f["e2"].frac, s.s * 2.0 ** -f["s"].frac,
+                      s.s_eps * 2.0 ** -f["s"].frac, s.u_c0 * 2.0 ** -f["u"].frac, float(s.pwm - self.d.ints["PWM_NEUTRAL"]),
+                      float(s.pwm), norm, s.dm * 2.0 ** -f["dm"].frac, s.z * 2.0 ** -f["z"].frac * 1e-6,
+                      s.r * 2.0 ** -f["z"].frac * 1e-6)
+        return st, out
+
+
+def as_fstate(d: dict) -> FState:
+    """An FState from a dict of the same fields (sequences become tuples)."""
+    return FState(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()})
+
+
+__all__ = ["FState", "FixedABC", "FixedAdapter", "STATE_FIELDS", "as_fstate", "replace"]

@@ -1,0 +1,125 @@
+"""Host build of the generated C controller: gcc through cffi, keyed by the sources' hash.
+
+The extension's module name carries the hash of the generated sources and the compile
+flags, so a stale build is never loaded: a changed profile or template gives another
+module.  Builds live in build/cffi/ under the working directory (ABCDEPTH_BUILD overrides).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+from codegen.fixed_design import FixedDesign, design
+from codegen.fixed_reference import FState
+from codegen.generate import render, sources_hash, state_fields, write
+from codegen.profile import Profile
+
+BASE_FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wshadow", "-Wconversion", "-Werror", "-fno-wrapv"]
+SANITIZE = {
+    "none": ([], []),
+    # CPython builds with -fwrapv, which hides signed overflow from UBSan: -fno-wrapv above
+    "undefined": (["-fsanitize=undefined", "-fno-sanitize-recover=all"], ["-fsanitize=undefined"]),
+    # ASan in an uninstrumented Python needs LD_PRELOAD of libasan (see sanitizer_env)
+    "address": (["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"],
+                ["-fsanitize=address,undefined"]),
+}
+
+
+def build_root() -> Path:
+    return (Path(os.environ.get("ABCDEPTH_BUILD", "build")) / "cffi").resolve()
+
+
+def cdef_text(d: FixedDesign) -> str:
+    lines = ["typedef struct abc_state {"]
+    for f in state_fields(d):
+        lines.append(f"    {f.ctype} {f.name}{f.dims};")
+    lines += ["} abc_state_t;",
+              "void abc_init(abc_state_t *st);",
+              "void abc_step(abc_state_t *st, int32_t depth_um, int32_t setpoint_um);",
+              "void abc_step_batch(abc_state_t *st, const int32_t *depth_um, const int32_t *setpoint_um,"
+              " int32_t *pwm_us, uint32_t n);"]
+    return "\n".join(lines)
+
+
+def build(profile: Profile, sanitize: str = "none", quiet: bool = True):
+    """Generate, compile and import the controller for `profile`; return (module, design, key)."""
+    import cffi
+
+    d = design(profile)
+    files = render(profile, d)
+    cflags, ldflags = SANITIZE[sanitize]
+    key = hashlib.sha256((sources_hash(files) + " ".join(BASE_FLAGS + cflags)).encode()).hexdigest()[:16]
+    modname = f"_abc_{key}"
+    out = build_root() / modname
+    so = next(out.glob(f"{modname}*.so"), None) if out.exists() else None
+    if so is None:
+        src_dir = out / "src"
+        write(files, src_dir)
+        ffi = cffi.FFI()
+        ffi.cdef(cdef_text(d))
+        ffi.set_source(modname, '#include "abc_controller.h"', sources=[str(src_dir / "abc_controller.c")],
+                       include_dirs=[str(src_dir)], extra_compile_args=BASE_FLAGS + cflags, extra_link_args=ldflags)
+        if quiet:
+            import contextlib
+            import io
+
+            with contextlib.redirect_stdout(io.StringIO()):
+                so = Path(ffi.compile(tmpdir=str(out), verbose=False))
+        else:
+            so = Path(ffi.compile(tmpdir=str(out), verbose=True))
+    if modname in sys.modules:
+        return sys.modules[modname], d, key
+    spec = importlib.util.spec_from_file_location(modname, so)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sys.modules[modname] = mod
+    return mod, d, key
+
+
+def sanitizer_env() -> dict:
+    """Environment for a child process that loads an ASan-built extension."""
+    import subprocess
+
+    lib = subprocess.run(["gcc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    env = dict(os.environ)
+    env["LD_PRELOAD"] = lib
+    env["ASAN_OPTIONS"] = "detect_leaks=0:abort_on_error=1"
+    return env
+
+
+class CController:
+    """The generated C controller behind the twin's interface: init() -> state, step(state, z_um, zd_um)."""
+
+    name = "ABC_c"
+
+    def __init__(self, profile: Profile, sanitize: str = "none"):
+        self.lib_mod, self.d, self.key = build(profile, sanitize)
+        self.ffi, self.lib = self.lib_mod.ffi, self.lib_mod.lib
+        self._fields = state_fields(self.d)
+
+    def init(self):
+        st = self.ffi.new("abc_state_t *")
+        self.lib.abc_init(st)
+        return st
+
+    def step(self, st, z_um: int, zd_um: int):
+        self.lib.abc_step(st, z_um, zd_um)
+        return st
+
+    def to_fstate(self, st) -> FState:
+        vals = {}
+        for f in self._fields:
+            x = getattr(st, f.name)
+            vals[f.name] = tuple(x[i] for i in range(f.length)) if f.length else int(x)
+        return FState(**vals)
+
+    def batch(self, st, z_um, zd_um):
+        n = len(z_um)
+        zb = self.ffi.new("int32_t[]", list(z_um))
+        db = self.ffi.new("int32_t[]", list(zd_um))
+        pb = self.ffi.new("int32_t[]", n)
+        self.lib.abc_step_batch(st, zb, db, pb, n)
+        return list(pb)
