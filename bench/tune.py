@@ -44,9 +44,9 @@ GRIDS = {
     },
     "ardusub": {
         "ardusub.pos_p": [3.0, 5.0, 8.0],
-        "ardusub.vel_p": [8.0, 12.0, 18.0],
-        "ardusub.acc_i": [0.05, 0.1, 0.2],
-        "ardusub.acc_imax": [400.0, 1000.0],
+        "ardusub.vel_p": [12.0, 18.0, 27.0],
+        "ardusub.acc_i": [0.02, 0.05, 0.1],
+        "ardusub.acc_imax": [1000.0],
     },
 }
 

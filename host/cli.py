@@ -9,6 +9,22 @@ from pathlib import Path
 from codegen.profile import ProfileError, load_profile
 from codegen.reference import CONTROLLERS
 
+FIXED_CONTROLLERS = ("c", "c-woc", "fixed")
+
+
+def resolve_controller(kind: str, prof):
+    """A CLI controller name -> a name simulate() knows, or a fixed-point controller object."""
+    if kind not in FIXED_CONTROLLERS:
+        return kind
+    from codegen.fixed_reference import FixedABC, FixedAdapter
+
+    p = prof.with_changes(thruster={"deadzone_compensation": kind != "c-woc"})
+    if kind == "fixed":
+        return FixedAdapter(FixedABC(p), "ABC_fixed")
+    from host.cbuild import CController
+
+    return FixedAdapter(CController(p), "ABC_c" if kind == "c" else "ABC_c_woc")
+
 
 def _common(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scenario")
@@ -27,7 +43,8 @@ def cmd_sim(a) -> int:
     if a.warmup < 0:
         raise ProfileError("--warmup must be >= 0 s")
     sched = parse_setpoint(a.setpoint)
-    run = simulate(prof, plant, a.controller, a.initial_depth, sched, a.duration, warmup=a.warmup)
+    run = simulate(prof, plant, resolve_controller(a.controller, prof), a.initial_depth, sched, a.duration,
+                   warmup=a.warmup)
     if a.out:
         run.write_csv(a.out)
         print(f"wrote {a.out}", file=sys.stderr)
@@ -53,10 +70,49 @@ def cmd_experiments(a) -> int:
 
     prof, plant = load_profile(a.profile), load_plant(a.plant)
     out = Path(a.out)
-    metrics, runs = run_all(prof, plant, warmup=WARMUP_S if a.warmup is None else a.warmup)
-    rep = write_outputs(out, metrics, runs, prof, plant)
+    ctls, note = None, "Python float64 reference"
+    if a.controller == "c":
+        ctls = {"abc": resolve_controller("c", prof), "abc-woc": resolve_controller("c-woc", prof)}
+        note = "generated fixed-point C (host build) for ABC; PID and ArduSub in Python"
+    metrics, runs = run_all(prof, plant, controllers=ctls, warmup=WARMUP_S if a.warmup is None else a.warmup)
+    rep = write_outputs(out, metrics, runs, prof, plant, controller_note=note)
     print(f"report: {rep}", file=sys.stderr)
     print(str(rep))
+    return 0
+
+
+def cmd_generate(a) -> int:
+    from codegen.generate import generate
+
+    paths = generate(load_profile(a.profile), Path(a.out))
+    for p in paths:
+        print(p)
+    print(f"generated {len(paths)} files in {a.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_verify(a) -> int:
+    from host.verify import verify
+
+    if a.steps < 1:
+        raise ProfileError("--steps must be >= 1")
+    if a.target != "host":
+        raise ProfileError(f"--target {a.target}: only 'host' is built so far")
+    res = verify(load_profile(a.profile), a.steps, runs=a.runs, seed=a.seed, sanitize=a.sanitize,
+                 progress=not a.json)
+    if a.json:
+        print(json.dumps(res.as_json()))
+    if res.mismatch:
+        m = res.mismatch
+        print(f"verify: MISMATCH in {m.run} at step {m.step}: signal {m.signal}: python_fixed="
+              f"{m.values['python_fixed']} c_host={m.values['c_host']}; last inputs (depth_um, setpoint_um): "
+              f"{m.inputs}", file=sys.stderr)
+        return 1
+    if res.saturation_events:
+        print(f"verify: {res.saturation_events} saturation events: the formats did not hold", file=sys.stderr)
+        return 1
+    print(f"verify: {res.steps} steps in {res.runs} runs, 0 LSB difference on {len(res.signals)} signals, "
+          f"0 saturation events ({res.input_clamps} inputs clamped to the sensor range)", file=sys.stderr)
     return 0
 
 
@@ -68,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="run one closed loop", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _common(s)
-    s.add_argument("--controller", choices=CONTROLLERS, default="abc")
+    s.add_argument("--controller", choices=CONTROLLERS + FIXED_CONTROLLERS, default="abc",
+                   help="c / c-woc: the generated C (host build); fixed: the Python fixed-point twin")
     s.add_argument("--initial-depth", type=float, default=0.5, help="z(0), m")
     s.add_argument("--setpoint", default="0.65", help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65")
     s.add_argument("--duration", type=float, default=85.0, help="s")
@@ -84,7 +141,27 @@ def build_parser() -> argparse.ArgumentParser:
     _common(e)
     e.add_argument("--out", default="out/experiments", help="output directory")
     e.add_argument("--warmup", type=float, default=None, help="depth hold before each run, s (default 120)")
+    e.add_argument("--controller", choices=("python", "c"), default="python",
+                   help="ABC implementation: the float64 reference or the generated C")
     e.set_defaults(func=cmd_experiments)
+
+    g = sub.add_parser("generate", help="render the fixed-point controller into C",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    g.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
+    g.add_argument("--out", default="build/generated", help="output directory")
+    g.set_defaults(func=cmd_generate)
+
+    v = sub.add_parser("verify", help="lockstep: Python fixed twin vs the generated C, every signal, every step",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    v.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
+    v.add_argument("--steps", type=int, default=20000)
+    v.add_argument("--runs", type=int, default=None, help="number of runs (default: steps / 2000, 2..40)")
+    v.add_argument("--seed", type=int, default=1)
+    v.add_argument("--target", default="host", choices=("host", "arm"))
+    v.add_argument("--sanitize", default="none", choices=("none", "undefined", "address"),
+                   help="build the C with sanitizers (address needs LD_PRELOAD of libasan)")
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=cmd_verify)
     return ap
 
 
