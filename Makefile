@@ -14,8 +14,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $@
 
+ABCDEPTH := $(VENV)/bin/abcdepth
+
 demo: setup
-	$(VENV)/bin/abcdepth experiments --out $(OUT)/experiments
+	$(ABCDEPTH) generate --profile paper --out $(OUT)/generated
+	$(ABCDEPTH) verify --profile paper --steps 4000
+	$(ABCDEPTH) experiments --controller c --out $(OUT)/experiments_c
+	$(ABCDEPTH) experiments --out $(OUT)/experiments
 
 test: setup
 	$(PY) -m pytest

@@ -35,3 +35,7 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+    print()
+    import codegen_bench  # noqa: E402  (bench/ is the script's directory)
+
+    codegen_bench.main()

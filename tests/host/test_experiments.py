@@ -11,10 +11,16 @@ from host.plant import load_plant
 from host.sim import simulate
 
 
-@pytest.fixture(scope="module")
-def results():
+@pytest.fixture(scope="module", params=["python", "c"])
+def results(request):
+    """E1-E3 with the float reference, and with the generated C (host build) as the ABC."""
     prof, plant = load_profile(), load_plant()
-    metrics, runs = run_all(prof, plant, quiet=True)
+    ctls = None
+    if request.param == "c":
+        from host.cli import resolve_controller
+
+        ctls = {"abc": resolve_controller("c", prof), "abc-woc": resolve_controller("c-woc", prof)}
+    metrics, runs = run_all(prof, plant, controllers=ctls, quiet=True)
     return prof, plant, metrics, runs
 
 
