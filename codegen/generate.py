@@ -27,7 +27,7 @@ from .profile import Profile, ProfileError
 
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 C_DIR = Path(__file__).parent / "c"
-OUTPUTS = ("abc_config.h", "abc_controller.h", "abc_controller.c", "abc_fixed.h")
+OUTPUTS = ("abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_config.h", "abc_fixed.h")
 
 
 @dataclass(frozen=True)
@@ -108,6 +108,28 @@ def preamble(template: str, profile: Profile) -> str:
             " */")
 
 
+def app_context(profile: Profile) -> dict:
+    """Values of abc_app_config.h (the firmware application's settings)."""
+    import math
+
+    from .profile import MS5837_CONV_MARGIN_US, MS5837_CONV_US
+
+    sen, fw = profile.sensor, profile.firmware
+    osr = sen["osr"]
+    period = int(round(1e6 / profile.rate_hz))
+    lo, hi = profile.depth_range_m
+    return dict(
+        period_us=period, variant=0 if sen["model"] == "30BA" else 1,
+        osr_index=[256, 512, 1024, 2048, 4096, 8192].index(osr), osr=osr,
+        cycle_us=2 * (MS5837_CONV_US[osr] + MS5837_CONV_MARGIN_US), rho=sen["fluid_density_kg_m3"],
+        surface_pa=sen["surface_pressure_pa"], arming_us=int(round(fw["arming_s"] * 1e6)),
+        pwm_frame_hz=fw["pwm_frame_hz"], pwm_min=int(round(profile.neutral_us)) + math.ceil(profile.u_cl),
+        pwm_max=int(round(profile.neutral_us)) + math.floor(profile.u_cr),
+        timeout_us=period * fw["sample_timeout_periods"], depth_min_um=int(round(lo * 1e6)) - 1_000_000,
+        depth_max_um=int(round(hi * 1e6)) + 1_000_000, setpoint_um=int(round(max(lo, 0.0) * 1e6)),
+    )
+
+
 def render(profile: Profile, fd: FixedDesign | None = None) -> dict[str, str]:
     """All output files as {name: text}; raises ProfileError before anything exists on disk."""
     if profile.numeric != "fixed":
@@ -128,8 +150,9 @@ def render(profile: Profile, fd: FixedDesign | None = None) -> dict[str, str]:
         input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
         state_fields=state_fields(d),
     )
+    ctx.update(app_context(profile))
     out = {}
-    for name in OUTPUTS[:3]:
+    for name in OUTPUTS[:4]:
         tname = f"{name}.j2"
         ctx["preamble"] = preamble(f"codegen/templates/{tname}", profile)
         out[name] = env.get_template(tname).render(**ctx)

@@ -41,7 +41,14 @@ SCHEMA: dict[str, Any] = {
     "fuzzy": {"inputs": "list_str", "sets": "pos_int", "centres": "matrix", "widths": "list_pos"},
     "estimator": {"bandwidth_hz": "pos"},
     "reference": {"shaping": "enum:filter|step", "natural_frequency_rad_s": "pos"},
-    "sensor": {"depth_range_m": "pair"},
+    "sensor": {
+        "depth_range_m": "pair",
+        "model": "enum:30BA|02BA",
+        "osr": "pos_int",
+        "fluid_density_kg_m3": "pos_int",
+        "surface_pressure_pa": "pos_int",
+    },
+    "firmware": {"arming_s": "nonneg", "pwm_frame_hz": "pos_int", "sample_timeout_periods": "pos_int"},
     "pid": {
         "kp_us_per_m": "nonneg",
         "ki_us_per_m_s": "nonneg",
@@ -63,6 +70,10 @@ SCHEMA: dict[str, Any] = {
 }
 
 FUZZY_INPUTS = ("e", "de")
+# MS5837 maximum conversion times (TE datasheets, 30BA REV C2 / 02BA REV A8), µs, per OSR;
+# the driver (firmware_stm32/app/ms5837.c) waits this plus MS5837_CONV_MARGIN_US.
+MS5837_CONV_US = {256: 600, 512: 1170, 1024: 2280, 2048: 4540, 4096: 9040, 8192: 18080}
+MS5837_CONV_MARGIN_US = 200
 
 
 def _is_num(v: Any) -> bool:
@@ -162,6 +173,8 @@ class Profile:
     reference_shaping: str
     reference_wn: float
     depth_range_m: tuple[float, float]
+    sensor: dict = field(hash=False, compare=False)
+    firmware: dict = field(hash=False, compare=False)
     pid: dict = field(hash=False, compare=False)
     ardusub: dict = field(hash=False, compare=False)
     source: str = ""
@@ -255,6 +268,17 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
     lo, hi = data["sensor"]["depth_range_m"]
     if lo < -1.0:
         raise ProfileError(f"{src}: [sensor] depth_range_m low end must be >= -1 m")
+    sen = data["sensor"]
+    osrs = (256, 512, 1024, 2048, 4096) + ((8192,) if sen["model"] == "02BA" else ())
+    if sen["osr"] not in osrs:
+        raise ProfileError(f"{src}: [sensor] osr = {sen['osr']} is not one of {', '.join(map(str, osrs))} for the {sen['model']}")
+    cycle_us = 2 * (MS5837_CONV_US[sen["osr"]] + MS5837_CONV_MARGIN_US)
+    if cycle_us > 1e6 / rate:
+        raise ProfileError(
+            f"{src}: [loop] rate_hz = {rate:g} needs a depth sample every {1e6 / rate:.0f} µs but OSR {sen['osr']} "
+            f"takes {cycle_us} µs for D1 + D2; lower rate_hz or [sensor] osr")
+    if data["firmware"]["pwm_frame_hz"] not in (50, 400):
+        raise ProfileError(f"{src}: [firmware] pwm_frame_hz must be 50 or 400")
     return Profile(
         name=data["name"],
         numeric=data["numeric"],
@@ -282,6 +306,8 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
         reference_shaping=data["reference"]["shaping"],
         reference_wn=float(data["reference"]["natural_frequency_rad_s"]),
         depth_range_m=(float(lo), float(hi)),
+        sensor=dict(sen),
+        firmware=dict(data["firmware"]),
         pid={k: float(v) for k, v in data["pid"].items()},
         ardusub={k: float(v) for k, v in data["ardusub"].items()},
         source=src,

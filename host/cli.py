@@ -9,7 +9,7 @@ from pathlib import Path
 from codegen.profile import ProfileError, load_profile
 from codegen.reference import CONTROLLERS
 
-FIXED_CONTROLLERS = ("c", "c-woc", "fixed")
+FIXED_CONTROLLERS = ("c", "c-woc", "fixed", "firmware", "firmware-woc")
 
 
 def resolve_controller(kind: str, prof):
@@ -43,8 +43,14 @@ def cmd_sim(a) -> int:
     if a.warmup < 0:
         raise ProfileError("--warmup must be >= 0 s")
     sched = parse_setpoint(a.setpoint)
-    run = simulate(prof, plant, resolve_controller(a.controller, prof), a.initial_depth, sched, a.duration,
-                   warmup=a.warmup)
+    if a.controller.startswith("firmware"):
+        from host.firmware_sim import simulate_firmware
+
+        fprof = prof.with_changes(thruster={"deadzone_compensation": a.controller == "firmware"})
+        run = simulate_firmware(fprof, plant, a.initial_depth, sched, a.duration, warmup=a.warmup)
+    else:
+        run = simulate(prof, plant, resolve_controller(a.controller, prof), a.initial_depth, sched, a.duration,
+                       warmup=a.warmup)
     if a.out:
         run.write_csv(a.out)
         print(f"wrote {a.out}", file=sys.stderr)
@@ -125,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="run one closed loop", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _common(s)
     s.add_argument("--controller", choices=CONTROLLERS + FIXED_CONTROLLERS, default="abc",
-                   help="c / c-woc: the generated C (host build); fixed: the Python fixed-point twin")
+                   help="c / c-woc: the generated C (host build); fixed: the Python fixed-point twin; "
+                        "firmware / firmware-woc: the whole firmware application (host port, MS5837 model)")
     s.add_argument("--initial-depth", type=float, default=0.5, help="z(0), m")
     s.add_argument("--setpoint", default="0.65", help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65")
     s.add_argument("--duration", type=float, default=85.0, help="s")

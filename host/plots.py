@@ -52,7 +52,7 @@ def plot_run(run, profile, path: Path) -> None:
     axs[0].step(run.t, run.z_d, where="post", color="k", ls=":", label="set-point")
     axs[0].invert_yaxis()
     axs[0].set_ylabel("depth m")
-    axs[1].plot(run.t, (run.z_meas - run.z_d) * 100, lw=0.8)
+    axs[1].plot(run.t, (run.z_meas - run.z_d) * 100, lw=0.8, label="measured depth - set-point")
     axs[1].set_ylabel("error cm")
     axs[2].plot(run.t, run.pwm, lw=0.5)
     _bands(axs[2], profile)

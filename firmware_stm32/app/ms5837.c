@@ -405,7 +405,7 @@ ms5837_err_t ms5837_poll(ms5837_dev_t *dev, uint32_t now_us)
         if (!ms5837_prom_valid(dev->prom) || !prom_plausible(dev->prom)) {
             return fault(dev, MS5837_ERR_CRC);
         }
-        dev->same_d1_run = 0u;               /* stuck detection starts afresh */
+        /* same_d1_run is kept across resets: a stuck sensor stays faulted until its reading changes */
         dev->state = MS5837_ST_START_D1;
         return MS5837_OK;
 

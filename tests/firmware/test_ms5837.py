@@ -1011,12 +1011,13 @@ def test_stuck_d1_detection(drv, limit):
     assert len(rig.samples) - before == n - 1       # the N-th identical reading is the fault
     d1s = [v for k, v, _a, _b in rig.fake.returned if k == "D1"]
     assert d1s[-n:] == [4958000] * n and (n == len(d1s) or d1s[-n - 1] != 4958000)
-    # still stuck after the reset: detected again after another N readings (the run restarts)
+    # still stuck after the reset: the run is kept across resets, so the first identical reading
+    # after the reset is a fault again and no stuck sample is published in between
     before, n_d1 = len(rig.samples), len(d1s)
     rig.run_until(lambda r: r < 0, 5_000_000)
     assert rig.err(lib.MS5837_ERR_STUCK) == 2
-    assert len(rig.samples) - before == n - 1
-    assert len([1 for k, *_ in rig.fake.returned if k == "D1"]) - n_d1 == n
+    assert len(rig.samples) - before == 0
+    assert len([1 for k, *_ in rig.fake.returned if k == "D1"]) - n_d1 == 1
     rig.fake.d1_override = None
     if n > 1:
         _check_samples_against_fake(rig, drv, rig.run_samples(3))

@@ -1,0 +1,72 @@
+/*
+ * app.h - the portable depth-control application: one superloop pass at a time.
+ *
+ * Sensor state machine -> depth -> controller -> PWM -> telemetry hook, with the boot
+ * arming sequence and the sensor-fault failsafe. Knows no registers: it reaches the
+ * hardware through abc_hal.h only, so the same code runs on the STM32F429 and, through
+ * the host port, on the PC against the simulated plant.
+ */
+#ifndef APP_H
+#define APP_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "abc_app_config.h"
+#include "abc_controller.h"
+#include "ms5837.h"
+
+typedef enum {
+    APP_MODE_ARMING = 0,  /* neutral PWM; waiting for the ESC arming time and a valid PROM */
+    APP_MODE_CONTROL = 1, /* depth control running */
+    APP_MODE_FAULT = 2    /* sensor fault: neutral PWM, sensor being reset */
+} app_mode_t;
+
+/* app_t.fault_flags (sticky until cleared by the telemetry layer) and app_t.fault_now */
+#define APP_FAULT_SENSOR_BUS     (1u << 0)  /* NACK / timeout / bus error from the sensor */
+#define APP_FAULT_SENSOR_CRC     (1u << 1)  /* PROM CRC4 mismatch */
+#define APP_FAULT_SENSOR_READING (1u << 2)  /* ADC read 0 or 0xFFFFFF, or stuck readings */
+#define APP_FAULT_DEPTH_RANGE    (1u << 3)  /* depth outside the plausible range */
+#define APP_FAULT_SAMPLE_TIMEOUT (1u << 4)  /* no new sample for APP_SAMPLE_TIMEOUT_US */
+#define APP_FAULT_HAL            (1u << 5)  /* the port reported a degraded start */
+
+typedef struct app app_t;
+
+/* Called after every control period with the application state (telemetry); may be NULL. */
+typedef void (*app_hook_t)(const app_t *app, void *ctx);
+
+struct app {
+    app_mode_t mode;
+    uint32_t t_boot_us;        /* abc_hal_micros() at app_init */
+    uint32_t t_next_ctl_us;    /* next control instant */
+    uint32_t t_last_sample_us; /* when the last good sample arrived */
+    bool armed_time;           /* the ESC arming time has passed */
+    bool armed;                /* control allowed (set by the telemetry layer; true by default) */
+    bool have_sample;          /* a good sample is waiting for the next control period */
+    ms5837_dev_t sensor;
+    abc_state_t ctl;
+    int32_t depth_um;          /* last good depth, µm, positive down */
+    int32_t pressure_pa;
+    int32_t temp_centi_c;
+    int32_t setpoint_um;
+    uint16_t pwm_us;           /* what the port outputs */
+    uint32_t fault_flags;      /* sticky */
+    uint32_t fault_now;        /* this pass */
+    uint32_t faults;           /* fault events */
+    uint32_t control_steps;    /* controller steps run */
+    uint32_t passes;
+    app_hook_t hook;
+    void *hook_ctx;
+};
+
+/* Initialise (call after abc_hal_init): neutral PWM, sensor reset started, controller reset. */
+void app_init(app_t *app);
+
+/* One superloop pass: poll the sensor, run the controller when its period is due, write the
+ * PWM, call the hook, refresh the watchdog. Never blocks. */
+void app_step(app_t *app);
+
+/* New depth set-point in µm (positive down), clamped to the controller's range. */
+void app_set_setpoint(app_t *app, int32_t setpoint_um);
+
+#endif /* APP_H */

@@ -1,0 +1,240 @@
+/*
+ * hal_host.c - the host port of abc_hal.h: the whole application runs on the PC.
+ *
+ * Time is set by the simulator (host_pass), the PWM is read back by it, and the I2C bus
+ * is played by a Python model of the MS5837 (host/ms5837_model.py) through two cffi
+ * "extern Python" callbacks. The same contracts as the STM32 port, including the PWM clamp.
+ */
+#include "abc_hal.h"
+#include "abc_app_config.h"
+#include "app.h"
+#include "hal_host.h"
+
+static uint32_t g_now_us;
+static uint16_t g_pwm_us = ABC_HAL_PWM_NEUTRAL_US;
+static uint32_t g_wdt_refreshes;
+static uint32_t g_bus_errors;
+static uint8_t g_tx[HOST_UART_BUF];
+static uint32_t g_tx_len;
+static uint32_t g_tx_dropped;
+static uint8_t g_rx[HOST_UART_BUF];
+static uint32_t g_rx_head, g_rx_tail;
+static app_t g_app;
+static int32_t g_log_depth[HOST_LOG_MAX];
+static int32_t g_log_pwm[HOST_LOG_MAX];
+static uint32_t g_log_time[HOST_LOG_MAX];
+static int32_t g_log_sp[HOST_LOG_MAX];
+static uint32_t g_log_n;
+
+static int bus_write(void *ctx, uint8_t addr7, const uint8_t *buf, size_t n)
+{
+    int r;
+    (void)ctx;
+    r = host_i2c_write(addr7, buf, n);
+    if (r != 0) {
+        g_bus_errors += 1u;
+    }
+    return r;
+}
+
+static int bus_read(void *ctx, uint8_t addr7, uint8_t *buf, size_t n)
+{
+    int r;
+    (void)ctx;
+    r = host_i2c_read(addr7, buf, n);
+    if (r != 0) {
+        g_bus_errors += 1u;
+    }
+    return r;
+}
+
+static const abc_bus_t g_bus = { bus_write, bus_read, (void *)0 };
+
+int abc_hal_init(void)
+{
+    g_pwm_us = ABC_HAL_PWM_NEUTRAL_US;
+    g_tx_len = 0u;
+    g_rx_head = g_rx_tail = 0u;
+    return 0;
+}
+
+uint32_t abc_hal_micros(void)
+{
+    return g_now_us;
+}
+
+uint32_t abc_hal_millis(void)
+{
+    return g_now_us / 1000u;
+}
+
+uint16_t abc_hal_pwm_write_us(uint16_t us)
+{
+    /* the port clamps to the safe band whatever the caller asks */
+    g_pwm_us = us < APP_PWM_MIN_US ? (uint16_t)APP_PWM_MIN_US : (us > APP_PWM_MAX_US ? (uint16_t)APP_PWM_MAX_US : us);
+    return g_pwm_us;
+}
+
+size_t abc_hal_uart_write(const uint8_t *buf, size_t n)
+{
+    size_t i;
+    for (i = 0u; i < n; ++i) {
+        if (g_tx_len >= HOST_UART_BUF) {
+            g_tx_dropped += (uint32_t)(n - i);
+            return i;
+        }
+        g_tx[g_tx_len++] = buf[i];
+    }
+    return n;
+}
+
+size_t abc_hal_uart_read(uint8_t *buf, size_t max)
+{
+    size_t n = 0u;
+    while (n < max && g_rx_tail != g_rx_head) {
+        buf[n++] = g_rx[g_rx_tail];
+        g_rx_tail = (g_rx_tail + 1u) % HOST_UART_BUF;
+    }
+    return n;
+}
+
+void abc_hal_watchdog_refresh(void)
+{
+    g_wdt_refreshes += 1u;
+}
+
+const abc_bus_t *abc_hal_i2c_bus(void)
+{
+    return &g_bus;
+}
+
+void abc_hal_status(abc_hal_status_t *out)
+{
+    out->flags = 0u;
+    out->uart_tx_dropped = g_tx_dropped;
+    out->uart_rx_dropped = 0u;
+    out->bus_errors = g_bus_errors;
+    out->bus_recoveries = 0u;
+    out->pwm_us = g_pwm_us;
+}
+
+/* ---- simulator side ---------------------------------------------------------------- */
+
+static void log_hook(const app_t *app, void *ctx)
+{
+    (void)ctx;
+    if (g_log_n < HOST_LOG_MAX) {
+        g_log_depth[g_log_n] = app->ctl.started ? app->ctl.zm : app->depth_um;
+        g_log_pwm[g_log_n] = (int32_t)app->pwm_us;
+        g_log_time[g_log_n] = g_now_us;
+        g_log_sp[g_log_n] = app->ctl.started ? app->ctl.zd : app->setpoint_um;
+        g_log_n += 1u;
+    }
+}
+
+void host_boot(uint32_t now_us)
+{
+    g_now_us = now_us;
+    g_wdt_refreshes = 0u;
+    g_bus_errors = 0u;
+    g_tx_dropped = 0u;
+    g_log_n = 0u;
+    (void)abc_hal_init();
+    app_init(&g_app);
+    g_app.hook = log_hook;
+}
+
+void host_pass(uint32_t now_us)
+{
+    g_now_us = now_us;
+    app_step(&g_app);
+}
+
+void host_set_setpoint(int32_t setpoint_um)
+{
+    app_set_setpoint(&g_app, setpoint_um);
+}
+
+void host_set_armed(int armed)
+{
+    g_app.armed = armed != 0;
+}
+
+int32_t host_get(int what)
+{
+    switch (what) {
+    case HOST_MODE: return (int32_t)g_app.mode;
+    case HOST_PWM: return (int32_t)g_pwm_us;
+    case HOST_DEPTH_UM: return g_app.depth_um;
+    case HOST_SETPOINT_UM: return g_app.setpoint_um;
+    case HOST_FAULT_FLAGS: return (int32_t)g_app.fault_flags;
+    case HOST_FAULT_NOW: return (int32_t)g_app.fault_now;
+    case HOST_FAULTS: return (int32_t)g_app.faults;
+    case HOST_CONTROL_STEPS: return (int32_t)g_app.control_steps;
+    case HOST_SAT_EVENTS: return (int32_t)g_app.ctl.sat_events;
+    case HOST_WDT_REFRESHES: return (int32_t)g_wdt_refreshes;
+    case HOST_SENSOR_ERRORS: return (int32_t)g_app.sensor.err_count[0];
+    case HOST_SENSOR_RESETS: return (int32_t)g_app.sensor.reset_count;
+    case HOST_SENSOR_LAST_ERROR: return (int32_t)g_app.sensor.last_error;
+    case HOST_CTL_U: return g_app.ctl.u;
+    case HOST_CTL_S: return g_app.ctl.s;
+    case HOST_CTL_S_EPS: return g_app.ctl.s_eps;
+    case HOST_CTL_DM: return g_app.ctl.dm;
+    case HOST_CTL_STARTED: return g_app.ctl.started;
+    case HOST_PRESSURE_PA: return g_app.pressure_pa;
+    case HOST_TEMP_CENTI_C: return g_app.temp_centi_c;
+    case HOST_PASSES: return (int32_t)g_app.passes;
+    default: return 0;
+    }
+}
+
+int32_t host_theta(uint32_t k)
+{
+    return k < ABC_N_RULES ? g_app.ctl.theta[k] : 0;
+}
+
+uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max)
+{
+    uint32_t i, n = g_log_n < max ? g_log_n : max;
+    for (i = 0u; i < n; ++i) {
+        depth_um[i] = g_log_depth[i];
+        pwm_us[i] = g_log_pwm[i];
+        time_us[i] = g_log_time[i];
+        setpoint_um[i] = g_log_sp[i];
+    }
+    for (i = n; i < g_log_n; ++i) {
+        g_log_depth[i - n] = g_log_depth[i];
+        g_log_pwm[i - n] = g_log_pwm[i];
+        g_log_time[i - n] = g_log_time[i];
+        g_log_sp[i - n] = g_log_sp[i];
+    }
+    g_log_n -= n;
+    return n;
+}
+
+uint32_t host_uart_take(uint8_t *buf, uint32_t max)
+{
+    uint32_t i, n = g_tx_len < max ? g_tx_len : max;
+    for (i = 0u; i < n; ++i) {
+        buf[i] = g_tx[i];
+    }
+    for (i = n; i < g_tx_len; ++i) {
+        g_tx[i - n] = g_tx[i];
+    }
+    g_tx_len -= n;
+    return n;
+}
+
+uint32_t host_uart_give(const uint8_t *buf, uint32_t n)
+{
+    uint32_t i;
+    for (i = 0u; i < n; ++i) {
+        uint32_t next = (g_rx_head + 1u) % HOST_UART_BUF;
+        if (next == g_rx_tail) {
+            return i;
+        }
+        g_rx[g_rx_head] = buf[i];
+        g_rx_head = next;
+    }
+    return n;
+}

@@ -1,0 +1,34 @@
+/*
+ * hal_host.h - the simulator's side of the host port (hal_host.c).
+ */
+#ifndef HAL_HOST_H
+#define HAL_HOST_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define HOST_UART_BUF 4096u
+#define HOST_LOG_MAX 4096u
+
+enum {
+    HOST_MODE = 0, HOST_PWM, HOST_DEPTH_UM, HOST_SETPOINT_UM, HOST_FAULT_FLAGS, HOST_FAULT_NOW, HOST_FAULTS,
+    HOST_CONTROL_STEPS, HOST_SAT_EVENTS, HOST_WDT_REFRESHES, HOST_SENSOR_ERRORS, HOST_SENSOR_RESETS,
+    HOST_SENSOR_LAST_ERROR, HOST_CTL_U, HOST_CTL_S, HOST_CTL_S_EPS, HOST_CTL_DM, HOST_CTL_STARTED,
+    HOST_PRESSURE_PA, HOST_TEMP_CENTI_C, HOST_PASSES
+};
+
+/* Provided by the Python sensor model (cffi extern "Python+C"): 0 or ABC_BUS_E*. */
+int host_i2c_write(uint8_t addr7, const uint8_t *buf, size_t n);
+int host_i2c_read(uint8_t addr7, uint8_t *buf, size_t n);
+
+void host_boot(uint32_t now_us);                 /* abc_hal_init + app_init at time now_us */
+void host_pass(uint32_t now_us);                 /* one superloop pass at time now_us */
+void host_set_setpoint(int32_t setpoint_um);
+void host_set_armed(int armed);
+int32_t host_get(int what);                      /* HOST_* */
+int32_t host_theta(uint32_t k);
+uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
+uint32_t host_uart_take(uint8_t *buf, uint32_t max);
+uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
+
+#endif /* HAL_HOST_H */

@@ -1,0 +1,202 @@
+"""The whole firmware application on the host: app + MS5837 driver + generated controller + host port.
+
+Built with gcc through cffi (keyed by the hash of every source and flag), it runs against
+the Python plant; the MS5837 is played by host/ms5837_model.py over the host port's I2C
+callbacks.  Time advances in superloop passes of `pass_us`; the plant is advanced between
+events with the PWM the port outputs.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.util
+import io
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from codegen.generate import render, write
+from codegen.profile import Profile
+
+from .cbuild import BASE_FLAGS, SANITIZE, build_root
+from .ms5837_model import MS5837Model
+from .plant import Plant, PlantParams
+from .sim import Run, Schedule, setpoint_at
+
+FW = Path(__file__).resolve().parents[1] / "firmware_stm32"
+APP_SOURCES = ["app/app.c", "app/ms5837.c", "host/hal_host.c"]
+HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "hal/abc_hal.h", "host/hal_host.h"]
+G = 9.80665
+HOST = dict(MODE=0, PWM=1, DEPTH_UM=2, SETPOINT_UM=3, FAULT_FLAGS=4, FAULT_NOW=5, FAULTS=6, CONTROL_STEPS=7,
+            SAT_EVENTS=8, WDT_REFRESHES=9, SENSOR_ERRORS=10, SENSOR_RESETS=11, SENSOR_LAST_ERROR=12, CTL_U=13,
+            CTL_S=14, CTL_S_EPS=15, CTL_DM=16, CTL_STARTED=17, PRESSURE_PA=18, TEMP_CENTI_C=19, PASSES=20)
+CDEF = """
+extern "Python+C" {
+    int host_i2c_write(uint8_t addr7, const uint8_t *buf, size_t n);
+    int host_i2c_read(uint8_t addr7, uint8_t *buf, size_t n);
+}
+void host_boot(uint32_t now_us);
+void host_pass(uint32_t now_us);
+void host_set_setpoint(int32_t setpoint_um);
+void host_set_armed(int armed);
+int32_t host_get(int what);
+int32_t host_theta(uint32_t k);
+uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
+uint32_t host_uart_take(uint8_t *buf, uint32_t max);
+uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
+uint16_t abc_hal_pwm_write_us(uint16_t us);
+"""
+
+
+def build(profile: Profile, sanitize: str = "none"):
+    """Compile the application for the host; returns the imported cffi module."""
+    import cffi
+
+    files = render(profile)
+    h = hashlib.sha256()
+    for name in sorted(files):
+        h.update(files[name].encode())
+    for rel in APP_SOURCES + HEADERS:
+        h.update((FW / rel).read_bytes())
+    cflags, ldflags = SANITIZE[sanitize]
+    h.update(" ".join(BASE_FLAGS + cflags).encode())
+    modname = f"_abcfw_{h.hexdigest()[:16]}"
+    if modname in sys.modules:
+        return sys.modules[modname]
+    out = build_root() / modname
+    so = next(out.glob(f"{modname}*.so"), None) if out.exists() else None
+    if so is None:
+        gen = out / "generated"
+        write(files, gen)
+        ffi = cffi.FFI()
+        ffi.cdef(CDEF)
+        ffi.set_source(modname, '#include "hal_host.h"\n#include "abc_hal.h"',
+                       sources=[str(gen / "abc_controller.c")] + [str(FW / s) for s in APP_SOURCES],
+                       include_dirs=[str(gen), str(FW / "app"), str(FW / "hal"), str(FW / "host")],
+                       extra_compile_args=BASE_FLAGS + cflags, extra_link_args=ldflags)
+        with contextlib.redirect_stdout(io.StringIO()):
+            so = Path(ffi.compile(tmpdir=str(out), verbose=False))
+    spec = importlib.util.spec_from_file_location(modname, so)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sys.modules[modname] = mod
+    return mod
+
+
+class FirmwareSim:
+    """One firmware instance (the host port is a singleton in C: one FirmwareSim at a time)."""
+
+    def __init__(self, profile: Profile, plant: PlantParams, z0: float, pass_us: int = 1000, sanitize: str = "none",
+                 temp_centi_c: int = 1500):
+        self.p = profile
+        self.mod = build(profile, sanitize)
+        self.ffi, self.lib = self.mod.ffi, self.mod.lib
+        self.plant = Plant(plant, z0=z0)
+        self.pass_us = pass_us
+        self.t_us = 0
+        self._t_plant_us = 0
+        self._pwm = int(round(profile.neutral_us))
+        rho = profile.sensor["fluid_density_kg_m3"]
+        p_surf = profile.sensor["surface_pressure_pa"]
+        self.sensor = MS5837Model(profile.sensor["model"], now_us=lambda: self.t_us,
+                                  water=lambda: (p_surf + rho * G * self._depth_now(), temp_centi_c))
+        self.log = ([], [], [], [])
+        self._install_callbacks()
+        self.lib.host_boot(0)
+
+    def _depth_now(self) -> float:
+        self._advance_plant()
+        return self.plant.measure()
+
+    def _advance_plant(self) -> None:
+        dt_us = self.t_us - self._t_plant_us
+        if dt_us > 0:
+            self.plant.advance(float(self._pwm - self.p.neutral_us), dt_us * 1e-6)
+            self._t_plant_us = self.t_us
+
+    def _install_callbacks(self) -> None:
+        ffi, sensor = self.ffi, self.sensor
+
+        @ffi.def_extern(name="host_i2c_write")
+        def _w(addr, buf, n):
+            return sensor.write(addr, bytes(ffi.buffer(buf, n)))
+
+        @ffi.def_extern(name="host_i2c_read")
+        def _r(addr, buf, n):
+            rc, data = sensor.read(addr, n)
+            if rc == 0:
+                ffi.memmove(buf, data, n)
+            return rc
+
+    def get(self, name: str) -> int:
+        return self.lib.host_get(HOST[name])
+
+    def run_until(self, t_end_us: int, on_pass=None) -> None:
+        """Superloop passes until t_end_us; the plant follows the port's PWM."""
+        lib = self.lib
+        while self.t_us < t_end_us:
+            self.t_us += self.pass_us
+            lib.host_pass(self.t_us & 0xFFFFFFFF)
+            pwm = lib.host_get(1)
+            if pwm != self._pwm:
+                self._advance_plant()
+                self._pwm = pwm
+            if on_pass is not None:
+                on_pass(self)
+        self._advance_plant()
+
+    def take_log(self):
+        """Drain the per-control-step log: (depth_um fed, pwm_us out, time_us, setpoint_um), appended to self.log."""
+        n_max = 4096
+        d = self.ffi.new("int32_t[]", n_max)
+        p = self.ffi.new("int32_t[]", n_max)
+        t = self.ffi.new("uint32_t[]", n_max)
+        s = self.ffi.new("int32_t[]", n_max)
+        n = self.lib.host_log_take(d, p, t, s, n_max)
+        for lst, arr in zip(self.log, (d, p, t, s)):
+            lst.extend(arr[0:n])
+        return n
+
+
+def simulate_firmware(profile: Profile, plant: PlantParams, z0: float, schedule: Schedule, duration: float,
+                      warmup: float = 0.0, pass_us: int = 1000, fw: FirmwareSim | None = None) -> Run:
+    """Closed loop of the whole application; one row per control period after the warm-up.
+
+    The warm-up (and the ESC arming time, which comes first) holds z0 as the set-point.
+    """
+    fw = fw or FirmwareSim(profile, plant, z0, pass_us)
+    arm_us = int(round(profile.firmware["arming_s"] * 1e6))
+    t0_us = arm_us + int(round(warmup * 1e6))
+    fw.lib.host_set_setpoint(int(round(z0 * 1e6)))
+    for t in range(0, t0_us, 60_000_000):
+        fw.run_until(min(t0_us, t + 60_000_000))
+        fw.take_log()
+    rows = {k: [] for k in ("t", "z", "zm", "zd", "pwm", "mode", "u", "s", "se", "dm")}
+    period_us = int(round(1e6 / profile.rate_hz))
+    n = int(round(duration * profile.rate_hz))
+    for k in range(n):
+        t_rel = k * period_us
+        zd = setpoint_at(schedule, t_rel * 1e-6)
+        fw.lib.host_set_setpoint(int(round(zd * 1e6)))
+        fw.run_until(t0_us + t_rel + period_us)
+        if k % 1000 == 999:
+            fw.take_log()
+        rows["t"].append(t_rel * 1e-6)
+        rows["z"].append(fw.plant.z)
+        rows["zm"].append(fw.get("DEPTH_UM") * 1e-6)
+        rows["zd"].append(zd)
+        rows["pwm"].append(fw.get("PWM"))
+        rows["mode"].append(fw.get("MODE"))
+        rows["u"].append(fw.get("PWM") - profile.neutral_us)
+        rows["s"].append(fw.get("CTL_S"))
+        rows["se"].append(fw.get("CTL_S_EPS"))
+        rows["dm"].append(fw.get("CTL_DM"))
+    a = {k: np.array(v, dtype=float) for k, v in rows.items()}
+    run = Run(a["t"], a["z"], a["zm"], a["zd"], a["zd"], a["u"], a["pwm"], a["s"], a["se"], np.zeros(n), a["dm"],
+              meta={"controller": "firmware", "z0": z0, "profile": profile.name, "plant": plant.name,
+                    "dt": 1.0 / profile.rate_hz})
+    fw.take_log()
+    run.fw = fw
+    run.fw_log = fw.log
+    return run
