@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench firmware flash clean
 
 setup: $(VENV)/.installed
 
@@ -21,6 +21,25 @@ demo: setup
 	$(ABCDEPTH) verify --profile paper --steps 4000
 	$(ABCDEPTH) experiments --controller c --out $(OUT)/experiments_c
 	$(ABCDEPTH) experiments --out $(OUT)/experiments
+	@if command -v arm-none-eabi-gcc >/dev/null; then $(MAKE) --no-print-directory firmware; \
+	 else echo "demo: skipped the firmware cross-build: arm-none-eabi-gcc not found" \
+	   "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; fi
+
+FW_BUILD := $(CURDIR)/build/firmware
+
+# generate the controller for the default profile, then cross-compile the whole firmware
+firmware: setup
+	@command -v arm-none-eabi-gcc >/dev/null || { echo "firmware: arm-none-eabi-gcc not found; install it" \
+	  "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; exit 1; }
+	$(ABCDEPTH) generate --profile $(or $(PROFILE),paper) --out $(FW_BUILD)/generated
+	$(MAKE) --no-print-directory -C firmware_stm32 firmware BUILD=$(FW_BUILD) GEN=$(FW_BUILD)/generated
+
+flash: firmware
+	@if command -v st-flash >/dev/null; then st-flash --reset write $(FW_BUILD)/abc-depth.bin 0x08000000; \
+	elif command -v openocd >/dev/null; then openocd -f interface/stlink.cfg -f target/stm32f4x.cfg \
+	  -c "program $(FW_BUILD)/abc-depth.elf verify reset exit"; \
+	else echo "flash: neither st-flash nor openocd found; install one (Debian: apt-get install stlink-tools," \
+	  "or apt-get install openocd) and connect an ST-LINK to the board's SWD pins"; exit 1; fi
 
 test: setup
 	$(PY) -m pytest

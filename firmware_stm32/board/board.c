@@ -1,0 +1,134 @@
+/*
+ * board.c - board bring-up order, shared helpers (RCC enable, GPIO, NVIC, delay), counters.
+ */
+#include "board.h"
+#include "board_periph.h"
+
+volatile board_diag_t g_board_diag;
+
+void board_rcc_enable(volatile uint32_t *enr, uint32_t bits)
+{
+    uint32_t reg = *enr;
+    reg |= bits;
+    *enr = reg;
+    (void)*enr;   /* read back: the peripheral clock is on before the next access */
+}
+
+void board_gpio_setup(uint32_t port, uint32_t pin, uint32_t mode, uint32_t otype, uint32_t speed,
+                      uint32_t pupd, uint32_t af)
+{
+    uint32_t base = GPIO_BASE(port);
+    uint32_t reg;
+
+    board_rcc_enable(&RCC_AHB1ENR, RCC_AHB1ENR_GPIOEN(port));
+
+    /* Alternate function before the mode, so the pin never drives a wrong function. */
+    if (mode == GPIO_MODE_AF) {
+        if (pin < 8u) {
+            reg = GPIO_AFRL(base);
+            reg &= ~GPIO_AFR_MASK(pin);
+            reg |= GPIO_AFR(pin, af);
+            GPIO_AFRL(base) = reg;
+        } else {
+            reg = GPIO_AFRH(base);
+            reg &= ~GPIO_AFR_MASK(pin);
+            reg |= GPIO_AFR(pin, af);
+            GPIO_AFRH(base) = reg;
+        }
+    }
+
+    reg = GPIO_OTYPER(base);
+    reg &= ~(1u << pin);
+    reg |= (otype & 1u) << pin;
+    GPIO_OTYPER(base) = reg;
+
+    reg = GPIO_OSPEEDR(base);
+    reg &= ~GPIO_MODE_MASK(pin);
+    reg |= GPIO_MODE(pin, speed);
+    GPIO_OSPEEDR(base) = reg;
+
+    reg = GPIO_PUPDR(base);
+    reg &= ~GPIO_MODE_MASK(pin);
+    reg |= GPIO_MODE(pin, pupd);
+    GPIO_PUPDR(base) = reg;
+
+    reg = GPIO_MODER(base);
+    reg &= ~GPIO_MODE_MASK(pin);
+    reg |= GPIO_MODE(pin, mode);
+    GPIO_MODER(base) = reg;
+}
+
+void board_nvic_enable(uint32_t irq, uint32_t prio)
+{
+    NVIC_IPR(irq) = (uint8_t)((prio & 0xFu) << (8u - NVIC_PRIO_BITS));
+    NVIC_ICPR(irq / 32u) = 1u << (irq % 32u);
+    NVIC_ISER(irq / 32u) = 1u << (irq % 32u);
+}
+
+void board_delay_us(uint32_t us)
+{
+    uint32_t start = board_micros();
+    /* Backstop if the timer is not running: a poll takes at least one core cycle. */
+    uint32_t polls_max = us * (board_clocks()->hclk_hz / 1000000u) + 1u;
+    uint32_t polls;
+
+    for (polls = 0u; polls < polls_max; polls++) {
+        if ((uint32_t)(board_micros() - start) >= us) {
+            break;
+        }
+    }
+}
+
+void board_diag(board_diag_t *out)
+{
+    out->clock_status = g_board_diag.clock_status;
+    out->init_errors = g_board_diag.init_errors;
+    out->reset_flags = g_board_diag.reset_flags;
+    out->pwm_us = g_board_diag.pwm_us;
+    out->pwm_clamped = g_board_diag.pwm_clamped;
+    out->uart_tx_dropped = g_board_diag.uart_tx_dropped;
+    out->uart_rx_dropped = g_board_diag.uart_rx_dropped;
+    out->uart_rx_errors = g_board_diag.uart_rx_errors;
+    out->i2c_nack = g_board_diag.i2c_nack;
+    out->i2c_timeout = g_board_diag.i2c_timeout;
+    out->i2c_bus_error = g_board_diag.i2c_bus_error;
+    out->i2c_recoveries = g_board_diag.i2c_recoveries;
+}
+
+int board_init(void)
+{
+    uint32_t reg;
+    uint32_t errors = 0u;
+    board_clock_status_t clk;
+
+    /* Why did we reset? Keep the flags (watchdog, pin, power-on, ...), then clear them. */
+    g_board_diag.reset_flags = RCC_CSR & 0xFF000000u;
+    reg = RCC_CSR;
+    reg |= RCC_CSR_RMVF;
+    RCC_CSR = reg;
+
+    clk = board_clock_init();
+    g_board_diag.clock_status = (int)clk;
+
+    if (board_time_init() != 0) {
+        errors |= BOARD_INIT_ERR_TIME;
+    }
+    if (board_pwm_init() != 0) {
+        errors |= BOARD_INIT_ERR_PWM;
+    }
+    if (board_i2c_init() != 0) {
+        errors |= BOARD_INIT_ERR_I2C;
+    }
+    if (board_uart_init() != 0) {
+        errors |= BOARD_INIT_ERR_UART;
+    }
+    if (board_watchdog_start() != 0) {
+        errors |= BOARD_INIT_ERR_IWDG;
+    }
+    g_board_diag.init_errors = errors;
+
+    if (clk != BOARD_CLOCK_OK) {
+        return (int)clk;
+    }
+    return (errors != 0u) ? BOARD_INIT_EPERIPH : 0;
+}

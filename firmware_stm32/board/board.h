@@ -1,0 +1,148 @@
+/*
+ * board.h - STM32F429 board support: clock, time base, ESC PWM, I2C master, USART, watchdog.
+ *
+ * The only code that touches registers lives behind this header (the .c files of firmware_stm32/board).
+ * The portable application does not include it: it uses firmware_stm32/hal/abc_hal.h, which
+ * the board implements in hal_stm32.c. Pins, rates and instances: board_config.h.
+ * Each function states when it may be called; none blocks without a bound.
+ */
+#ifndef BOARD_H
+#define BOARD_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "abc_bus.h"
+#include "board_calc.h"
+#include "board_config.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ---- Whole board ---------------------------------------------------------------------------- */
+
+/* Bits of board_diag_t.init_errors: a peripheral whose init failed is left disabled. */
+#define BOARD_INIT_ERR_TIME     (1u << 0)   /* SysTick or the microsecond timer */
+#define BOARD_INIT_ERR_PWM      (1u << 2)
+#define BOARD_INIT_ERR_I2C      (1u << 3)
+#define BOARD_INIT_ERR_UART     (1u << 4)
+#define BOARD_INIT_ERR_IWDG     (1u << 5)
+
+/* board_init result when the clock came up but a peripheral did not (see init_errors). */
+#define BOARD_INIT_EPERIPH      (-16)
+
+/* Bring the board up in order: reset cause, clock, SysTick, microsecond timer, PWM at neutral,
+ * I2C, USART, then the watchdog. Returns 0, a BOARD_CLOCK_FALLBACK_* code (running on HSI
+ * 16 MHz, everything else still set up for that clock), or BOARD_INIT_EPERIPH. Call once. */
+int board_init(void);
+
+/* Counters and state for telemetry and bring-up. */
+typedef struct {
+    int      clock_status;      /* board_clock_init result                                */
+    uint32_t init_errors;       /* BOARD_INIT_ERR_* bits                                  */
+    uint32_t reset_flags;       /* RCC_CSR bits 31:24 as found at init (RCC_CSR_*RSTF)    */
+    uint16_t pwm_us;            /* pulse being output, us                                 */
+    uint32_t pwm_clamped;       /* board_pwm_write_us requests outside the band           */
+    uint32_t uart_tx_dropped;   /* bytes board_uart_write could not queue                 */
+    uint32_t uart_rx_dropped;   /* received bytes lost: RX ring full or hardware overrun  */
+    uint32_t uart_rx_errors;    /* framing, noise or parity errors seen                   */
+    uint32_t i2c_nack;          /* transfers ended by ABC_BUS_ENACK                       */
+    uint32_t i2c_timeout;       /* transfers ended by ABC_BUS_ETIMEOUT                    */
+    uint32_t i2c_bus_error;     /* transfers ended by ABC_BUS_EBUS                        */
+    uint32_t i2c_recoveries;    /* bus recoveries run (SCL pulses, STOP, re-init)         */
+} board_diag_t;
+
+/* Copy the board's counters into *out; any time, from the main loop. */
+void board_diag(board_diag_t *out);
+
+/* ---- Clock (clock.c) ------------------------------------------------------------------------ */
+
+typedef enum {
+    BOARD_CLOCK_OK               = 0,   /* PLL 180 MHz from HSE, over-drive on           */
+    BOARD_CLOCK_FALLBACK_CONFIG  = -1,  /* board_config.h asks for an impossible PLL/tree */
+    BOARD_CLOCK_FALLBACK_HSE     = -2,  /* HSERDY did not come                            */
+    BOARD_CLOCK_FALLBACK_ODRDY   = -3,  /* over-drive ready did not come                  */
+    BOARD_CLOCK_FALLBACK_ODSWRDY = -4,  /* over-drive switch ready did not come           */
+    BOARD_CLOCK_FALLBACK_PLL     = -5,  /* PLLRDY did not come                            */
+    BOARD_CLOCK_FALLBACK_FLASH   = -6,  /* flash latency did not read back                */
+    BOARD_CLOCK_FALLBACK_SWITCH  = -7   /* SWS did not report the PLL                     */
+} board_clock_status_t;
+
+/* Run SYSCLK at BOARD_SYSCLK_HZ from the PLL on HSE (voltage scale 1, over-drive, flash wait
+ * states, AHB/APB dividers), every wait bounded by BOARD_CLOCK_WAIT_LOOPS polls. On any failure
+ * the board runs on HSI 16 MHz with all dividers 1 and the code says which step failed.
+ * Call first, with interrupts off or none enabled. */
+board_clock_status_t board_clock_init(void);
+
+/* The clock frequencies in force (after board_clock_init: the real ones, fallback or not). */
+const board_clocks_t *board_clocks(void);
+
+/* ---- Time (systick.c) ----------------------------------------------------------------------- */
+
+/* Start SysTick at BOARD_SYSTICK_HZ and the free-running 32-bit 1 MHz timer; 0 or -1. */
+int board_time_init(void);
+
+/* Milliseconds since board_time_init, from the SysTick interrupt; wraps after 49.7 days. */
+uint32_t board_millis(void);
+
+/* Microseconds since board_time_init from the 32-bit timer; wraps after 71.6 minutes
+ * (use unsigned differences). Any context. */
+uint32_t board_micros(void);
+
+/* ---- ESC PWM (pwm.c) ------------------------------------------------------------------------ */
+
+/* Configure the PWM timer (1 us tick, BOARD_PWM_FRAME_HZ frame) and pin, output neutral;
+ * 0, or -1 when the timer clock cannot make a 1 us tick exactly (nothing is output then). */
+int board_pwm_init(void);
+
+/* Set the pulse from the next frame on: us clamped to [BOARD_PWM_MIN_US, BOARD_PWM_MAX_US];
+ * returns the pulse that will be output. Main loop only. */
+uint16_t board_pwm_write_us(uint16_t us);
+
+/* Force the neutral pulse; safe from a fault handler (a few register writes, no stack). */
+void board_pwm_failsafe(void);
+
+/* ---- I2C master (i2c.c) --------------------------------------------------------------------- */
+
+/* Configure the pins and the I2C peripheral at BOARD_I2C_SPEED_HZ, recovering a stuck bus
+ * first; 0, or -1 when PCLK1 cannot make that speed. Needs board_time_init (timeouts). */
+int board_i2c_init(void);
+
+/* abc_bus_t write/read (abc_bus.h contracts): one transfer, 0 or ABC_BUS_E*; each flag wait
+ * bounded by BOARD_I2C_FLAG_TIMEOUT_US; a timeout or a stuck bus triggers a bus recovery
+ * before returning. n == 0 or a NULL buffer gives ABC_BUS_EBUS. Main loop only. */
+int board_i2c_write(void *ctx, uint8_t addr7, const uint8_t *buf, size_t n);
+int board_i2c_read(void *ctx, uint8_t addr7, uint8_t *buf, size_t n);
+
+/* The bus above as an abc_bus_t, for the MS5837 driver. */
+const abc_bus_t *board_i2c_bus(void);
+
+/* ---- USART (uart.c) ------------------------------------------------------------------------- */
+
+/* Configure the pins and USART at BOARD_UART_BAUD 8N1, TX and RX interrupt-driven through
+ * ring buffers; 0, or -1 when the APB clock cannot make the baud rate. */
+int board_uart_init(void);
+
+/* Queue up to n bytes for sending and return at once with the number queued; the rest are
+ * dropped and counted (uart_tx_dropped). Main loop only (single producer). */
+size_t board_uart_write(const uint8_t *buf, size_t n);
+
+/* Move up to max received bytes into buf; returns how many (0 when none). Main loop only. */
+size_t board_uart_read(uint8_t *buf, size_t max);
+
+/* ---- Watchdog (iwdg.c) ---------------------------------------------------------------------- */
+
+/* Start the independent watchdog with BOARD_IWDG_TIMEOUT_MS (nominal, at BOARD_LSI_HZ); once
+ * started it cannot be stopped. 0, or -1 if the registers did not take the values in time. */
+int board_watchdog_start(void);
+
+/* Reload the watchdog. Call from the superloop only, once per pass, never from an interrupt. */
+void board_watchdog_refresh(void);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* BOARD_H */

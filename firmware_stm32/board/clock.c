@@ -1,0 +1,176 @@
+/*
+ * clock.c - SYSCLK 180 MHz from the HSE crystal through the main PLL, or HSI 16 MHz as fallback.
+ *
+ * Sequence of RM0090 section 5.1.4 ("Entering Over-drive mode") with the clock steps of
+ * section 6.3: HSE on, PWR clock on, voltage scale 1 (written while the PLL is off, as the
+ * F42x requires), PLL configured and started, ODEN then ODSWEN with their ready flags, PLL
+ * lock, flash wait states (read back), AHB/APB dividers, switch to the PLL.
+ * Every wait is a poll loop bounded by BOARD_CLOCK_WAIT_LOOPS (no timer runs yet); on a
+ * timeout the board goes back to HSI with all dividers 1 and the step is reported.
+ */
+#include "board.h"
+#include "board_periph.h"
+
+static board_clocks_t s_clocks = {
+    BOARD_HSI_HZ, BOARD_HSI_HZ, BOARD_HSI_HZ, BOARD_HSI_HZ, BOARD_HSI_HZ, BOARD_HSI_HZ
+};
+
+const board_clocks_t *board_clocks(void)
+{
+    return &s_clocks;
+}
+
+/* Poll until (reg & mask) == want, at most BOARD_CLOCK_WAIT_LOOPS times; true when reached. */
+static bool wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want)
+{
+    uint32_t i;
+
+    for (i = 0u; i < BOARD_CLOCK_WAIT_LOOPS; i++) {
+        if ((*reg & mask) == want) {
+            return true;
+        }
+    }
+    return false;
+}
+
+/* Back to HSI 16 MHz, dividers 1, PLL/HSE/over-drive off, wait states for 16 MHz. */
+static board_clock_status_t fall_back_to_hsi(board_clock_status_t why)
+{
+    uint32_t reg;
+
+    reg = RCC_CR;
+    reg |= RCC_CR_HSION;
+    RCC_CR = reg;
+    (void)wait_bits(&RCC_CR, RCC_CR_HSIRDY, RCC_CR_HSIRDY);
+
+    /* Dividers first would briefly over-clock the APBs if the PLL were running: switch first. */
+    reg = RCC_CFGR;
+    reg &= ~RCC_CFGR_SW_MASK;
+    reg |= RCC_CFGR_SW_HSI;
+    RCC_CFGR = reg;
+    (void)wait_bits(&RCC_CFGR, RCC_CFGR_SWS_MASK, RCC_CFGR_SWS_HSI);
+
+    reg = RCC_CFGR;
+    reg &= ~(RCC_CFGR_HPRE_MASK | RCC_CFGR_PPRE1_MASK | RCC_CFGR_PPRE2_MASK);
+    RCC_CFGR = reg;                                   /* all dividers 1 */
+
+    reg = RCC_CR;
+    reg &= ~(RCC_CR_PLLON | RCC_CR_HSEON | RCC_CR_CSSON);
+    RCC_CR = reg;
+
+    /* Leave over-drive (RM0090 5.1.4): ODSWEN off, wait ODSWRDY low; ODEN off, wait ODRDY low.
+     * With the PWR clock still off (first call after reset) these writes do nothing and the
+     * flags read 0. */
+    reg = PWR_CR;
+    reg &= ~PWR_CR_ODSWEN;
+    PWR_CR = reg;
+    (void)wait_bits(&PWR_CSR, PWR_CSR_ODSWRDY, 0u);
+    reg = PWR_CR;
+    reg &= ~PWR_CR_ODEN;
+    PWR_CR = reg;
+    (void)wait_bits(&PWR_CSR, PWR_CSR_ODRDY, 0u);
+
+    reg = FLASH_ACR;
+    reg &= ~FLASH_ACR_LATENCY_MASK;
+    reg |= FLASH_ACR_LATENCY(board_calc_flash_ws(BOARD_HSI_HZ));
+    FLASH_ACR = reg;
+
+    (void)board_calc_clock_tree(BOARD_HSI_HZ, 1u, 1u, 1u, &s_clocks);
+    return why;
+}
+
+board_clock_status_t board_clock_init(void)
+{
+    board_pll_t pll;
+    board_clocks_t tree;
+    uint32_t ws;
+    uint32_t reg;
+
+    if (board_calc_pll(BOARD_HSE_HZ, BOARD_PLL_VCO_IN_HZ, BOARD_SYSCLK_HZ, BOARD_PLLP, BOARD_PLLQ,
+                       &pll) != 0 ||
+        board_calc_clock_tree(BOARD_SYSCLK_HZ, BOARD_AHB_DIV, BOARD_APB1_DIV, BOARD_APB2_DIV,
+                              &tree) != 0) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_CONFIG);
+    }
+    ws = board_calc_flash_ws(tree.hclk_hz);
+
+    /* Start from HSI with the PLL off (after reset it is; after a debugger reset maybe not). */
+    (void)fall_back_to_hsi(BOARD_CLOCK_OK);
+
+    /* 1. HSE on: HSEBYP may change only while the HSE is off (HSEON 0 and HSERDY 0). */
+    (void)wait_bits(&RCC_CR, RCC_CR_HSERDY, 0u);
+    reg = RCC_CR;
+    reg &= ~RCC_CR_HSEBYP;
+    reg |= (BOARD_HSE_BYPASS != 0) ? RCC_CR_HSEBYP : 0u;
+    RCC_CR = reg;
+    reg |= RCC_CR_HSEON;
+    RCC_CR = reg;
+    if (!wait_bits(&RCC_CR, RCC_CR_HSERDY, RCC_CR_HSERDY)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_HSE);
+    }
+
+    /* 2. Regulator voltage scale 1 (VOS may be written only while the PLL is off). */
+    board_rcc_enable(&RCC_APB1ENR, RCC_APB1ENR_PWREN);
+    reg = PWR_CR;
+    reg &= ~PWR_CR_VOS_MASK;
+    reg |= PWR_CR_VOS_SCALE1;
+    PWR_CR = reg;
+
+    /* 3. PLL from HSE; reserved bits of RCC_PLLCFGR keep their reset value. */
+    reg = RCC_PLLCFGR;
+    reg &= ~RCC_PLLCFGR_FIELDS_MASK;
+    reg |= board_calc_pllcfgr(&pll, 1);
+    RCC_PLLCFGR = reg;
+
+    reg = RCC_CR;
+    reg |= RCC_CR_PLLON;
+    RCC_CR = reg;
+
+    /* 4. Over-drive: ODEN, wait ODRDY; ODSWEN, wait ODSWRDY (needed above 168 MHz). */
+    reg = PWR_CR;
+    reg |= PWR_CR_ODEN;
+    PWR_CR = reg;
+    if (!wait_bits(&PWR_CSR, PWR_CSR_ODRDY, PWR_CSR_ODRDY)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_ODRDY);
+    }
+    reg = PWR_CR;
+    reg |= PWR_CR_ODSWEN;
+    PWR_CR = reg;
+    if (!wait_bits(&PWR_CSR, PWR_CSR_ODSWRDY, PWR_CSR_ODSWRDY)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_ODSWRDY);
+    }
+
+    /* 5. PLL lock. */
+    if (!wait_bits(&RCC_CR, RCC_CR_PLLRDY, RCC_CR_PLLRDY)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_PLL);
+    }
+
+    /* 6. Flash: wait states for HCLK, prefetch and caches on; check that the latency took. */
+    reg = FLASH_ACR;
+    reg &= ~FLASH_ACR_LATENCY_MASK;
+    reg |= FLASH_ACR_LATENCY(ws) | FLASH_ACR_PRFTEN | FLASH_ACR_ICEN | FLASH_ACR_DCEN;
+    FLASH_ACR = reg;
+    if ((FLASH_ACR & FLASH_ACR_LATENCY_MASK) != FLASH_ACR_LATENCY(ws)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_FLASH);
+    }
+
+    /* 7. Bus dividers before the switch, so no bus ever runs above its limit. */
+    reg = RCC_CFGR;
+    reg &= ~(RCC_CFGR_HPRE_MASK | RCC_CFGR_PPRE1_MASK | RCC_CFGR_PPRE2_MASK);
+    reg |= RCC_CFGR_HPRE(board_calc_hpre_bits(BOARD_AHB_DIV)) |
+           RCC_CFGR_PPRE1(board_calc_ppre_bits(BOARD_APB1_DIV)) |
+           RCC_CFGR_PPRE2(board_calc_ppre_bits(BOARD_APB2_DIV));
+    RCC_CFGR = reg;
+
+    /* 8. SYSCLK from the PLL. */
+    reg = RCC_CFGR;
+    reg &= ~RCC_CFGR_SW_MASK;
+    reg |= RCC_CFGR_SW_PLL;
+    RCC_CFGR = reg;
+    if (!wait_bits(&RCC_CFGR, RCC_CFGR_SWS_MASK, RCC_CFGR_SWS_PLL)) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_SWITCH);
+    }
+
+    s_clocks = tree;
+    return BOARD_CLOCK_OK;
+}

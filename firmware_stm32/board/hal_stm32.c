@@ -1,0 +1,72 @@
+/*
+ * hal_stm32.c - abc_hal.h implemented by the STM32F429 board layer (one-line wrappers).
+ */
+#include "abc_hal.h"
+#include "board.h"
+#include "stm32f429_regs.h"
+
+#if BOARD_PWM_NEUTRAL_US != ABC_HAL_PWM_NEUTRAL_US
+#error "BOARD_PWM_NEUTRAL_US must equal ABC_HAL_PWM_NEUTRAL_US"
+#endif
+
+int abc_hal_init(void)
+{
+    return board_init();
+}
+
+uint32_t abc_hal_micros(void)
+{
+    return board_micros();
+}
+
+uint32_t abc_hal_millis(void)
+{
+    return board_millis();
+}
+
+uint16_t abc_hal_pwm_write_us(uint16_t us)
+{
+    return board_pwm_write_us(us);
+}
+
+size_t abc_hal_uart_write(const uint8_t *buf, size_t n)
+{
+    return board_uart_write(buf, n);
+}
+
+size_t abc_hal_uart_read(uint8_t *buf, size_t max)
+{
+    return board_uart_read(buf, max);
+}
+
+void abc_hal_watchdog_refresh(void)
+{
+    board_watchdog_refresh();
+}
+
+const abc_bus_t *abc_hal_i2c_bus(void)
+{
+    return board_i2c_bus();
+}
+
+void abc_hal_status(abc_hal_status_t *out)
+{
+    board_diag_t d;
+
+    board_diag(&d);
+    out->flags = 0u;
+    if ((d.reset_flags & RCC_CSR_IWDGRSTF) != 0u) {
+        out->flags |= ABC_HAL_FLAG_WATCHDOG_RESET;
+    }
+    if (d.clock_status != (int)BOARD_CLOCK_OK) {
+        out->flags |= ABC_HAL_FLAG_CLOCK_FALLBACK;
+    }
+    if (d.init_errors != 0u) {
+        out->flags |= ABC_HAL_FLAG_INIT_ERROR;
+    }
+    out->uart_tx_dropped = d.uart_tx_dropped;
+    out->uart_rx_dropped = d.uart_rx_dropped;
+    out->bus_errors = d.i2c_nack + d.i2c_timeout + d.i2c_bus_error;
+    out->bus_recoveries = d.i2c_recoveries;
+    out->pwm_us = d.pwm_us;
+}

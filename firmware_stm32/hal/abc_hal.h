@@ -1,0 +1,74 @@
+/*
+ * abc_hal.h - the narrow hardware interface of the portable application.
+ *
+ * The application (superloop, MS5837 driver, estimator, controller, telemetry) reaches the
+ * hardware only through these functions. Each port implements all of them:
+ *   - STM32F429 board: firmware_stm32/board/hal_stm32.c (over board.h, the only register code);
+ *   - host port: the same contracts against the simulated plant.
+ * C99, no register headers, no dynamic memory. Time is unsigned and wraps: compare with
+ * unsigned differences, (uint32_t)(now - then) >= period.
+ */
+#ifndef ABC_HAL_H
+#define ABC_HAL_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "abc_bus.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ESC pulse that stops the thruster, us; the output from abc_hal_init until the first write. */
+#define ABC_HAL_PWM_NEUTRAL_US 1500u
+
+/* abc_hal_status_t.flags */
+#define ABC_HAL_FLAG_WATCHDOG_RESET (1u << 0)  /* the last reset came from the watchdog      */
+#define ABC_HAL_FLAG_CLOCK_FALLBACK (1u << 1)  /* running on a backup clock (STM32: HSI)     */
+#define ABC_HAL_FLAG_INIT_ERROR     (1u << 2)  /* a peripheral failed to initialise          */
+
+typedef struct {
+    uint32_t flags;            /* ABC_HAL_FLAG_*                                        */
+    uint32_t uart_tx_dropped;  /* bytes abc_hal_uart_write could not queue, since init  */
+    uint32_t uart_rx_dropped;  /* received bytes lost (buffer full, overrun), since init */
+    uint32_t bus_errors;       /* I2C transfers that returned an error, since init      */
+    uint32_t bus_recoveries;   /* I2C bus recoveries run, since init                    */
+    uint16_t pwm_us;           /* ESC pulse being output, us                            */
+} abc_hal_status_t;
+
+/* Bring the hardware up, ESC at neutral, watchdog running; 0, or < 0 when degraded but usable
+ * (see abc_hal_status). Call once, first. */
+int abc_hal_init(void);
+
+/* Microseconds since init; monotonic, wraps every 2^32 us (71.6 min). Any context. */
+uint32_t abc_hal_micros(void);
+
+/* Milliseconds since init; monotonic, wraps every 2^32 ms (49.7 days). Any context. */
+uint32_t abc_hal_millis(void);
+
+/* Set the ESC pulse from the next PWM frame on, clamped by the port to its safe band; returns
+ * the pulse that will be output, us. Main loop only. */
+uint16_t abc_hal_pwm_write_us(uint16_t us);
+
+/* Queue n bytes for the telemetry link without blocking; returns how many were queued (the
+ * rest are dropped and counted). Main loop only. */
+size_t abc_hal_uart_write(const uint8_t *buf, size_t n);
+
+/* Move up to max received bytes into buf without blocking; returns how many. Main loop only. */
+size_t abc_hal_uart_read(uint8_t *buf, size_t max);
+
+/* Reload the watchdog. The superloop only, once per pass; never from an interrupt or a wait. */
+void abc_hal_watchdog_refresh(void);
+
+/* The pressure sensor's I2C bus (abc_bus.h contract: bounded, 0 or ABC_BUS_E*); never NULL. */
+const abc_bus_t *abc_hal_i2c_bus(void);
+
+/* Copy the port's health counters into *out. Main loop only. */
+void abc_hal_status(abc_hal_status_t *out);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* ABC_HAL_H */
