@@ -19,11 +19,12 @@ ABCDEPTH := $(VENV)/bin/abcdepth
 demo: setup
 	$(ABCDEPTH) generate --profile paper --out $(OUT)/generated
 	$(ABCDEPTH) verify --profile paper --steps 4000
-	$(ABCDEPTH) experiments --controller c --out $(OUT)/experiments_c
-	$(ABCDEPTH) experiments --out $(OUT)/experiments
 	@if command -v arm-none-eabi-gcc >/dev/null; then $(MAKE) --no-print-directory firmware; \
 	 else echo "demo: skipped the firmware cross-build: arm-none-eabi-gcc not found" \
 	   "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; fi
+	$(ABCDEPTH) experiments --controller c --out $(OUT)/experiments_c
+	$(ABCDEPTH) experiments --out $(OUT)/experiments
+	@echo "demo: reports in $(OUT)/experiments/report.md (float64 reference) and $(OUT)/experiments_c/report.md (generated C)"
 
 FW_BUILD := $(CURDIR)/build/firmware
 
@@ -32,7 +33,8 @@ firmware: setup
 	@command -v arm-none-eabi-gcc >/dev/null || { echo "firmware: arm-none-eabi-gcc not found; install it" \
 	  "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; exit 1; }
 	$(ABCDEPTH) generate --profile $(or $(PROFILE),paper) --out $(FW_BUILD)/generated
-	$(MAKE) --no-print-directory -C firmware_stm32 firmware BUILD=$(FW_BUILD) GEN=$(FW_BUILD)/generated
+	$(PY) -c "from codegen.telemetry import generate_mavlink; generate_mavlink('$(FW_BUILD)/mavlink')"
+	$(MAKE) --no-print-directory -C firmware_stm32 firmware BUILD=$(FW_BUILD) GEN=$(FW_BUILD)/generated MAVLINK=$(FW_BUILD)/mavlink
 
 flash: firmware
 	@if command -v st-flash >/dev/null; then st-flash --reset write $(FW_BUILD)/abc-depth.bin 0x08000000; \

@@ -127,6 +127,9 @@ def app_context(profile: Profile) -> dict:
         pwm_max=int(round(profile.neutral_us)) + math.floor(profile.u_cr),
         timeout_us=period * fw["sample_timeout_periods"], depth_min_um=int(round(lo * 1e6)) - 1_000_000,
         depth_max_um=int(round(hi * 1e6)) + 1_000_000, setpoint_um=int(round(max(lo, 0.0) * 1e6)),
+        telem_period_us=int(round(1e6 / profile.telemetry["rate_hz"])), sysid=profile.telemetry["system_id"],
+        sp_min_um=int(round(fw["setpoint_range_m"][0] * 1e6)), sp_max_um=int(round(fw["setpoint_range_m"][1] * 1e6)),
+        start_armed=1 if fw["start_armed"] else 0,
     )
 
 
@@ -135,6 +138,9 @@ def render(profile: Profile, fd: FixedDesign | None = None) -> dict[str, str]:
     if profile.numeric != "fixed":
         raise ProfileError(f"{profile.source}: numeric = {profile.numeric!r} is not generated yet; use \"fixed\"")
     d = fd or design(profile)
+    from .telemetry import check_budget
+
+    check_budget(profile)
     env = _env()
     ints = d.ints
     scalar_ints = [(k, v) for k, v in sorted(ints.items()) if isinstance(v, int) and k not in ("N_IN", "N_SETS", "N_RULES", "COMP")]

@@ -48,7 +48,9 @@ SCHEMA: dict[str, Any] = {
         "fluid_density_kg_m3": "pos_int",
         "surface_pressure_pa": "pos_int",
     },
-    "firmware": {"arming_s": "nonneg", "pwm_frame_hz": "pos_int", "sample_timeout_periods": "pos_int"},
+    "firmware": {"arming_s": "nonneg", "pwm_frame_hz": "pos_int", "sample_timeout_periods": "pos_int",
+                 "start_armed": "bool", "setpoint_range_m": "pair"},
+    "telemetry": {"rate_hz": "pos", "baud": "pos_int", "link_share": "pos", "system_id": "pos_int"},
     "pid": {
         "kp_us_per_m": "nonneg",
         "ki_us_per_m_s": "nonneg",
@@ -175,6 +177,7 @@ class Profile:
     depth_range_m: tuple[float, float]
     sensor: dict = field(hash=False, compare=False)
     firmware: dict = field(hash=False, compare=False)
+    telemetry: dict = field(hash=False, compare=False)
     pid: dict = field(hash=False, compare=False)
     ardusub: dict = field(hash=False, compare=False)
     source: str = ""
@@ -277,6 +280,16 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
         raise ProfileError(
             f"{src}: [loop] rate_hz = {rate:g} needs a depth sample every {1e6 / rate:.0f} µs but OSR {sen['osr']} "
             f"takes {cycle_us} µs for D1 + D2; lower rate_hz or [sensor] osr")
+    tel = data["telemetry"]
+    if tel["rate_hz"] > rate:
+        raise ProfileError(f"{src}: [telemetry] rate_hz = {tel['rate_hz']:g} is above [loop] rate_hz = {rate:g}")
+    if not 0 < tel["link_share"] <= 1:
+        raise ProfileError(f"{src}: [telemetry] link_share must be in (0, 1]")
+    if not 1 <= tel["system_id"] <= 255:
+        raise ProfileError(f"{src}: [telemetry] system_id must be 1..255")
+    splo, sphi = data["firmware"]["setpoint_range_m"]
+    if splo < lo or sphi > hi:
+        raise ProfileError(f"{src}: [firmware] setpoint_range_m must lie inside [sensor] depth_range_m {[lo, hi]}")
     if data["firmware"]["pwm_frame_hz"] not in (50, 400):
         raise ProfileError(f"{src}: [firmware] pwm_frame_hz must be 50 or 400")
     return Profile(
@@ -308,6 +321,7 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
         depth_range_m=(float(lo), float(hi)),
         sensor=dict(sen),
         firmware=dict(data["firmware"]),
+        telemetry=dict(data["telemetry"]),
         pid={k: float(v) for k, v in data["pid"].items()},
         ardusub={k: float(v) for k, v in data["ardusub"].items()},
         source=src,

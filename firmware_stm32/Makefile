@@ -48,7 +48,9 @@ endif
 # ---- the application ELF ------------------------------------------------------------------
 GEN      ?= $(BUILD)/generated
 FW_ELF   := $(BUILD)/abc-depth.elf
-FW_APP_SRCS := app.c main.c
+FW_APP_SRCS := app.c main.c telemetry.c
+# the MAVLink C library, generated at build time by pymavlink's mavgen (make firmware does it)
+MAVLINK  ?= $(BUILD)/mavlink
 FW_APP_OBJS := $(addprefix $(BUILD)/app/,$(FW_APP_SRCS:.c=.o))
 CTL_OBJ  := $(BUILD)/generated_obj/abc_controller.o
 # the board takes its PWM frame and clamp from the profile (abc_app_config.h)
@@ -70,7 +72,8 @@ $(SELFTEST_ELF): $(SELFTEST_OBJ) $(BOARD_OBJS) $(LDSCRIPT) $(FW_DIR)/ld/sections
 
 firmware:
 	@test -f $(APPCFG) || { echo "$(APPCFG) missing: run abcdepth generate --out $(GEN) first (make firmware does)"; exit 1; }
-	$(MAKE) --no-print-directory -f $(FW_DIR)/Makefile BUILD=$(FW_BUILD) GEN=$(GEN) EXTRA_CFLAGS="$(FW_DEFS) $(EXTRA_CFLAGS)" fw-elf
+	@test -f $(MAVLINK)/common/mavlink.h || { echo "$(MAVLINK)/common/mavlink.h missing: run mavgen first (make firmware does)"; exit 1; }
+	$(MAKE) --no-print-directory -f $(FW_DIR)/Makefile BUILD=$(FW_BUILD) GEN=$(GEN) MAVLINK=$(MAVLINK) EXTRA_CFLAGS="$(FW_DEFS) $(EXTRA_CFLAGS)" fw-elf
 	cp $(FW_BUILD)/abc-depth.elf $(FW_BUILD)/abc-depth.bin $(FW_BUILD)/abc-depth.hex $(FW_BUILD)/abc-depth.map $(BUILD)/
 	$(SIZE) $(BUILD)/abc-depth.elf
 
@@ -78,11 +81,11 @@ firmware:
 fw-elf: $(FW_ELF)
 
 $(FW_ELF): $(BOARD_OBJS) $(APP_OBJS) $(FW_APP_OBJS) $(CTL_OBJ) $(LDSCRIPT) $(FW_DIR)/ld/sections.ld
-	$(CC) $(LDFLAGS) -Wl,-Map=$(BUILD)/abc-depth.map -o $@ $(BOARD_OBJS) $(APP_OBJS) $(FW_APP_OBJS) $(CTL_OBJ)
+	$(CC) $(LDFLAGS) -Wl,-Map=$(BUILD)/abc-depth.map -o $@ $(BOARD_OBJS) $(APP_OBJS) $(FW_APP_OBJS) $(CTL_OBJ) -lm
 	$(CROSS)objcopy -O binary $@ $(BUILD)/abc-depth.bin
 	$(CROSS)objcopy -O ihex $@ $(BUILD)/abc-depth.hex
 
-$(BUILD)/app/app.o $(BUILD)/app/main.o: CPPFLAGS += -I$(GEN)
+$(BUILD)/app/app.o $(BUILD)/app/main.o $(BUILD)/app/telemetry.o: CPPFLAGS += -I$(GEN) -isystem $(MAVLINK)
 
 $(CTL_OBJ): $(GEN)/abc_controller.c $(GEN)/abc_controller.h $(GEN)/abc_config.h | $(BUILD)/generated_obj
 	$(CC) $(CFLAGS) -Wshadow -Wconversion -I$(GEN) -c $< -o $@

@@ -122,6 +122,32 @@ def cmd_verify(a) -> int:
     return 0
 
 
+def cmd_vehicle(a) -> int:
+    from host.plant import load_plant
+    from host.sim import parse_setpoint
+    from host.vehicle import PtyPort, SerialPort, run_vehicle
+
+    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    if a.speed <= 0:
+        raise ProfileError("--speed must be > 0")
+    if (a.port is None) == (not a.pty):
+        raise ProfileError("give exactly one of --port URL or --pty")
+    port = PtyPort() if a.pty else SerialPort(a.port, a.baud)
+    print(port.name, flush=True)
+    print(f"vehicle: MAVLink on {port.name} (system {prof.telemetry['system_id']}), speed x{a.speed:g}"
+          f"{'' if a.duration else ', until stopped (Ctrl-C)'}", file=sys.stderr, flush=True)
+    try:
+        res = run_vehicle(prof, plant, port, a.initial_depth, parse_setpoint(a.setpoint), a.duration, a.speed, a.out)
+    except KeyboardInterrupt:
+        print("vehicle: stopped", file=sys.stderr)
+        return 0
+    finally:
+        port.close()
+    print(f"vehicle: {res['frames_sent']} frames sent ({res['bytes_sent']} B), {res['uplink_frames']} uplink frames, "
+          f"{res['acks']} acks, {res['refused']} refused", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="abcdepth", description="Adaptive bounded depth control: reference, simulation, experiments.",
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -169,6 +195,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="build the C with sanitizers (address needs LD_PRELOAD of libasan)")
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=cmd_verify)
+
+    w = sub.add_parser("vehicle", help="run the whole firmware (host build) against the plant, MAVLink on a serial port",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    _common(w)
+    w.add_argument("--port", help="serial device or pyserial URL (socket://host:port)")
+    w.add_argument("--pty", action="store_true", help="create a pty pair and print the name to connect to")
+    w.add_argument("--baud", type=int, default=9600)
+    w.add_argument("--initial-depth", type=float, default=0.5, help="z(0), m")
+    w.add_argument("--setpoint", default="0.5", help="depth in m, or time:depth pairs (vehicle time since boot)")
+    w.add_argument("--duration", type=float, default=None, help="s of vehicle time (default: until stopped)")
+    w.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall-clock second")
+    w.add_argument("--out", help="CSV of the simulation (true and measured depth per control period)")
+    w.set_defaults(func=cmd_vehicle)
+    try:
+        from host.telemetry_cli import add_log_parser, add_plot_parser
+
+        add_log_parser(sub)
+        add_plot_parser(sub)
+    except ImportError:
+        pass
     return ap
 
 

@@ -25,8 +25,8 @@ from .plant import Plant, PlantParams
 from .sim import Run, Schedule, setpoint_at
 
 FW = Path(__file__).resolve().parents[1] / "firmware_stm32"
-APP_SOURCES = ["app/app.c", "app/ms5837.c", "host/hal_host.c"]
-HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "hal/abc_hal.h", "host/hal_host.h"]
+APP_SOURCES = ["app/app.c", "app/ms5837.c", "app/telemetry.c", "host/hal_host.c"]
+HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "hal/abc_hal.h", "host/hal_host.h"]
 G = 9.80665
 HOST = dict(MODE=0, PWM=1, DEPTH_UM=2, SETPOINT_UM=3, FAULT_FLAGS=4, FAULT_NOW=5, FAULTS=6, CONTROL_STEPS=7,
             SAT_EVENTS=8, WDT_REFRESHES=9, SENSOR_ERRORS=10, SENSOR_RESETS=11, SENSOR_LAST_ERROR=12, CTL_U=13,
@@ -42,6 +42,7 @@ void host_set_setpoint(int32_t setpoint_um);
 void host_set_armed(int armed);
 int32_t host_get(int what);
 int32_t host_theta(uint32_t k);
+int32_t host_telem(int what);
 uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
 uint32_t host_uart_take(uint8_t *buf, uint32_t max);
 uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
@@ -61,6 +62,10 @@ def build(profile: Profile, sanitize: str = "none"):
         h.update((FW / rel).read_bytes())
     cflags, ldflags = SANITIZE[sanitize]
     h.update(" ".join(BASE_FLAGS + cflags).encode())
+    from codegen.telemetry import generate_mavlink
+
+    mav = generate_mavlink(build_root().parent / "mavlink")
+    h.update(str(mav).encode() + (mav / ".pymavlink-version").read_bytes())
     modname = f"_abcfw_{h.hexdigest()[:16]}"
     if modname in sys.modules:
         return sys.modules[modname]
@@ -74,7 +79,8 @@ def build(profile: Profile, sanitize: str = "none"):
         ffi.set_source(modname, '#include "hal_host.h"\n#include "abc_hal.h"',
                        sources=[str(gen / "abc_controller.c")] + [str(FW / s) for s in APP_SOURCES],
                        include_dirs=[str(gen), str(FW / "app"), str(FW / "hal"), str(FW / "host")],
-                       extra_compile_args=BASE_FLAGS + cflags, extra_link_args=ldflags)
+                       extra_compile_args=BASE_FLAGS + cflags + ["-isystem", str(mav)], extra_link_args=ldflags,
+                       libraries=["m"])
         with contextlib.redirect_stdout(io.StringIO()):
             so = Path(ffi.compile(tmpdir=str(out), verbose=False))
     spec = importlib.util.spec_from_file_location(modname, so)

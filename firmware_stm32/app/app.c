@@ -55,7 +55,7 @@ void app_init(app_t *app)
         p[i] = 0u;
     }
     app->mode = APP_MODE_ARMING;
-    app->armed = true;
+    app->armed = APP_START_ARMED != 0;
     app->t_boot_us = abc_hal_micros();
     app->t_next_ctl_us = app->t_boot_us;
     app->setpoint_um = APP_SETPOINT_UM;

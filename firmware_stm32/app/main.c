@@ -4,14 +4,18 @@
  */
 #include "abc_hal.h"
 #include "app.h"
+#include "telemetry.h"
 
 static app_t g_app;
+static telem_t g_telem;
 
 int main(void)
 {
     (void)abc_hal_init();
     app_init(&g_app);
+    telem_init(&g_telem);
     for (;;) {
         app_step(&g_app);
+        telem_poll(&g_telem, &g_app);
     }
 }

@@ -9,6 +9,7 @@
 #include "abc_app_config.h"
 #include "app.h"
 #include "hal_host.h"
+#include "telemetry.h"
 
 static uint32_t g_now_us;
 static uint16_t g_pwm_us = ABC_HAL_PWM_NEUTRAL_US;
@@ -20,6 +21,7 @@ static uint32_t g_tx_dropped;
 static uint8_t g_rx[HOST_UART_BUF];
 static uint32_t g_rx_head, g_rx_tail;
 static app_t g_app;
+static telem_t g_telem;
 static int32_t g_log_depth[HOST_LOG_MAX];
 static int32_t g_log_pwm[HOST_LOG_MAX];
 static uint32_t g_log_time[HOST_LOG_MAX];
@@ -141,6 +143,7 @@ void host_boot(uint32_t now_us)
     g_log_n = 0u;
     (void)abc_hal_init();
     app_init(&g_app);
+    telem_init(&g_telem);
     g_app.hook = log_hook;
 }
 
@@ -148,6 +151,19 @@ void host_pass(uint32_t now_us)
 {
     g_now_us = now_us;
     app_step(&g_app);
+    telem_poll(&g_telem, &g_app);
+}
+
+int32_t host_telem(int what)
+{
+    switch (what) {
+    case 0: return (int32_t)g_telem.frames_sent;
+    case 1: return (int32_t)g_telem.rx_frames;
+    case 2: return (int32_t)g_telem.rx_refused;
+    case 3: return (int32_t)g_telem.acks_sent;
+    case 4: return (int32_t)g_telem.bytes_dropped;
+    default: return g_app.armed ? 1 : 0;
+    }
 }
 
 void host_set_setpoint(int32_t setpoint_um)

@@ -27,6 +27,7 @@ void host_set_setpoint(int32_t setpoint_um);
 void host_set_armed(int armed);
 int32_t host_get(int what);                      /* HOST_* */
 int32_t host_theta(uint32_t k);
+int32_t host_telem(int what);                    /* 0 frames sent, 1 rx frames, 2 refused, 3 acks, 4 dropped, 5 armed */
 uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
 uint32_t host_uart_take(uint8_t *buf, uint32_t max);
 uint32_t host_uart_give(const uint8_t *buf, uint32_t n);

@@ -1,0 +1,88 @@
+"""Telemetry at build time: the MAVLink C library from pymavlink's mavgen, and the link budget.
+
+The C library is generated from the message definitions pymavlink ships (common set,
+MAVLink 2) into a build directory; nothing of it is committed.  The link budget refuses a
+telemetry set whose bytes per second exceed `[telemetry] link_share` of the radio's UART
+(`baud`, 8N1 = 10 bits per byte).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from .profile import Profile, ProfileError
+
+# what the vehicle sends per telemetry period, and per second, and the ABCSTATE layout
+ABCSTATE_NAME = "ABCSTATE"
+ABCSTATE_ARRAY_ID = 1
+ABCSTATE_FIELDS = ("depth_m", "setpoint_m", "error_m", "s", "s_eps", "u_us", "theta_norm_us", "d_m_us",
+                   "fault_flags", "sat_events", "mode", "pwm_us", "armed")
+STATUSTEXT_PER_S = 1.0  # budget for fault/mode messages (worst case, rate-limited in the firmware)
+
+
+def common_xml() -> Path:
+    import pymavlink
+
+    p = Path(pymavlink.__file__).parent / "dialects" / "v20" / "common.xml"
+    if not p.exists():
+        raise ProfileError("pymavlink's common.xml not found; reinstall pymavlink (pip install pymavlink)")
+    return p
+
+
+def generate_mavlink(out_dir: Path) -> Path:
+    """Run mavgen (C, wire protocol 2.0) into out_dir once per pymavlink version; return the include dir."""
+    import pymavlink
+
+    out_dir = Path(out_dir)
+    stamp = out_dir / ".pymavlink-version"
+    version = getattr(pymavlink, "__version__", "unknown")
+    if (out_dir / "common" / "mavlink.h").exists() and stamp.exists() and stamp.read_text() == version:
+        return out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavgen", "--lang=C", "--wire-protocol=2.0",
+                        f"--output={out_dir}", str(common_xml())], capture_output=True, text=True)
+    if r.returncode != 0 or not (out_dir / "common" / "mavlink.h").exists():
+        raise ProfileError(f"mavgen failed: {(r.stderr or r.stdout).strip().splitlines()[-1:]}")
+    stamp.write_text(version)
+    return out_dir
+
+
+def frame_sizes() -> dict[str, int]:
+    """Worst-case MAVLink 2 frame size of each message the vehicle sends (all fields non-zero)."""
+    from pymavlink.dialects.v20 import common as m
+
+    mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = {
+        "HEARTBEAT": m.MAVLink_heartbeat_message(12, 0, 255, 0xFFFFFFFF, 255, 3),
+        "SCALED_PRESSURE": m.MAVLink_scaled_pressure_message(2**31, 1.0, 1.0, -1, -1),
+        "SERVO_OUTPUT_RAW": m.MAVLink_servo_output_raw_message(2**31, 1, *([1500] * 8)),
+        "DEBUG_FLOAT_ARRAY": m.MAVLink_debug_float_array_message(2**63, ABCSTATE_NAME.encode(), ABCSTATE_ARRAY_ID,
+                                                                 [1.0] * len(ABCSTATE_FIELDS) + [0.0] * (58 - len(ABCSTATE_FIELDS))),
+        "STATUSTEXT": m.MAVLink_statustext_message(3, b"x" * 50),
+    }
+    return {k: len(v.pack(mav)) for k, v in msgs.items()}
+
+
+def budget(profile: Profile) -> dict:
+    """Bytes per second of the telemetry set against the link's allowance."""
+    t = profile.telemetry
+    sizes = frame_sizes()
+    per_s = {"HEARTBEAT": 1.0, "SCALED_PRESSURE": t["rate_hz"], "SERVO_OUTPUT_RAW": t["rate_hz"],
+             "DEBUG_FLOAT_ARRAY": t["rate_hz"], "STATUSTEXT": STATUSTEXT_PER_S}
+    rows = {k: {"bytes": sizes[k], "per_s": per_s[k], "bytes_per_s": sizes[k] * per_s[k]} for k in sizes}
+    total = sum(r["bytes_per_s"] for r in rows.values())
+    link = t["baud"] / 10.0
+    return {"messages": rows, "total_bytes_per_s": total, "link_bytes_per_s": link,
+            "allowed_bytes_per_s": link * t["link_share"], "share_used": total / link}
+
+
+def check_budget(profile: Profile) -> dict:
+    """Refuse (ProfileError, one line) a telemetry set above its share of the link."""
+    b = budget(profile)
+    if b["total_bytes_per_s"] > b["allowed_bytes_per_s"]:
+        t = profile.telemetry
+        raise ProfileError(
+            f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} needs {b['total_bytes_per_s']:.0f} B/s but "
+            f"{t['link_share']:g} of {t['baud']} baud allows {b['allowed_bytes_per_s']:.0f} B/s; lower rate_hz or raise baud")
+    return b

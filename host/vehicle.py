@@ -1,0 +1,122 @@
+"""`abcdepth vehicle`: the host build of the whole firmware against the plant, speaking MAVLink on a serial port.
+
+The simulated vehicle runs in real time (or `speed` times faster); the firmware's UART
+bytes go to the port and the port's bytes come back into the firmware's UART, so a
+developer can point the logger, MAVProxy or QGroundControl at it.  With `pty=True` a pty
+pair is created and the name to connect to is printed on stdout.
+"""
+from __future__ import annotations
+
+import os
+import select
+import sys
+import time
+import tty
+
+from codegen.profile import Profile, ProfileError
+
+from .firmware_sim import FirmwareSim
+from .plant import PlantParams
+from .sim import Schedule, setpoint_at
+
+CHUNK_US = 10_000
+
+
+class PtyPort:
+    """The master side of a new pty pair; `name` is the slave to open (like a serial device)."""
+
+    def __init__(self):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.name = os.ttyname(self.slave)
+        os.set_blocking(self.master, False)
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                select.select([], [self.master], [], 0.05)
+                continue
+            view = view[n:]
+
+    def read(self) -> bytes:
+        try:
+            return os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            return b""
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class SerialPort:
+    """A pyserial URL (device, socket://, loop://)."""
+
+    def __init__(self, url: str, baud: int):
+        import serial
+
+        try:
+            self.s = serial.serial_for_url(url, baudrate=baud, timeout=0)
+        except (serial.SerialException, ValueError) as exc:
+            raise ProfileError(f"--port {url}: cannot open ({exc}); give a serial device, socket://host:port or use --pty") from None
+        self.name = url
+
+    def write(self, data: bytes) -> None:
+        self.s.write(data)
+
+    def read(self) -> bytes:
+        return self.s.read(4096)
+
+    def close(self) -> None:
+        self.s.close()
+
+
+def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule: Schedule, duration: float | None,
+                speed: float = 1.0, out_csv: str | None = None, status=sys.stderr) -> dict:
+    """Run until `duration` s of vehicle time (or forever); return counters."""
+    fw = FirmwareSim(profile, plant, z0)
+    buf = fw.ffi.new("uint8_t[]", 4096)
+    csv = open(out_csv, "w", buffering=1) if out_csv else None
+    if csv:
+        csv.write("time_s,depth_true_m,depth_meas_m,setpoint_m,pwm_us,mode\n")
+    last_sched = None
+    sent = received = 0
+    t_wall0 = time.monotonic()
+    logged = 0
+    try:
+        while duration is None or fw.t_us < duration * 1e6:
+            t = fw.t_us * 1e-6
+            sp = setpoint_at(schedule, t)
+            if sp != last_sched:  # a scheduled change; uplink set-points hold until the next one
+                fw.lib.host_set_setpoint(int(round(sp * 1e6)))
+                last_sched = sp
+            fw.run_until(fw.t_us + CHUNK_US)
+            n = fw.lib.host_uart_take(buf, 4096)
+            if n:
+                port.write(bytes(fw.ffi.buffer(buf, n)))
+                sent += n
+            data = port.read()
+            if data:
+                fw.lib.host_uart_give(data, len(data))
+                received += len(data)
+            if csv:
+                fw.take_log()
+                depth, pwm, tus, spl = fw.log
+                for i in range(logged, len(depth)):
+                    csv.write(f"{tus[i] * 1e-6:.6f},{fw.plant.z:.6f},{depth[i] * 1e-6:.6f},{spl[i] * 1e-6:.6f},{pwm[i]},"
+                              f"{fw.get('MODE')}\n")
+                logged = len(depth)
+            lag = fw.t_us * 1e-6 / speed - (time.monotonic() - t_wall0)
+            if lag > 0:
+                time.sleep(lag)
+    finally:
+        if csv:
+            csv.close()
+    return {"bytes_sent": sent, "bytes_received": received, "frames_sent": fw.lib.host_telem(0),
+            "uplink_frames": fw.lib.host_telem(1), "refused": fw.lib.host_telem(2), "acks": fw.lib.host_telem(3)}
