@@ -97,13 +97,38 @@ def cmd_generate(a) -> int:
     return 0
 
 
+def _verify_arm(a) -> int:
+    import shutil
+
+    if shutil.which("arm-none-eabi-gcc") is None:
+        raise ProfileError("--target arm needs arm-none-eabi-gcc (Debian: apt-get install gcc-arm-none-eabi "
+                           "libnewlib-arm-none-eabi)")
+    try:
+        from host.pil import verify_arm
+    except ImportError as exc:
+        raise ProfileError(f"--target arm needs unicorn and pyelftools (pip install unicorn pyelftools): {exc}") from None
+    res = verify_arm(load_profile(a.profile), a.steps, seed=a.seed, runs=a.runs)
+    if a.json:
+        print(json.dumps(res))
+    m = res.get("mismatch")
+    if m:
+        print(f"verify: MISMATCH at step {m.get('step')}: signal {m.get('signal')}: {m.get('values')}; "
+              f"last inputs: {m.get('inputs')}", file=sys.stderr)
+        return 1
+    ips = res["instructions_per_step"]
+    print(f"verify: {res['steps']} steps on the emulated Cortex-M4, 0 LSB difference (Python fixed, host C, ARM C); "
+          f"instructions per step {ips['min']}/{ips['median']}/{ips['max']} (min/median/max), stack {res['stack_bytes']} B",
+          file=sys.stderr)
+    return 0
+
+
 def cmd_verify(a) -> int:
     from host.verify import verify
 
     if a.steps < 1:
         raise ProfileError("--steps must be >= 1")
-    if a.target != "host":
-        raise ProfileError(f"--target {a.target}: only 'host' is built so far")
+    if a.target == "arm":
+        return _verify_arm(a)
     res = verify(load_profile(a.profile), a.steps, runs=a.runs, seed=a.seed, sanitize=a.sanitize,
                  progress=not a.json)
     if a.json:

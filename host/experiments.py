@@ -122,8 +122,34 @@ def report_md(metrics: dict, profile: Profile, plant: PlantParams, controller_no
         m = m3["ABC_wic"]
         L.append(f"| {lab} | {m['last20s_max_abs_error_m'] * 100:.2f} | {m['all']['rmse_m'] * 100:.2f} "
                  f"| {m['all']['pwm_min_us']:.1f}–{m['all']['pwm_max_us']:.1f} |")
+    L += ["", "## The paper's qualitative claims, checked on these runs", "",
+          "| claim | holds here | numbers |", "|---|---|---|"]
+    for claim, ok, nums in claims(metrics, profile):
+        L.append(f"| {claim} | {'yes' if ok else '**no**'} | {nums} |")
     L += ["", "Figures: e1.png, e2.png, e3.png in this directory.", ""]
     return "\n".join(L)
+
+
+def claims(metrics: dict, profile: Profile) -> list[tuple[str, bool, str]]:
+    """The paper's qualitative results, computed from the metrics (what the tests assert too)."""
+    out = []
+    wic, woc = metrics["E1"]["ABC_wic"]["all"], metrics["E1"]["ABC_woc"]["all"]
+    out.append(("E1: compensation lowers RMSE and IA", wic["rmse_m"] < woc["rmse_m"] and wic["ia_m"] < woc["ia_m"],
+                f"RMSE {wic['rmse_m'] * 100:.2f} vs {woc['rmse_m'] * 100:.2f} cm, IA {wic['ia_m']:.2f} vs {woc['ia_m']:.2f} m"))
+    if "ABC" in metrics["E2"] and "PID" in metrics["E2"]:
+        a, p = metrics["E2"]["ABC"], metrics["E2"]["PID"]
+        ok = all(a[w]["rmse_m"] < p[w]["rmse_m"] for w in ("T1", "T2", "T3"))
+        out.append(("E2: ABC RMSE below PID in every window", ok,
+                    ", ".join(f"{w} {a[w]['rmse_m'] * 100:.2f} vs {p[w]['rmse_m'] * 100:.2f} cm" for w in ("T1", "T2", "T3"))))
+    worst = max(v["ABC_wic"]["last20s_max_abs_error_m"] for v in metrics["E3"].values())
+    out.append(("E3: every initial error ends within ±0.04 m (last 20 s)", worst <= 0.04, f"worst {worst * 100:.2f} cm"))
+    lo, hi = profile.neutral_us + profile.u_cl, profile.neutral_us + profile.u_cr
+    ms = [metrics["E1"]["ABC_wic"]["all"], metrics["E2"]["ABC"]["all"]] + [v["ABC_wic"]["all"] for v in metrics["E3"].values()]
+    inside = all(lo <= m["pwm_min_us"] and m["pwm_max_us"] <= hi for m in ms)
+    dz = sum(m.get("deadzone_samples", 0) for m in ms)
+    out.append(("ABC (with compensation) inside saturation, never strictly inside the dead-zone", inside and dz == 0,
+                f"PWM {min(m['pwm_min_us'] for m in ms):.1f}-{max(m['pwm_max_us'] for m in ms):.1f} µs, {dz} samples in the dead-zone"))
+    return out
 
 
 def write_outputs(out: Path, metrics: dict, runs: dict, profile: Profile, plant: PlantParams,

@@ -93,3 +93,14 @@ def test_held_out_plants(plant_name):
         r = simulate(prof, plant, "abc", z0, E1_SCHEDULE, 85.0, warmup=WARMUP_S)
         assert last_max_abs_error(r) <= bound, (plant_name, z0, last_max_abs_error(r))
         assert np.all(r.u >= prof.u_cl) and np.all(r.u <= prof.u_cr)
+
+
+def test_report_claims_table_matches_the_metrics(results):
+    from host.experiments import claims
+
+    prof, _, m, _ = results
+    rows = {c[0].split(":")[0]: c for c in claims(m, prof)}
+    e2 = all(m["E2"]["ABC"][w]["rmse_m"] < m["E2"]["PID"][w]["rmse_m"] for w in ("T1", "T2", "T3"))
+    assert rows["E2"][1] == e2
+    assert rows["E1"][1] == (m["E1"]["ABC_wic"]["all"]["rmse_m"] < m["E1"]["ABC_woc"]["all"]["rmse_m"]
+                             and m["E1"]["ABC_wic"]["all"]["ia_m"] < m["E1"]["ABC_woc"]["all"]["ia_m"])
