@@ -234,6 +234,19 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     if f_mu < 12:
         raise ProfileError(f"fixed point: fuzzy system of {n_rules} rules over {dmax:.3g} sigma leaves {f_mu} "
                            f"fraction bits for memberships; use fewer rules or wider sets")
+    # the weight sum is at least the product over inputs of the membership at half the widest gap
+    w_min = 1.0
+    for row, w in zip(p.fuzzy_centres, p.fuzzy_widths):
+        gap = max(b - a for a, b in zip(row, row[1:])) if len(row) > 1 else 0.0
+        w_min *= math.exp(-0.5 * (0.5 * gap / w) ** 2)
+    # the normalisation divides once: rec = 2^(30 + SH_REC) / sum, then xi = w * rec >> SH_REC;
+    # SH_REC is the largest shift that keeps rec in int32 for the smallest possible sum
+    w_min_q = w_min * 0.99 * 2**f_mu
+    sh_rec = int(math.floor(math.log2(INT32_MAX * w_min_q))) - 30
+    if sh_rec < 8:
+        raise ProfileError(f"fixed point: fuzzy sets too far apart for their widths (weight sum down to {w_min:.3g}); "
+                           f"widen [fuzzy] widths")
+    d.ints["SH_REC"] = min(sh_rec, 62 - 30)
     S["mu"] = Signal("mu", 0.0, 1.0, f_mu, "1", "memberships, rule weights, q = d^2/2 (same format)")
     S["q"] = Signal("q", 0.0, q_max, f_mu, "1", "q = ((x - c)/sigma)^2 / 2")
     S["d"] = _fmt("d", -dmax, dmax, "sigma", "(x - c)/sigma")

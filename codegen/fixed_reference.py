@@ -157,7 +157,8 @@ class FixedABC:
             else:
                 w = [fx.mul_q(a, b, I["SH_MU_MU"], sat) for a in w for b in m]
         total = fx.sat32(sum(w), sat)
-        return total, tuple(fx.div_q(x, total, I["SH_XI"], sat) for x in w)
+        rec = fx.div_q(1 << 30, total, I["SH_REC"], sat)  # one division: 2^(30 + SH_REC) / sum
+        return total, tuple(fx.mul_q(x, rec, I["SH_REC"], sat) for x in w)
 
     def control(self, theta, xi, dm, satv, sat):
         """Eq. (28) u_c0, eq. (31) translation, eq. (17) saturation, PWM."""
@@ -188,7 +189,8 @@ class FixedABC:
         projected = 0
         if norm > I["OM1_R"]:
             projected = 1
-            th = [fx.div_q(t * I["OM1_R"], norm, 0, sat) for t in th]
+            scale = fx.div_q(I["OM1_R"], norm, 30, sat)  # omega1 / ||Theta||, Q30, one division
+            th = [fx.mul_q(t, scale, 30, sat) for t in th]
         inc = fx.mul_q(abs(s_eps), K["DT_KAPPA"], I["SH_S_DK"], sat)
         dm2 = _clamp(fx.add_sat(dm, inc, sat), 0, I["OM2_Q"])
         return tuple(th), dm2, norm, projected

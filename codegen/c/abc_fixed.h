@@ -20,8 +20,16 @@
 
 #include <stdint.h>
 
+/* Small primitives: force inlining where the compiler allows it (-Os would keep them out of
+ * line, and the call overhead is about half of a controller step on a Cortex-M4). */
+#if defined(__GNUC__)
+#define ABCQ_INLINE static inline __attribute__((always_inline))
+#else
+#define ABCQ_INLINE static inline
+#endif
+
 /* Record one saturation event in *sat (null: ignored); sticky at UINT32_MAX. */
-static inline void abcq_sat_event(uint32_t *sat)
+ABCQ_INLINE void abcq_sat_event(uint32_t *sat)
 {
     if (sat != (uint32_t *)0 && *sat < UINT32_MAX) {
         *sat += 1u;
@@ -29,13 +37,13 @@ static inline void abcq_sat_event(uint32_t *sat)
 }
 
 /* floor(x / 2^n) for any int64 x, 0 <= n <= 62; portable (no shift of negatives). */
-static inline int64_t abcq_shr_floor(int64_t x, int n)
+ABCQ_INLINE int64_t abcq_shr_floor(int64_t x, int n)
 {
     return (x >= 0) ? (x >> n) : ~((~x) >> n);
 }
 
 /* floor(x / 2^n + 1/2) (round half up) for any int64 x, 0 <= n <= 62; never overflows. */
-static inline int64_t abcq_shr_round(int64_t x, int n)
+ABCQ_INLINE int64_t abcq_shr_round(int64_t x, int n)
 {
     int64_t t;
     if (n == 0) {
@@ -48,7 +56,7 @@ static inline int64_t abcq_shr_round(int64_t x, int n)
 }
 
 /* Clamp x to [INT32_MIN, INT32_MAX], counting a clamp in *sat. */
-static inline int32_t abcq_sat32(int64_t x, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_sat32(int64_t x, uint32_t *sat)
 {
     if (x > (int64_t)INT32_MAX) {
         abcq_sat_event(sat);
@@ -62,7 +70,7 @@ static inline int32_t abcq_sat32(int64_t x, uint32_t *sat)
 }
 
 /* Clamp x to [lo, hi] (precondition lo <= hi), counting a clamp in *sat. */
-static inline int32_t abcq_sat_range(int64_t x, int32_t lo, int32_t hi, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_sat_range(int64_t x, int32_t lo, int32_t hi, uint32_t *sat)
 {
     if (x > (int64_t)hi) {
         abcq_sat_event(sat);
@@ -76,26 +84,26 @@ static inline int32_t abcq_sat_range(int64_t x, int32_t lo, int32_t hi, uint32_t
 }
 
 /* sat32(a + b) with the sum formed in int64. */
-static inline int32_t abcq_add_sat(int32_t a, int32_t b, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_add_sat(int32_t a, int32_t b, uint32_t *sat)
 {
     return abcq_sat32((int64_t)a + (int64_t)b, sat);
 }
 
 /* sat32(a - b) with the difference formed in int64. */
-static inline int32_t abcq_sub_sat(int32_t a, int32_t b, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_sub_sat(int32_t a, int32_t b, uint32_t *sat)
 {
     return abcq_sat32((int64_t)a - (int64_t)b, sat);
 }
 
 /* sat32(shr_round(a * b, n)); Q(p) * Q(q) >> n -> Q(p + q - n); 0 <= n <= 62. */
-static inline int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
 {
     return abcq_sat32(abcq_shr_round((int64_t)a * (int64_t)b, n), sat);
 }
 
 /* sat32(round_half_away(num * 2^n / den)) for den > 0 and |num| * 2^n < 2^63
    (precondition); den <= 0 returns 0 and counts one sat event. */
-static inline int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
+ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 {
     uint64_t mag;
     uint64_t q;
@@ -113,7 +121,7 @@ static inline int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 }
 
 /* floor(sqrt(x)) exactly for every uint64 x; bitwise, 32 fixed iterations. */
-static inline uint32_t abcq_isqrt64(uint64_t x)
+ABCQ_INLINE uint32_t abcq_isqrt64(uint64_t x)
 {
     uint64_t rem = x;
     uint64_t root = 0u;
@@ -134,7 +142,7 @@ static inline uint32_t abcq_isqrt64(uint64_t x)
 
 /* Linear interpolation in table[0..n_points-1] sampled at x = i * 2^k (0 <= k <= 30):
    x < 0 -> table[0]; x >= last point -> table[n_points-1]; n_points < 1 -> 0. */
-static inline int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x, int k)
+ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 {
     int32_t i;
     int32_t f;

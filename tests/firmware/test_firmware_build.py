@@ -16,10 +16,13 @@ pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
+    from codegen.telemetry import generate_mavlink
+
     b = tmp_path_factory.mktemp("fw")
     generate(load_profile(), b / "generated")
-    r = subprocess.run(["make", "-C", str(ROOT / "firmware_stm32"), "firmware", f"BUILD={b}", f"GEN={b / 'generated'}"],
-                       capture_output=True, text=True)
+    mav = generate_mavlink(b / "mavlink")
+    r = subprocess.run(["make", "-C", str(ROOT / "firmware_stm32"), "firmware", f"BUILD={b}", f"GEN={b / 'generated'}",
+                        f"MAVLINK={mav}"], capture_output=True, text=True)
     return b, r
 
 
@@ -36,7 +39,7 @@ def test_elf_holds_the_application_and_no_float_helpers(built):
     b, _ = built
     nm = subprocess.run(["arm-none-eabi-nm", str(b / "abc-depth.elf")], capture_output=True, text=True).stdout
     syms = {ln.split()[-1] for ln in nm.splitlines() if ln.strip()}
-    assert {"main", "app_step", "abc_step", "ms5837_poll", "Reset_Handler", "abc_hal_pwm_write_us"} <= syms
+    assert {"main", "app_step", "abc_step", "ms5837_poll", "Reset_Handler", "abc_hal_pwm_write_us", "telem_poll"} <= syms
     assert not {s for s in syms if re.match(r"__aeabi_[fd](add|sub|mul|div)|malloc$", s)}
 
 
@@ -47,6 +50,6 @@ def test_rate_refused_by_the_build(built, tmp_path):
     shutil.copytree(b / "generated", gen)
     cfg = gen / "abc_app_config.h"
     cfg.write_text(cfg.read_text().replace("#define APP_PERIOD_US 50000u", "#define APP_PERIOD_US 10000u"))
-    r = subprocess.run(["make", "-C", str(ROOT / "firmware_stm32"), "firmware", f"BUILD={tmp_path / 'b'}", f"GEN={gen}"],
-                       capture_output=True, text=True)
+    r = subprocess.run(["make", "-C", str(ROOT / "firmware_stm32"), "firmware", f"BUILD={tmp_path / 'b'}", f"GEN={gen}",
+                        f"MAVLINK={b / 'mavlink'}"], capture_output=True, text=True)
     assert r.returncode != 0 and "app_rate_fits_osr" in (r.stdout + r.stderr)
