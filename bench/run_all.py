@@ -3,7 +3,9 @@
 - controller steps per second of each Python reference controller;
 - wall time of one E2 closed loop (267 s simulated, plus the 120 s warm-up) per controller.
 """
+import sys
 import time
+from pathlib import Path
 
 from codegen.profile import load_profile
 from codegen.reference import make_controller
@@ -39,3 +41,8 @@ if __name__ == "__main__":
     import codegen_bench  # noqa: E402  (bench/ is the script's directory)
 
     codegen_bench.main()
+    print()
+    import subprocess
+
+    # instructions per step on the emulated Cortex-M4, sizes (needs arm-none-eabi-gcc and unicorn)
+    subprocess.run([sys.executable, str(Path(__file__).with_name("pil_bench.py"))], check=False)

@@ -36,9 +36,12 @@ void telem_state_values(const app_t *app, float out[TELEM_ABCSTATE_N])
         float th = q_to_f(c->theta[k], ABC_F_THETA);
         th2 += th * th;
     }
-    out[0] = (float)app->depth_um * 1e-6f;
-    out[1] = (float)app->setpoint_um * 1e-6f;
-    out[2] = (float)(app->depth_um - app->setpoint_um) * 1e-6f;
+    /* the depth and set-point of the controller's last step (the latest sample before it runs) */
+    int32_t depth = c->started ? c->zm : app->depth_um;
+    int32_t setpoint = c->started ? c->zd : app->setpoint_um;
+    out[0] = (float)depth * 1e-6f;
+    out[1] = (float)setpoint * 1e-6f;
+    out[2] = (float)(depth - setpoint) * 1e-6f;
     out[3] = q_to_f(c->s, ABC_F_S);
     out[4] = q_to_f(c->s_eps, ABC_F_S);
     out[5] = (float)((int32_t)app->pwm_us - (int32_t)ABC_PWM_NEUTRAL);
