@@ -157,6 +157,9 @@ def cmd_vehicle(a) -> int:
         raise ProfileError("--speed must be > 0")
     if (a.port is None) == (not a.pty):
         raise ProfileError("give exactly one of --port URL or --pty")
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C even when started in the background
     port = PtyPort() if a.pty else SerialPort(a.port, a.baud)
     print(port.name, flush=True)
     print(f"vehicle: MAVLink on {port.name} (system {prof.telemetry['system_id']}), speed x{a.speed:g}"

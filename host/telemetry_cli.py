@@ -108,9 +108,12 @@ class _SigTerm:
     """SIGTERM ends the logger like Ctrl-C (summary, exit 0), while it runs in the main thread."""
 
     def __enter__(self):
-        self._old = None
+        self._old = self._old_int = None
         try:
             self._old = signal.signal(signal.SIGTERM, self._raise)
+            # a process started in the background inherits SIGINT ignored, and Python then
+            # leaves it ignored: install Ctrl-C explicitly so SIGINT always ends the logger
+            self._old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
         except ValueError:          # not the main thread
             pass
         return self
@@ -122,6 +125,8 @@ class _SigTerm:
     def __exit__(self, *exc):
         if self._old is not None:
             signal.signal(signal.SIGTERM, self._old)
+        if self._old_int is not None:
+            signal.signal(signal.SIGINT, self._old_int)
         return False
 
 
