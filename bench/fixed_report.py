@@ -22,14 +22,13 @@ def compare(p, z_meas, z_d):
     fl, fi = ABC(p), FixedABC(p)
     sf, si = fl.init(), fi.init()
     fu = 2.0 ** -fi.d.f("u")
-    du, dpwm, flips = [], [], 0
+    du, flips = [], 0
     for zm, zd in zip(z_meas, z_d):
         sf, of = fl.step(sf, float(zm), float(zd))
         si = fi.step(si, int(round(zm * 1e6)), int(round(zd * 1e6)))
         du.append(si.u * fu - of.u)
-        dpwm.append(si.pwm - of.pwm)
         flips += (of.s > p.epsilon) != (si.s * 2.0 ** -fi.d.f("s") > p.epsilon)
-    return np.array(du), np.array(dpwm), flips
+    return np.array(du), flips
 
 
 def main(name="paper"):
@@ -43,7 +42,7 @@ def main(name="paper"):
     runs += [simulate(p, pl, "abc", 0.65 + e0, E1_SCHEDULE, 85.0, warmup=WARMUP_S) for e0 in E3_ERRORS]
     res = [compare(p, r.z_meas, r.z_d) for r in runs]
     du = np.concatenate([x[0] for x in res])
-    flips = sum(x[2] for x in res)
+    flips = sum(x[1] for x in res)
     a = np.abs(du)
     print(f"\nsamples {len(a)} (same inputs to both, from E2 and E3 closed loops; the float reference starts cold,"
           f" the warm-up is not replayed)")

@@ -39,12 +39,9 @@ def _l1_bounds(step, n: int = 4000) -> list[tuple[float, float]]:
     dc = list(out)
     st = None
     acc = [0.0] * len(dc)
-    prev = None
     for k in range(n):
         st, out = step(st, 1.0 if k == 0 else 0.0)
         acc = [a + abs(o) for a, o in zip(acc, out)]
-        prev = out
-    del prev
     return list(zip(dc, acc))
 
 
@@ -310,7 +307,7 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
         SH_DZ_E=sh_("z", "INV_L", "e"), SH_DV_E1=sh_("v", "INV_L", "e1"), SH_DA_E2=sh_("a", "INV_L", "e2"),
         SH_E2_S=sh_("e2", None, "s"), SH_E1_S=sh_("e1", "TWO_LAM", "s"), SH_E_S=sh_("e", "LAM2", "s"),
         SH_S_SAT=sh_("s", "INV_EPS", "sat"), SH_SAT_S=sh_("sat", "EPS", "s"),
-        SH_MU_MU=S["mu"].frac, SH_XI=Q_SAT,
+        SH_MU_MU=S["mu"].frac,
         SH_FZ=S["theta"].frac + Q_SAT - S["u"].frac, SH_DSAT=S["dm"].frac + Q_SAT - S["u"].frac,
         SH_S_GA=sh_("s", "DT_GAMMA", "ga"), SH_GA_XI=S["ga"].frac + Q_SAT - S["theta"].frac,
         SH_S_DK=sh_("s", "DT_KAPPA", "dm"), SH_U_PWM=S["u"].frac,

@@ -236,13 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall-clock second")
     w.add_argument("--out", help="CSV of the simulation (true and measured depth per control period)")
     w.set_defaults(func=cmd_vehicle)
-    try:
-        from host.telemetry_cli import add_log_parser, add_plot_parser
+    from host.telemetry_cli import add_log_parser, add_plot_parser
 
-        add_log_parser(sub)
-        add_plot_parser(sub)
-    except ImportError:
-        pass
+    add_log_parser(sub)
+    add_plot_parser(sub)
     return ap
 
 

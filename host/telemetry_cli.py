@@ -167,28 +167,11 @@ def cmd_plot(a) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="abcdepth", description="Telemetry logger and plot (standalone entry).",
-                                 formatter_class=FMT)
-    ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    add_log_parser(sub)
-    add_plot_parser(sub)
-    return ap
-
-
 def main(argv: list[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
-    try:
-        return a.func(a)
-    except (ValueError, OSError) as exc:
-        if a.debug:
-            raise
-        print(f"abcdepth: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("abcdepth: interrupted", file=sys.stderr)
-        return 130
+    """`python -m host.telemetry_cli log|plot ...`: the same as `abcdepth log|plot ...`."""
+    from host.cli import main as abcdepth_main
+
+    return abcdepth_main(argv)
 
 
 if __name__ == "__main__":

@@ -130,7 +130,7 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
     runs = runs or max(2, min(40, steps // 2000))
     per = max(1, steps // runs)
     n_adv = max(1, runs // 4)
-    total, max_diff, sat, clamps = 0, 0, 0, 0
+    total, sat, clamps = 0, 0, 0
     names = []
     for ri in range(runs):
         n = per if ri < runs - 1 else steps - per * (runs - 1)
@@ -168,4 +168,5 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
             sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")
-    return VerifyResult(target, total, runs, max_diff, sat, list(FState.__dataclass_fields__), None, clamps, names)
+    # no mismatch: every signal equal at every step, so the largest difference is 0 LSB
+    return VerifyResult(target, total, runs, 0, sat, list(FState.__dataclass_fields__), None, clamps, names)
