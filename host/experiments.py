@@ -122,12 +122,34 @@ def report_md(metrics: dict, profile: Profile, plant: PlantParams, controller_no
         m = m3["ABC_wic"]
         L.append(f"| {lab} | {m['last20s_max_abs_error_m'] * 100:.2f} | {m['all']['rmse_m'] * 100:.2f} "
                  f"| {m['all']['pwm_min_us']:.1f}–{m['all']['pwm_max_us']:.1f} |")
-    L += ["", "## The paper's qualitative claims, checked on these runs", "",
-          "| claim | holds here | numbers |", "|---|---|---|"]
+    L += ["", "## The paper's qualitative claims, checked on these runs and on the paper's own tables", "",
+          "| claim | holds here | numbers | holds in the paper's tables |", "|---|---|---|---|"]
+    in_paper = paper_claims(paper)
     for claim, ok, nums in claims(metrics, profile):
-        L.append(f"| {claim} | {'yes' if ok else '**no**'} | {nums} |")
+        key = claim.split(":")[0]
+        pp = "; ".join(f"{src}: {'yes' if pok else '**no**'} ({pnums})" for src, pok, pnums in in_paper.get(key, [])) or "–"
+        L.append(f"| {claim} | {'yes' if ok else '**no**'} | {nums} | {pp} |")
     L += ["", "Figures: e1.png, e2.png, e3.png in this directory.", ""]
     return "\n".join(L)
+
+
+def paper_claims(paper: list[dict]) -> dict[str, list[tuple[str, bool, str]]]:
+    """The E1 and E2 claims computed on the paper's own Tables 1 and 2 (each run on its own)."""
+    out: dict[str, list[tuple[str, bool, str]]] = {}
+    t1 = {r["controller"]: r for r in paper if r["table"] == "1"}
+    if {"ABC_wic", "ABC_woc"} <= set(t1):
+        wic, woc = t1["ABC_wic"], t1["ABC_woc"]
+        ok = float(wic["rmse_cm"]) < float(woc["rmse_cm"]) and float(wic["ia"]) < float(woc["ia"])
+        out["E1"] = [("Table 1", ok, f"RMSE {wic['rmse_cm']} vs {woc['rmse_cm']} cm, IA {wic['ia']} vs {woc['ia']} m")]
+    t2 = {(r["run"], r["controller"], r["window"]): float(r["rmse_cm"]) for r in paper if r["table"] == "2"}
+    for run in sorted({k[0] for k in t2}):
+        wins = [w for w in ("T1", "T2", "T3") if (run, "ABC", w) in t2 and (run, "PID", w) in t2]
+        if not wins:
+            continue
+        ok = all(t2[(run, "ABC", w)] < t2[(run, "PID", w)] for w in wins)
+        nums = ", ".join(f"{w} {t2[(run, 'ABC', w)]:.2f} vs {t2[(run, 'PID', w)]:.2f} cm" for w in wins)
+        out.setdefault("E2", []).append((f"Table 2 run {run}", ok, nums))
+    return out
 
 
 def claims(metrics: dict, profile: Profile) -> list[tuple[str, bool, str]]:

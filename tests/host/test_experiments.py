@@ -32,7 +32,7 @@ def test_e1_compensation_lowers_rmse_and_ia(results):
 
 
 @pytest.mark.xfail(strict=True, reason="the paper's claim does not hold in simulation against a PID tuned by the "
-                   "same procedure (bench/tune.py): PID's E2 RMSE is lower in T1 and T2; see docs/results.md")
+                   "same procedure (bench/tune.py): PID's E2 RMSE is lower in every window; see docs/results.md")
 def test_e2_abc_rmse_below_pid_in_each_window(results):
     _, _, m, _ = results
     for w in ("T1", "T2", "T3"):
@@ -104,3 +104,26 @@ def test_report_claims_table_matches_the_metrics(results):
     assert rows["E2"][1] == e2
     assert rows["E1"][1] == (m["E1"]["ABC_wic"]["all"]["rmse_m"] < m["E1"]["ABC_woc"]["all"]["rmse_m"]
                              and m["E1"]["ABC_wic"]["all"]["ia_m"] < m["E1"]["ABC_woc"]["all"]["ia_m"])
+
+
+def test_paper_claims_are_computed_from_the_paper_tables():
+    """The report's last column: the same claims on the paper's own Tables 1-2, run by run."""
+    import csv
+
+    from host.experiments import PAPER_TABLES, paper_claims, read_paper_tables
+
+    with open(PAPER_TABLES) as f:
+        rows = list(csv.DictReader(ln for ln in f if not ln.startswith("#")))
+    got = paper_claims(read_paper_tables())
+    runs = sorted({r["run"] for r in rows if r["table"] == "2"})
+    assert [src for src, _, _ in got["E2"]] == [f"Table 2 run {r}" for r in runs]
+    for (src, ok, _), run in zip(got["E2"], runs):
+        rm = {(r["controller"], r["window"]): float(r["rmse_cm"]) for r in rows if r["table"] == "2" and r["run"] == run}
+        assert ok == all(rm[("ABC", w)] < rm[("PID", w)] for w in ("T1", "T2", "T3")), src
+    t1 = {r["controller"]: r for r in rows if r["table"] == "1"}
+    assert got["E1"][0][1] == (float(t1["ABC_wic"]["rmse_cm"]) < float(t1["ABC_woc"]["rmse_cm"])
+                               and float(t1["ABC_wic"]["ia"]) < float(t1["ABC_woc"]["ia"]))
+    # one window where PID wins makes that run's claim false
+    flipped = [dict(r, rmse_cm="9.0") if (r["table"], r["controller"], r["window"]) == ("2", "ABC", "T2") else r
+               for r in rows]
+    assert not any(ok for _, ok, _ in paper_claims(flipped)["E2"])
