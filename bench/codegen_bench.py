@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen.f32_reference import F32ABC
 from codegen.fixed_reference import FixedABC, FixedAdapter
 from codegen.generate import generate
 from codegen.profile import load_profile
@@ -57,8 +58,21 @@ def main() -> None:
         st = cc.init()
         cc.batch(st, z_um[:n], zd_um[:n])
 
+    p32 = p.with_changes(numeric="f32")
+    tw32, cc32 = F32ABC(p32), CController(p32)
+
+    def py_f32(n):
+        st = tw32.init()
+        for k in range(n):
+            st = tw32.step(st, z_um[k], 650_000)
+
+    def c32_batch(n):
+        st = cc32.init()
+        cc32.batch(st, z_um[:n], zd_um[:n])
+
     print("| implementation | steps/s |\n|---|---|")
     for name, fn, n in (("Python float64 reference", py_float, 20_000), ("Python fixed-point twin", py_fixed, 5_000),
+                        ("Python float32 twin", py_f32, 2_000), ("C float32, batch step", c32_batch, 200_000),
                         ("C, one cffi call per step", c_single, 200_000), ("C, batch step", c_batch, 200_000)):
         print(f"| {name} | {rate(fn, n):,.0f} |", flush=True)
     pl = load_plant()
@@ -70,15 +84,16 @@ def main() -> None:
     if not arm:
         print("Cortex-M4 size: skipped (arm-none-eabi-gcc not installed)")
         return
-    with tempfile.TemporaryDirectory() as td:
-        generate(p, Path(td))
-        obj = Path(td) / "c.o"
-        subprocess.run([arm, "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Os", "-std=c99",
-                        "-ffunction-sections", "-fdata-sections", "-c", str(Path(td) / "abc_controller.c"), "-o", str(obj)],
-                       check=True)
-        out = subprocess.run(["arm-none-eabi-size", str(obj)], capture_output=True, text=True, check=True).stdout
-        print("Cortex-M4 (-Os, fixed point) size of the generated controller:")
-        print(out.strip())
+    for numeric in ("fixed", "f32"):
+        with tempfile.TemporaryDirectory() as td:
+            generate(p.with_changes(numeric=numeric), Path(td))
+            obj = Path(td) / "c.o"
+            subprocess.run([arm, "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Os", "-std=c99",
+                            "-ffp-contract=off", "-ffunction-sections", "-fdata-sections", "-c",
+                            str(Path(td) / "abc_controller.c"), "-o", str(obj)], check=True)
+            out = subprocess.run(["arm-none-eabi-size", str(obj)], capture_output=True, text=True, check=True).stdout
+            print(f"Cortex-M4 (-Os, numeric = {numeric}) size of the generated controller:")
+            print(out.strip())
 
 
 if __name__ == "__main__":

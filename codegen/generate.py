@@ -133,10 +133,74 @@ def app_context(profile: Profile) -> dict:
     )
 
 
+F32_CONST_DOC = {
+    "UM": "µm -> m", "DT": "control period, s", "DT2H": "dt^2 / 2", "EST_G": "estimator gain g",
+    "EST_H": "estimator gain h / dt", "EST_K": "estimator gain 2 k / dt^2", "WN2": "shaping wn^2",
+    "TWO_WN": "shaping 2 wn", "INV_L": "1 / length unit, 1/m", "TWO_LAM": "2 lambda", "LAM2": "lambda^2",
+    "EPS": "epsilon", "INV_EPS": "1 / epsilon", "DT_GAMMA": "dt gamma", "DT_KAPPA": "dt kappa",
+    "OM1": "Omega1, µs", "OM2": "Omega2, µs", "U_L": "dead-zone u_l, µs", "U_R": "dead-zone u_r, µs",
+    "U_CL": "saturation u_cl, µs", "U_CR": "saturation u_cr, µs", "THETA0": "Theta-hat(0), µs",
+    "DM0": "D_m-hat(0), µs", "LN2_HI": "ln 2, high part", "LN2_LO": "ln 2, low part", "INV_LN2": "1 / ln 2",
+}
+
+
+def f32_state_fields(profile: Profile) -> list[Field]:
+    """The f32 C struct's fields (codegen.f32_reference.F32_STATE_FIELDS order)."""
+    from .f32_reference import F32_STATE_FIELDS, INT_FIELDS
+
+    n, m = profile.n_rules, len(profile.fuzzy_inputs) * profile.fuzzy_sets
+    lengths = {"theta": n, "xi": n, "mu": m}
+    docs = {"started": "0 until the first sample", "sat_events": "always 0 (no saturating arithmetic in f32)",
+            "input_clamps": "inputs clamped to the sensor range", "zm": "depth input after the range clamp, µm",
+            "zd": "set-point input after the range clamp, µm", "pwm": "PWM pulse, µs",
+            "projected": "1 if the projection acted this step", "z": "depth estimate, m", "v": "rate estimate, m/s",
+            "a": "acceleration estimate, m/s^2", "r": "shaped set-point, m", "r1": "its rate, m/s",
+            "r2": "its acceleration, m/s^2", "theta": "Theta-hat, µs", "dm": "D_m-hat, µs", "e": "e, L",
+            "e1": "e', L/s", "e2": "e'', L/s^2", "s": "s, L/s^2", "s_eps": "s_eps, L/s^2", "satv": "sat(s/epsilon)",
+            "mu": "memberships, input-major", "w_sum": "sum of rule weights", "xi": "basis Xi",
+            "fz": "Theta-hat^T Xi, µs", "u_c0": "u_c0, µs", "u_c": "after dead-zone translation, µs",
+            "u": "after saturation, µs", "norm": "||Theta-hat|| before projection, µs"}
+    out = []
+    for name in F32_STATE_FIELDS:
+        ctype = ("uint32_t" if name in ("sat_events", "input_clamps") else "int32_t") if name in INT_FIELDS else "float"
+        k = lengths.get(name, 0)
+        out.append(Field(name, ctype, f"[{k}]" if k else "", docs[name], k))
+    return out
+
+
+def render_f32(profile: Profile) -> dict[str, str]:
+    """The float32 variant's files (no abc_fixed.h); same API as the fixed variant."""
+    from .f32_reference import EXP_COEFFS, c_float, f32_design
+
+    d = f32_design(profile)
+    env = _env()
+    pw = [c_float(x) + "," for x in d.pow2_neg]
+    ctx = dict(
+        profile=profile, rate_hz=c_int(int(round(profile.rate_hz))) if float(profile.rate_hz).is_integer() else profile.rate_hz,
+        ints=d.ints, f32_consts=[(n, c_float(v), F32_CONST_DOC[n]) for n, v in d.consts.items()],
+        centres=[", ".join(c_float(x) for x in row) for row in d.centres],
+        inv_sigma=", ".join(c_float(x) for x in d.inv_sigma), input_src=", ".join(f"{x}u" for x in d.ints["IN_SRC"]),
+        pow2_rows=[" ".join(pw[i:i + 4]) for i in range(0, len(pw), 4)],
+        exp_coeffs=[c_float(c) for c in EXP_COEFFS], state_fields=f32_state_fields(profile),
+        state_doc="Units: abc_config.h (float32: metres, µs, length units L).",
+    )
+    ctx.update(app_context(profile))
+    templates = {"abc_config.h": "abc_config_f32.h.j2", "abc_controller.h": "abc_controller.h.j2",
+                 "abc_controller.c": "abc_controller_f32.c.j2", "abc_app_config.h": "abc_app_config.h.j2"}
+    out = {}
+    for name, tname in templates.items():
+        ctx["preamble"] = preamble(f"codegen/templates/{tname}", profile)
+        out[name] = env.get_template(tname).render(**ctx)
+    return out
+
+
 def render(profile: Profile, fd: FixedDesign | None = None) -> dict[str, str]:
     """All output files as {name: text}; raises ProfileError before anything exists on disk."""
-    if profile.numeric != "fixed":
-        raise ProfileError(f"{profile.source}: numeric = {profile.numeric!r} is not generated yet; use \"fixed\"")
+    if profile.numeric == "f32":
+        from .telemetry import check_budget
+
+        check_budget(profile)
+        return render_f32(profile)
     d = fd or design(profile)
     from .telemetry import check_budget
 
@@ -154,7 +218,7 @@ def render(profile: Profile, fd: FixedDesign | None = None) -> dict[str, str]:
         inv_sigma=", ".join(c_int(d.c(f"INV_SIG{i}")) for i in range(n_in)),
         inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),
         input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
-        state_fields=state_fields(d),
+        state_fields=state_fields(d), state_doc="Q formats: abc_config.h.",
     )
     ctx.update(app_context(profile))
     out = {}

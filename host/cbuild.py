@@ -32,9 +32,12 @@ def build_root() -> Path:
     return (Path(os.environ.get("ABCDEPTH_BUILD", "build")) / "cffi").resolve()
 
 
-def cdef_text(d: FixedDesign) -> str:
+F32_FLAGS = ["-ffp-contract=off", "-Wdouble-promotion"]  # the f32 variant: no FMA, so it matches its twin bit for bit
+
+
+def cdef_text(fields_) -> str:
     lines = ["typedef struct abc_state {"]
-    for f in state_fields(d):
+    for f in fields_:
         lines.append(f"    {f.ctype} {f.name}{f.dims};")
     lines += ["} abc_state_t;",
               "void abc_init(abc_state_t *st);",
@@ -45,12 +48,25 @@ def cdef_text(d: FixedDesign) -> str:
 
 
 def build(profile: Profile, sanitize: str = "none", quiet: bool = True):
-    """Generate, compile and import the controller for `profile`; return (module, design, key)."""
+    """Generate, compile and import the controller for `profile`; return (module, design, key).
+
+    The design is a FixedDesign, or an F32Design for `numeric = "f32"` (built with F32_FLAGS).
+    """""
     import cffi
 
-    d = design(profile)
-    files = render(profile, d)
+    if profile.numeric == "f32":
+        from codegen.f32_reference import f32_design
+        from codegen.generate import f32_state_fields
+
+        d, fields_ = f32_design(profile), f32_state_fields(profile)
+        files = render(profile)
+    else:
+        d = design(profile)
+        fields_ = state_fields(d)
+        files = render(profile, d)
     cflags, ldflags = SANITIZE[sanitize]
+    if profile.numeric == "f32":
+        cflags = cflags + F32_FLAGS
     key = hashlib.sha256((sources_hash(files) + " ".join(BASE_FLAGS + cflags)).encode()).hexdigest()[:16]
     modname = f"_abc_{key}"
     out = build_root() / modname
@@ -59,7 +75,7 @@ def build(profile: Profile, sanitize: str = "none", quiet: bool = True):
         src_dir = out / "src"
         write(files, src_dir)
         ffi = cffi.FFI()
-        ffi.cdef(cdef_text(d))
+        ffi.cdef(cdef_text(fields_))
         ffi.set_source(modname, '#include "abc_controller.h"', sources=[str(src_dir / "abc_controller.c")],
                        include_dirs=[str(src_dir)], extra_compile_args=BASE_FLAGS + cflags, extra_link_args=ldflags)
         if quiet:
@@ -98,7 +114,13 @@ class CController:
     def __init__(self, profile: Profile, sanitize: str = "none"):
         self.lib_mod, self.d, self.key = build(profile, sanitize)
         self.ffi, self.lib = self.lib_mod.ffi, self.lib_mod.lib
-        self._fields = state_fields(self.d)
+        self.f32 = profile.numeric == "f32"
+        if self.f32:
+            from codegen.generate import f32_state_fields
+
+            self._fields = f32_state_fields(profile)
+        else:
+            self._fields = state_fields(self.d)
 
     def init(self):
         st = self.ffi.new("abc_state_t *")
@@ -109,11 +131,16 @@ class CController:
         self.lib.abc_step(st, z_um, zd_um)
         return st
 
-    def to_fstate(self, st) -> FState:
+    def to_fstate(self, st):
+        """The C state as the twin's state type (FState, or F32State for the f32 variant)."""
         vals = {}
         for f in self._fields:
             x = getattr(st, f.name)
-            vals[f.name] = tuple(x[i] for i in range(f.length)) if f.length else int(x)
+            vals[f.name] = tuple(x[i] for i in range(f.length)) if f.length else (x if self.f32 else int(x))
+        if self.f32:
+            from codegen.f32_reference import as_f32state
+
+            return as_f32state(vals)
         return FState(**vals)
 
     def batch(self, st, z_um, zd_um):

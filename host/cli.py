@@ -9,7 +9,7 @@ from pathlib import Path
 from codegen.profile import ProfileError, load_profile
 from codegen.reference import CONTROLLERS
 
-FIXED_CONTROLLERS = ("c", "c-woc", "fixed", "firmware", "firmware-woc")
+FIXED_CONTROLLERS = ("c", "c-woc", "fixed", "c-f32", "c-f32-woc", "f32", "firmware", "firmware-woc")
 
 
 def resolve_controller(kind: str, prof):
@@ -18,7 +18,15 @@ def resolve_controller(kind: str, prof):
         return kind
     from codegen.fixed_reference import FixedABC, FixedAdapter
 
-    p = prof.with_changes(thruster={"deadzone_compensation": kind != "c-woc"})
+    if kind in ("f32", "c-f32", "c-f32-woc"):
+        from codegen.f32_reference import F32ABC, F32Adapter
+        from host.cbuild import CController
+
+        p = prof.with_changes(numeric="f32", thruster={"deadzone_compensation": kind != "c-f32-woc"})
+        if kind == "f32":
+            return F32Adapter(F32ABC(p), "ABC_f32")
+        return F32Adapter(CController(p), "ABC_c_f32" if kind == "c-f32" else "ABC_c_f32_woc")
+    p = prof.with_changes(numeric="fixed", thruster={"deadzone_compensation": kind != "c-woc"})
     if kind == "fixed":
         return FixedAdapter(FixedABC(p), "ABC_fixed")
     from host.cbuild import CController
@@ -90,11 +98,17 @@ def cmd_experiments(a) -> int:
 def cmd_generate(a) -> int:
     from codegen.generate import generate
 
-    paths = generate(load_profile(a.profile), Path(a.out))
+    paths = generate(_profile_numeric(a), Path(a.out))
     for p in paths:
         print(p)
     print(f"generated {len(paths)} files in {a.out}", file=sys.stderr)
     return 0
+
+
+def _profile_numeric(a):
+    """The --profile, with --numeric (when given) replacing its numeric key."""
+    prof = load_profile(a.profile)
+    return prof.with_changes(numeric=a.numeric) if a.numeric else prof
 
 
 def _verify_arm(a) -> int:
@@ -128,21 +142,25 @@ def cmd_verify(a) -> int:
     if a.steps < 1:
         raise ProfileError("--steps must be >= 1")
     if a.target == "arm":
+        if _profile_numeric(a).numeric == "f32":
+            raise ProfileError("--target arm runs the fixed-point variant only; drop --numeric f32 (or use --target host)")
         return _verify_arm(a)
-    res = verify(load_profile(a.profile), a.steps, runs=a.runs, seed=a.seed, sanitize=a.sanitize,
-                 progress=not a.json)
+    prof = _profile_numeric(a)
+    res = verify(prof, a.steps, runs=a.runs, seed=a.seed, sanitize=a.sanitize, progress=not a.json)
     if a.json:
         print(json.dumps(res.as_json()))
     if res.mismatch:
         m = res.mismatch
-        print(f"verify: MISMATCH in {m.run} at step {m.step}: signal {m.signal}: python_fixed="
-              f"{m.values['python_fixed']} c_host={m.values['c_host']}; last inputs (depth_um, setpoint_um): "
+        twin = "python_f32" if prof.numeric == "f32" else "python_fixed"
+        print(f"verify: MISMATCH in {m.run} at step {m.step}: signal {m.signal}: {twin}="
+              f"{m.values[twin]} c_host={m.values['c_host']}; last inputs (depth_um, setpoint_um): "
               f"{m.inputs}", file=sys.stderr)
         return 1
     if res.saturation_events:
         print(f"verify: {res.saturation_events} saturation events: the formats did not hold", file=sys.stderr)
         return 1
-    print(f"verify: {res.steps} steps in {res.runs} runs, 0 LSB difference on {len(res.signals)} signals, "
+    unit = "float32 ulp (bit-identical)" if prof.numeric == "f32" else "LSB"
+    print(f"verify: {res.steps} steps in {res.runs} runs, 0 {unit} difference on {len(res.signals)} signals, "
           f"0 saturation events ({res.input_clamps} inputs clamped to the sensor range)", file=sys.stderr)
     return 0
 
@@ -186,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(s)
     s.add_argument("--controller", choices=CONTROLLERS + FIXED_CONTROLLERS, default="abc",
                    help="c / c-woc: the generated C (host build); fixed: the Python fixed-point twin; "
+                        "c-f32 / c-f32-woc / f32: the float32 variant (generated C / its Python twin); "
                         "firmware / firmware-woc: the whole firmware application (host port, MS5837 model)")
     s.add_argument("--initial-depth", type=float, default=0.5, help="z(0), m")
     s.add_argument("--setpoint", default="0.65", help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65")
@@ -210,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
     g.add_argument("--out", default="build/generated", help="output directory")
+    g.add_argument("--numeric", choices=("fixed", "f32"), default=None,
+                   help="override the profile's numeric variant: fixed (Q formats) or f32 (float32, for the M4F's FPU)")
     g.set_defaults(func=cmd_generate)
 
     v = sub.add_parser("verify", help="lockstep: Python fixed twin vs the generated C, every signal, every step",
@@ -221,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--target", default="host", choices=("host", "arm"))
     v.add_argument("--sanitize", default="none", choices=("none", "undefined", "address"),
                    help="build the C with sanitizers (address needs LD_PRELOAD of libasan)")
+    v.add_argument("--numeric", choices=("fixed", "f32"), default=None,
+                   help="override the profile's numeric variant (f32: float32 twin vs C, bit for bit)")
     v.add_argument("--json", action="store_true")
     v.set_defaults(func=cmd_verify)
 

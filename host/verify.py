@@ -1,4 +1,8 @@
-"""Lockstep verification (SIL): the Python fixed-point twin against the generated C, every signal, every step.
+"""Lockstep verification (SIL): the Python twin against the generated C, every signal, every step.
+
+The twin is the fixed-point one (codegen/fixed_reference.py), or for `numeric = "f32"` the
+float32 one (codegen/f32_reference.py), where "LSB" means one float32 ulp and equality is
+bit equality.
 
 Inputs come from closed-loop runs (the C controller drives a randomised plant: mass,
 buoyancy, slopes, lag, disturbance, sensor noise and seed drawn per run; random set-point
@@ -54,6 +58,25 @@ def _diff(a, b) -> int:
     if isinstance(a, tuple):
         return max((abs(x - y) for x, y in zip(a, b)), default=0)
     return abs(a - b)
+
+
+def _ulp(a, b) -> int:
+    """Largest distance in float32 ulps (integers: plain difference) between two values or tuples."""
+    from codegen.f32_reference import ulp_diff
+
+    if isinstance(a, tuple):
+        return max((_ulp(x, y) for x, y in zip(a, b)), default=0)
+    if isinstance(a, int):
+        return abs(a - b)
+    return ulp_diff(a, b)
+
+
+def _shown(profile: Profile, key: str, twin_state, c_state) -> dict:
+    """Both values of a mismatching signal, as plain numbers (floats for the f32 variant)."""
+    def plain(x):
+        return [plain(y) for y in x] if isinstance(x, tuple) else (int(x) if isinstance(x, int) else float(x))
+    twin = "python_f32" if profile.numeric == "f32" else "python_fixed"
+    return {twin: plain(getattr(twin_state, key)), "c_host": plain(getattr(c_state, key))}
 
 
 def random_plant(rng: random.Random):
@@ -125,7 +148,12 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
     from .cbuild import CController
 
     c = CController(profile, sanitize)
-    twin = FixedABC(profile, fd=c.d)
+    if profile.numeric == "f32":
+        from codegen.f32_reference import F32ABC
+
+        twin = F32ABC(profile, fd=c.d)
+    else:
+        twin = FixedABC(profile, fd=c.d)
     rng = random.Random(seed)
     runs = runs or max(2, min(40, steps // 2000))
     per = max(1, steps // runs)
@@ -153,8 +181,10 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
                     da, db = a.as_dict(), sp.as_dict()
                     for key in da:
                         if da[key] != db[key]:
-                            return VerifyResult(target, total + k + 1, ri + 1, _diff(da[key], db[key]), sp.sat_events,
-                                                list(da), Mismatch(name, k, key, {"python_fixed": db[key], "c_host": da[key]},
+                            diff = (_ulp(getattr(a, key), getattr(sp, key)) if profile.numeric == "f32"
+                                    else _diff(da[key], db[key]))
+                            return VerifyResult(target, total + k + 1, ri + 1, diff, sp.sat_events,
+                                                list(da), Mismatch(name, k, key, _shown(profile, key, sp, a),
                                                                    list(history)), clamps, names)
                 k += 1
                 zin = gen.send(a.pwm) if not adversarial else next(gen)
@@ -169,4 +199,4 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
     if progress:
         sys.stderr.write("\n")
     # no mismatch: every signal equal at every step, so the largest difference is 0 LSB
-    return VerifyResult(target, total, runs, 0, sat, list(FState.__dataclass_fields__), None, clamps, names)
+    return VerifyResult(target, total, runs, 0, sat, list(type(sp).__dataclass_fields__), None, clamps, names)

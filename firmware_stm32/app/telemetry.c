@@ -13,10 +13,16 @@
 #define TELEM_TEXT_MIN_US 1000000u  /* at most one STATUSTEXT per second */
 #define ACK_SETPOINT_CMD 84u         /* COMMAND_ACK.command for a set-point: the message id */
 
+#ifdef ABC_NUMERIC_F32
+/* the float32 controller variant keeps its signals as floats already */
+#define ABC_SIG(x, frac) ((float)(x))
+#else
 static float q_to_f(int32_t x, int frac)
 {
     return (float)x / (float)((int32_t)1 << frac);
 }
+#define ABC_SIG(x, frac) q_to_f((x), (frac))
+#endif
 
 static void send(telem_t *t, const mavlink_message_t *msg)
 {
@@ -33,7 +39,7 @@ void telem_state_values(const app_t *app, float out[TELEM_ABCSTATE_N])
     float th2 = 0.0f;
     uint32_t k;
     for (k = 0u; k < ABC_N_RULES; ++k) {
-        float th = q_to_f(c->theta[k], ABC_F_THETA);
+        float th = ABC_SIG(c->theta[k], ABC_F_THETA);
         th2 += th * th;
     }
     /* the depth and set-point of the controller's last step (the latest sample before it runs) */
@@ -42,11 +48,11 @@ void telem_state_values(const app_t *app, float out[TELEM_ABCSTATE_N])
     out[0] = (float)depth * 1e-6f;
     out[1] = (float)setpoint * 1e-6f;
     out[2] = (float)(depth - setpoint) * 1e-6f;
-    out[3] = q_to_f(c->s, ABC_F_S);
-    out[4] = q_to_f(c->s_eps, ABC_F_S);
+    out[3] = ABC_SIG(c->s, ABC_F_S);
+    out[4] = ABC_SIG(c->s_eps, ABC_F_S);
     out[5] = (float)((int32_t)app->pwm_us - (int32_t)ABC_PWM_NEUTRAL);
     out[6] = sqrtf(th2);
-    out[7] = q_to_f(c->dm, ABC_F_DM);
+    out[7] = ABC_SIG(c->dm, ABC_F_DM);
     out[8] = (float)app->fault_flags;
     out[9] = (float)c->sat_events;
     out[10] = (float)app->mode;

@@ -14,12 +14,13 @@ pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                                 reason="arm-none-eabi-gcc not installed (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)")
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
+@pytest.fixture(scope="module", params=["fixed", "f32"])
+def built(request, tmp_path_factory):
+    """The firmware with the fixed-point controller, and with the float32 one (numeric = "f32")."""
     from codegen.telemetry import generate_mavlink
 
     b = tmp_path_factory.mktemp("fw")
-    generate(load_profile(), b / "generated")
+    generate(load_profile().with_changes(numeric=request.param), b / "generated")
     mav = generate_mavlink(b / "mavlink")
     r = subprocess.run(["make", "-C", str(ROOT / "firmware_stm32"), "firmware", f"BUILD={b}", f"GEN={b / 'generated'}",
                         f"MAVLINK={mav}"], capture_output=True, text=True)

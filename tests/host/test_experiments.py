@@ -11,15 +11,15 @@ from host.plant import load_plant
 from host.sim import simulate
 
 
-@pytest.fixture(scope="module", params=["python", "c"])
+@pytest.fixture(scope="module", params=["python", "c", "c-f32"])
 def results(request):
-    """E1-E3 with the float reference, and with the generated C (host build) as the ABC."""
+    """E1-E3 with the float reference, and with the generated C (host build; fixed point or float32) as the ABC."""
     prof, plant = load_profile(), load_plant()
     ctls = None
-    if request.param == "c":
+    if request.param != "python":
         from host.cli import resolve_controller
 
-        ctls = {"abc": resolve_controller("c", prof), "abc-woc": resolve_controller("c-woc", prof)}
+        ctls = {"abc": resolve_controller(request.param, prof), "abc-woc": resolve_controller(request.param + "-woc", prof)}
     metrics, runs = run_all(prof, plant, controllers=ctls, quiet=True)
     return prof, plant, metrics, runs
 
