@@ -8,8 +8,6 @@ Run: python bench/sweep_units.py [units,comma,separated] [bandwidths]
 import itertools
 import sys
 
-import numpy as np
-
 from codegen.profile import load_profile
 from host.plant import load_plant
 from host.sim import simulate

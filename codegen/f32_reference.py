@@ -21,7 +21,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .profile import Profile
+from .profile import Profile, ProfileError
 from .reference import estimator_gains
 
 F = np.float32
@@ -83,6 +83,8 @@ def f32_design(profile: Profile, compensation: bool | None = None) -> F32Design:
     q_max = max(0.5 * ((float(c[-1]) - float(c[0])) * float(s)) ** 2 for c, s in zip(centres, inv_sigma))
     n_max = int(q_max / math.log(2.0)) + 2
     lo, hi = p.depth_range_m
+    if hi * 1e6 > 2**31 - 1 or lo * 1e6 < -(2**31 - 1):
+        raise ProfileError(f"{p.source}: [sensor] depth_range_m {list(p.depth_range_m)} m does not fit int32 µm")
     ints = {
         "N_IN": len(p.fuzzy_inputs), "N_SETS": p.fuzzy_sets, "N_RULES": p.n_rules,
         "IN_SRC": tuple(0 if n == "e" else 1 for n in p.fuzzy_inputs), "COMP": 1 if comp else 0,

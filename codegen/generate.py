@@ -1,4 +1,4 @@
-"""Render the fixed-point controller into C from Jinja2 templates.
+"""Render the controller into C from Jinja2 templates: fixed point, or float32 (`numeric = "f32"`).
 
 `generate(profile, out_dir)` writes a self-contained directory (builds with any C99
 compiler and no include path of ours):
@@ -6,7 +6,9 @@ compiler and no include path of ours):
 - abc_config.h      formats, constants, shifts, the profile's name and hash
 - abc_controller.h  the state struct and the API (init, step, batch step)
 - abc_controller.c  the step, the exp table and the fuzzy sets
-- abc_fixed.h       the integer primitives (a copy of codegen/c/abc_fixed.h)
+- abc_fixed.h       the integer primitives (a copy of codegen/c/abc_fixed.h; fixed point only)
+
+The float32 variant (`render_f32`, docs/f32.md) writes the first four with its own templates.
 
 Every file starts with a preamble naming its template and profile and saying not to edit
 it.  No timestamps: the same profile gives byte-identical output.  All files are rendered
@@ -23,7 +25,7 @@ from pathlib import Path
 import jinja2
 
 from .fixed_design import FixedDesign, design
-from .profile import Profile, ProfileError
+from .profile import Profile
 
 TEMPLATE_DIR = Path(__file__).parent / "templates"
 C_DIR = Path(__file__).parent / "c"

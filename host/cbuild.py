@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from codegen.fixed_design import FixedDesign, design
+from codegen.fixed_design import design
 from codegen.fixed_reference import FState
 from codegen.generate import render, sources_hash, state_fields, write
 from codegen.profile import Profile
@@ -51,7 +51,7 @@ def build(profile: Profile, sanitize: str = "none", quiet: bool = True):
     """Generate, compile and import the controller for `profile`; return (module, design, key).
 
     The design is a FixedDesign, or an F32Design for `numeric = "f32"` (built with F32_FLAGS).
-    """""
+    """
     import cffi
 
     if profile.numeric == "f32":

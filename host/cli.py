@@ -225,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ABC implementation: the float64 reference or the generated C")
     e.set_defaults(func=cmd_experiments)
 
-    g = sub.add_parser("generate", help="render the fixed-point controller into C",
+    g = sub.add_parser("generate", help="render the controller into C (fixed point, or float32 with --numeric f32)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
     g.add_argument("--out", default="build/generated", help="output directory")

@@ -16,7 +16,7 @@ import random
 import sys
 from dataclasses import dataclass, field
 
-from codegen.fixed_reference import FixedABC, FState
+from codegen.fixed_reference import FixedABC
 from codegen.profile import Profile
 
 from .plant import Plant, load_plant

@@ -132,3 +132,13 @@ def test_cortex_m4f_build_uses_the_fpu_and_no_double(tmp_path):
     dis = subprocess.run(["arm-none-eabi-objdump", "-d", str(obj)], capture_output=True, text=True).stdout
     assert re.search(r"\bvmul\.f32\b", dis) and re.search(r"\bvdiv\.f32\b", dis)
     assert not re.search(r"\.f64\b", dis)
+
+
+def test_refused_before_anything_is_written(tmp_path):
+    from codegen.generate import generate
+    from codegen.profile import ProfileError
+
+    bad = PROFILES["paper"].with_changes(sensor={"depth_range_m": [0.0, 5000.0]})
+    with pytest.raises(ProfileError, match=r"depth_range_m"):
+        generate(bad, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
