@@ -58,15 +58,14 @@ def build(profile: Profile, sanitize: str = "none", quiet: bool = True):
         from codegen.f32_reference import f32_design
         from codegen.generate import f32_state_fields
 
-        d, fields_ = f32_design(profile), f32_state_fields(profile)
+        d, fields_, extra = f32_design(profile), f32_state_fields(profile), F32_FLAGS
         files = render(profile)
     else:
         d = design(profile)
-        fields_ = state_fields(d)
+        fields_, extra = state_fields(d), []
         files = render(profile, d)
     cflags, ldflags = SANITIZE[sanitize]
-    if profile.numeric == "f32":
-        cflags = cflags + F32_FLAGS
+    cflags = cflags + extra
     key = hashlib.sha256((sources_hash(files) + " ".join(BASE_FLAGS + cflags)).encode()).hexdigest()[:16]
     modname = f"_abc_{key}"
     out = build_root() / modname
