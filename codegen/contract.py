@@ -254,6 +254,117 @@ def settings_values(profile) -> list[tuple[Setting, int]]:
 
 
 # ---------------------------------------------------------------------------------------------
+# Parameters (MAVLink PARAM_*): the firmware's runtime values a ground station reads and sets ->
+# abc_app_config.h (APP_PARAM_*); firmware_stm32/app/params.c serves them, stores them in flash
+# and applies them; the controller's tunable gains follow them at index APP_PARAM_N + i
+# (the generated abc_tunables[], docs/telemetry.md "Parameters")
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: its MAVLink id, its value and range in the unit of its name, the profile key its
+    default comes from, and the runtime field (params.c app_rt_t) it sets: field = round(value * scale),
+    or, conv "period_us", field = round(1e6 / value)."""
+
+    name: str                       # MAVLink param_id, at most 16 characters
+    default: Callable[..., float]   # from the profile
+    lo: Callable[..., float]
+    hi: Callable[..., float]
+    key: str
+    field: str
+    ctype: str
+    scale: float = 1.0
+    conv: str = "scale"             # "scale" or "period_us"
+    whole: bool = False             # only whole numbers (a float on the wire, MAV_PARAM_TYPE_REAL32)
+    effect: str = "at once"         # or "at the next boot"
+    doc: str = ""
+    setting: str = ""               # the APP_* setting whose value the default must give (checked by tests)
+    ptype: str = "real32"           # MAV_PARAM_TYPE_REAL32: every parameter is a float on the wire
+
+    def default_in(self, profile) -> float:
+        return float(self.default(profile))
+
+    def range_in(self, profile) -> tuple[float, float]:
+        """[lo, hi] for `profile`, widened to hold the profile's own value."""
+        d = self.default_in(profile)
+        return min(float(self.lo(profile)), d), max(float(self.hi(profile)), d)
+
+
+def _rate_max(p) -> float:
+    from .telemetry import rate_max
+
+    return rate_max(p)
+
+
+PARAMS = (
+    Param("SP_MIN_M", lambda p: p.firmware["setpoint_range_m"][0], lambda p: p.depth_range_m[0],
+          lambda p: p.depth_range_m[1], "[firmware] setpoint_range_m", "setpoint_min_um", "int32_t", 1e6,
+          doc="uplink set-points below this are refused (m, down positive); at most SP_MAX_M",
+          setting="APP_SETPOINT_MIN_UM"),
+    Param("SP_MAX_M", lambda p: p.firmware["setpoint_range_m"][1], lambda p: p.depth_range_m[0],
+          lambda p: p.depth_range_m[1], "[firmware] setpoint_range_m", "setpoint_max_um", "int32_t", 1e6,
+          doc="uplink set-points above this are refused (m); at least SP_MIN_M", setting="APP_SETPOINT_MAX_UM"),
+    Param("ARMING_S", lambda p: p.firmware["arming_s"], lambda p: 0.0, lambda p: 30.0, "[firmware] arming_s",
+          "arming_us", "uint32_t", 1e6, effect="at the next boot",
+          doc="neutral after boot before control (the ESC's arming time), s", setting="APP_ARMING_US"),
+    Param("TELEM_RATE_HZ", lambda p: p.telemetry["rate_hz"], lambda p: 0.1, _rate_max, "[telemetry] rate_hz",
+          "telem_period_us", "uint32_t", conv="period_us",
+          doc="controller-state frames per second (pressure and PWM at half of it); at most what the link "
+              "budget allows (codegen/telemetry.py rate_max)", setting="APP_TELEM_PERIOD_US"),
+    Param("SYSID_MYGCS", lambda p: p.telemetry["gcs_system_ids"][0], lambda p: 1.0, lambda p: 255.0,
+          "[telemetry] gcs_system_ids", "gcs_sysid", "uint16_t", whole=True,
+          doc="the ground station's system id (the first of the profile's list; the others stay); not the "
+              "vehicle's own"),
+    Param("GATE_SPEED_MAX", lambda p: p.gate["max_speed_m_s"], lambda p: 0.05, lambda p: 10.0,
+          "[gate] max_speed_m_s", "gate_max_speed_um_s", "uint32_t", 1e6,
+          doc="sample gate: the fastest real vertical speed, m/s", setting="APP_GATE_MAX_SPEED_UM_S"),
+    Param("GATE_ACCEL_MAX", lambda p: p.gate["max_accel_m_s2"], lambda p: 0.05, lambda p: 50.0,
+          "[gate] max_accel_m_s2", "gate_max_accel_um_s2", "uint32_t", 1e6,
+          doc="sample gate: the largest real vertical acceleration, m/s^2", setting="APP_GATE_MAX_ACCEL_UM_S2"),
+    Param("GATE_NOISE_M", lambda p: p.gate["noise_m"], lambda p: 0.0001, lambda p: 0.1, "[gate] noise_m",
+          "gate_noise_um", "uint32_t", 1e6, doc="sample gate: depth noise, one standard deviation, m",
+          setting="APP_GATE_NOISE_UM"),
+    Param("GATE_REJECT_MAX", lambda p: p.gate["max_rejects"], lambda p: 1.0, lambda p: 100.0, "[gate] max_rejects",
+          "gate_max_rejects", "uint16_t", whole=True, doc="consecutive rejected samples = sensor fault",
+          setting="APP_GATE_MAX_REJECTS"),
+)
+assert all(len(q.name) <= 16 for q in PARAMS) and len({q.name for q in PARAMS}) == len(PARAMS)
+#: pairs (a, b) of parameters with a <= b (a PARAM_SET that would break it is refused)
+PARAM_ORDER = (("SP_MIN_M", "SP_MAX_M"),)
+
+
+def n_tunables(profile) -> int:
+    """The number of tunable gains of the profile's controller (its [tunable] table; 0 without one)."""
+    t = getattr(profile, "tunable", None)
+    return len(t) if t else 0
+
+
+def _c_float(x: float) -> str:
+    r = repr(float(x))
+    return (r if ("e" in r or "." in r) else r + ".0") + "f"
+
+
+def params_layout() -> int:
+    """A 16-bit id of the parameter set (names, types and order): a stored set of another layout is not loaded."""
+    import hashlib
+
+    h = hashlib.sha256("|".join(f"{q.name}:{q.ptype}" for q in PARAMS).encode()).digest()
+    return int.from_bytes(h[:2], "little")
+
+
+def params_values(profile) -> list[dict]:
+    """Each parameter with its default and range for `profile`, as the C table renders them."""
+    out = []
+    for i, q in enumerate(PARAMS):
+        lo, hi = q.range_in(profile)
+        out.append(dict(param=q, index=i, default=q.default_in(profile), lo=lo, hi=hi,
+                        c_default=_c_float(q.default_in(profile)), c_lo=_c_float(lo), c_hi=_c_float(hi),
+                        c_scale=_c_float(q.scale)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
 # MS5837 timing: the datasheet table lives in firmware_stm32/app/ms5837.h; read it from there
 # ---------------------------------------------------------------------------------------------
 @lru_cache(maxsize=1)

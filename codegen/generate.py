@@ -84,8 +84,38 @@ def app_context(profile: Profile, law: str = "abc") -> dict:
         raise ProfileError(f"profile '{profile.name}': {exc}; change the profile value it comes from") from None
     arr = contract.telemetry_for(law)
     return dict(settings=settings, layout=contract.SETTINGS_LAYOUT, abcstate=arr.fields,
+                params=contract.params_values(profile), params_layout=contract.params_layout(),
+                param_order=[(contract.PARAMS.index(next(q for q in contract.PARAMS if q.name == a)),
+                              contract.PARAMS.index(next(q for q in contract.PARAMS if q.name == b)))
+                             for a, b in contract.PARAM_ORDER],
+                link=link_context(profile),
                 abcstate_name=arr.name, abcstate_id=arr.array_id, law=law, array=arr,
                 app_fields=contract.TELEMETRY_APP_FIELDS)
+
+
+def firmware_version() -> tuple[int, int, int]:
+    """(major, minor, patch) of this package (pyproject.toml's version, from its installed metadata)."""
+    from importlib import metadata
+
+    try:
+        v = metadata.version("abc-depth")
+    except metadata.PackageNotFoundError:
+        v = "0.0.0"
+    parts = [int(x) if x.isdigit() else 0 for x in (v.split(".") + ["0", "0"])[:3]]
+    return parts[0], parts[1], parts[2]
+
+
+def link_context(profile: Profile) -> dict:
+    """The link budget's numbers the firmware paces itself by (codegen/telemetry.py)."""
+    from . import telemetry as tm
+
+    fu, pu = tm.steady_coefficients(False)
+    fs, ps = tm.steady_coefficients(True)
+    major, minor, patch = firmware_version()
+    return dict(limit=tm.link_limit(profile), fixed_u=fu, per_hz_u=pu, fixed_s=fs, per_hz_s=ps,
+                text_period_us=int(round(1e6 / tm.STATUSTEXT_PER_S)), text_burst=tm.TEXT_BURST,
+                detail_div=tm.DETAIL_DIV, steady_max=tm.STEADY_MAX_SHARE,
+                fw_version=(major << 24) | (minor << 16) | (patch << 8), fw_version_text=f"{major}.{minor}.{patch}")
 
 
 def render(profile: Profile, fd=None) -> dict[str, str]:

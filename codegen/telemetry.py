@@ -21,7 +21,24 @@ from .profile import Profile, ProfileError
 # what the vehicle sends per telemetry period, and per second, and the ABCSTATE layout
 from .contract import ABCSTATE as ABCSTATE_FIELDS  # noqa: E402  (the layout's home: codegen/contract.py)
 from .contract import ABCSTATE_ARRAY_ID, ABCSTATE_NAME  # noqa: E402
-STATUSTEXT_PER_S = 1.0  # budget for fault/mode messages (worst case, rate-limited in the firmware)
+
+#: STATUSTEXT budget, per second: the firmware sends at most one a second and, on average, at most
+#: one every 1 / STATUSTEXT_PER_S s (a bucket of TEXT_BURST texts refilled at this rate; telemetry.c)
+STATUSTEXT_PER_S = 0.25
+TEXT_BURST = 4
+#: SCALED_PRESSURE and SERVO_OUTPUT_RAW go every DETAIL_DIV-th telemetry period (ABCSTATE every one)
+DETAIL_DIV = 2
+#: the periodic streams, as (per second whatever the telemetry rate, per second per Hz of telemetry rate):
+#: HEARTBEAT, SYS_STATUS and VFR_HUD at 1 Hz (what a ground station shows), the controller's state array
+#: at the telemetry rate (`[telemetry] rate_hz`, parameter TELEM_RATE_HZ), the detailed raw values at
+#: half of it (ArduPilot's stream groups work the same way: each group has its own rate)
+STREAMS = {"HEARTBEAT": (1.0, 0.0), "SYS_STATUS": (1.0, 0.0), "VFR_HUD": (1.0, 0.0),
+           "DEBUG_FLOAT_ARRAY": (0.0, 1.0), "SCALED_PRESSURE": (0.0, 1.0 / DETAIL_DIV),
+           "SERVO_OUTPUT_RAW": (0.0, 1.0 / DETAIL_DIV), "STATUSTEXT": (STATUSTEXT_PER_S, 0.0)}
+#: the steady set may use at most this share of the link (the tighter of the UART's share and the radio)
+STEADY_MAX_SHARE = 0.8
+#: every parameter must download in at most this long, in what the steady set leaves of the link
+PARAM_DOWNLOAD_MAX_S = 10.0
 
 
 def common_xml() -> Path:
@@ -68,7 +85,15 @@ PAYLOAD_BYTES = {
     "DEBUG_FLOAT_ARRAY": 20 + 4 * len(ABCSTATE_FIELDS),   # time_usec u64, array_id u16, name char[10];
                                # data f32[58] (extension) up to the last ABCSTATE field
     "STATUSTEXT": 51,          # severity u8, text char[50] (extensions id, chunk_seq left 0)
+    "SYS_STATUS": 31,          # sensors present/enabled/health u32 x3, load, voltage u16, current i16,
+                               # drop_rate, errors_comm, errors_count1..4 u16, battery_remaining i8
+                               # (extensions *_extended left 0)
+    "VFR_HUD": 20,             # airspeed, groundspeed, alt, climb f32, heading i16, throttle u16
+    "PARAM_VALUE": 25,         # param_value f32, param_count, param_index u16, param_id char[16], param_type u8
 }
+#: what the vehicle sends only when asked (not in the steady budget): their worst-case payloads
+ON_REQUEST_PAYLOAD_BYTES = {"AUTOPILOT_VERSION": 78, "PROTOCOL_VERSION": 22, "COMMAND_ACK": 10,
+                            "MISSION_COUNT": 9, "TIMESYNC": 18, "PING": 14}
 
 
 def frame_sizes(signed: bool = False) -> dict[str, int]:
@@ -89,36 +114,84 @@ def frame_sizes_pymavlink() -> dict[str, int]:
         "DEBUG_FLOAT_ARRAY": m.MAVLink_debug_float_array_message(2**63, ABCSTATE_NAME.encode(), ABCSTATE_ARRAY_ID,
                                                                  [1.0] * len(ABCSTATE_FIELDS) + [0.0] * (58 - len(ABCSTATE_FIELDS))),
         "STATUSTEXT": m.MAVLink_statustext_message(3, b"x" * 50),
+        "SYS_STATUS": m.MAVLink_sys_status_message(1, 1, 1, 1, 1, -1, 1, 1, 1, 1, 1, 1, -1),
+        "VFR_HUD": m.MAVLink_vfr_hud_message(1.0, 1.0, 1.0, 1.0, 1, 1),
+        "PARAM_VALUE": m.MAVLink_param_value_message(b"X" * 16, 1.0, 9, 20, 19),
     }
     return {k: len(v.pack(mav)) for k, v in msgs.items()}
 
 
-def budget(profile: Profile, signed: bool = False) -> dict:
-    """Bytes per second of the telemetry set against the link's allowance (`signed`: every frame signed)."""
+def link_limit(profile: Profile) -> float:
+    """Bytes per second the link carries: the tighter of `link_share` of the UART and the radio's air rate."""
     t = profile.telemetry
+    return min(t["baud"] / 10.0 * t["link_share"], float(t["radio_bytes_per_s"]))
+
+
+def n_params(profile: Profile) -> int:
+    """How many parameters the firmware of `profile` has (codegen/contract.py PARAMS + the law's tunable gains)."""
+    from .contract import PARAMS, n_tunables
+
+    return len(PARAMS) + n_tunables(profile)
+
+
+def steady_coefficients(signed: bool = False) -> tuple[float, float]:
+    """(B/s whatever the telemetry rate, B/s per Hz of telemetry rate) of the periodic streams."""
     sizes = frame_sizes(signed)
-    per_s = {"HEARTBEAT": 1.0, "SCALED_PRESSURE": t["rate_hz"], "SERVO_OUTPUT_RAW": t["rate_hz"],
-             "DEBUG_FLOAT_ARRAY": t["rate_hz"], "STATUSTEXT": STATUSTEXT_PER_S}
-    rows = {k: {"bytes": sizes[k], "per_s": per_s[k], "bytes_per_s": sizes[k] * per_s[k]} for k in sizes}
+    fixed = sum(sizes[k] * a for k, (a, _) in STREAMS.items())
+    per_hz = sum(sizes[k] * b for k, (_, b) in STREAMS.items())
+    return fixed, per_hz
+
+
+def budget(profile: Profile, signed: bool = False, rate_hz: float | None = None) -> dict:
+    """Bytes per second of the periodic set against the link (`signed`: every frame signed), and the time a
+    whole parameter download takes in what the set leaves of the link."""
+    t = profile.telemetry
+    rate = float(t["rate_hz"] if rate_hz is None else rate_hz)
+    sizes = frame_sizes(signed)
+    rows = {k: {"bytes": sizes[k], "per_s": a + b * rate, "bytes_per_s": sizes[k] * (a + b * rate)}
+            for k, (a, b) in STREAMS.items()}
     total = sum(r["bytes_per_s"] for r in rows.values())
     link = t["baud"] / 10.0
     radio = float(t["radio_bytes_per_s"])
-    return {"messages": rows, "total_bytes_per_s": total, "link_bytes_per_s": link,
+    limit = link_limit(profile)
+    n = n_params(profile)
+    left = limit - total
+    dl_bytes = n * sizes["PARAM_VALUE"]
+    return {"messages": rows, "rate_hz": rate, "total_bytes_per_s": total, "link_bytes_per_s": link,
             "allowed_bytes_per_s": link * t["link_share"], "share_used": total / link,
-            "radio_bytes_per_s": radio, "radio_share_used": total / radio}
+            "radio_bytes_per_s": radio, "radio_share_used": total / radio,
+            "limit_bytes_per_s": limit, "limit_share_used": total / limit, "steady_max_share": STEADY_MAX_SHARE,
+            "params": n, "param_frame_bytes": sizes["PARAM_VALUE"], "param_download_bytes": dl_bytes,
+            "param_bytes_per_s": left, "param_download_s": dl_bytes / left if left > 0 else float("inf")}
+
+
+def rate_max(profile: Profile, signed: bool = False) -> float:
+    """The highest telemetry rate (Hz, 2 decimals, at most the control rate) at which the steady set stays
+    within STEADY_MAX_SHARE of the link and every parameter downloads in PARAM_DOWNLOAD_MAX_S."""
+    fixed, per_hz = steady_coefficients(signed)
+    limit = link_limit(profile)
+    dl = n_params(profile) * frame_sizes(signed)["PARAM_VALUE"]
+    r = min((STEADY_MAX_SHARE * limit - fixed) / per_hz, (limit - dl / PARAM_DOWNLOAD_MAX_S - fixed) / per_hz)
+    return min(float(profile.rate_hz), max(0.0, int(r * 100) / 100.0))
 
 
 def check_budget(profile: Profile) -> dict:
-    """Refuse (ProfileError, one line) a telemetry set above its share of the UART or above the radio's air rate."""
+    """Refuse (ProfileError, one line) a telemetry set above its share of the UART, above STEADY_MAX_SHARE of
+    the link (the radio's air rate, usually), or one that leaves too little for the parameter download."""
     b = budget(profile)
     t = profile.telemetry
     if b["total_bytes_per_s"] > b["allowed_bytes_per_s"]:
         raise ProfileError(
             f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} needs {b['total_bytes_per_s']:.0f} B/s but "
             f"{t['link_share']:g} of {t['baud']} baud allows {b['allowed_bytes_per_s']:.0f} B/s; lower rate_hz or raise baud")
-    if b["total_bytes_per_s"] > b["radio_bytes_per_s"]:
+    if b["total_bytes_per_s"] > STEADY_MAX_SHARE * b["limit_bytes_per_s"]:
         raise ProfileError(
-            f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} needs {b['total_bytes_per_s']:.0f} B/s but the radio "
-            f"carries {b['radio_bytes_per_s']:g} B/s over the air ([telemetry] radio_bytes_per_s); lower rate_hz or use a "
-            f"faster radio")
+            f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} needs {b['total_bytes_per_s']:.0f} B/s, over "
+            f"{STEADY_MAX_SHARE:.0%} of the {b['limit_bytes_per_s']:g} B/s the link carries ([telemetry] radio_bytes_per_s "
+            f"over the air); lower rate_hz or use a faster radio")
+    if b["param_download_s"] > PARAM_DOWNLOAD_MAX_S:
+        raise ProfileError(
+            f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} leaves {b['param_bytes_per_s']:.0f} B/s of the link: "
+            f"{b['params']} parameters would take {b['param_download_s']:.1f} s to download (at most "
+            f"{PARAM_DOWNLOAD_MAX_S:g} s); lower rate_hz or use a faster radio")
     return b

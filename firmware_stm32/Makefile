@@ -34,7 +34,7 @@ LDSCRIPT := $(FW_DIR)/ld/stm32f429_memory.ld
 LDFLAGS  := $(ARCH) --specs=nano.specs -nostartfiles -Wl,--gc-sections -Wl,--fatal-warnings \
             -L$(FW_DIR)/ld -T$(LDSCRIPT)
 
-BOARD_SRCS := startup.c clock.c systick.c board.c pwm.c i2c.c uart.c iwdg.c hal_stm32.c
+BOARD_SRCS := startup.c clock.c systick.c board.c pwm.c i2c.c uart.c iwdg.c flash.c hal_stm32.c
 APP_SRCS   := ms5837.c
 BOARD_OBJS := $(addprefix $(BUILD)/board/,$(BOARD_SRCS:.c=.o))
 APP_OBJS   := $(addprefix $(BUILD)/app/,$(APP_SRCS:.c=.o))
@@ -52,7 +52,7 @@ endif
 # ---- the application ELF ------------------------------------------------------------------
 GEN      ?= $(BUILD)/generated
 FW_ELF   := $(BUILD)/abc-depth.elf
-FW_APP_SRCS := app.c main.c telemetry.c
+FW_APP_SRCS := app.c main.c telemetry.c gcs.c param_proto.c params.c param_store.c
 # the MAVLink C library, generated at build time by pymavlink's mavgen (make firmware does it)
 MAVLINK  ?= $(BUILD)/mavlink
 FW_APP_OBJS := $(addprefix $(BUILD)/app/,$(FW_APP_SRCS:.c=.o))
@@ -89,10 +89,10 @@ $(FW_ELF): $(BOARD_OBJS) $(APP_OBJS) $(FW_APP_OBJS) $(CTL_OBJ) $(LDSCRIPT) $(FW_
 	$(CROSS)objcopy -O binary $@ $(BUILD)/abc-depth.bin
 	$(CROSS)objcopy -O ihex $@ $(BUILD)/abc-depth.hex
 
-$(BUILD)/app/app.o $(BUILD)/app/main.o $(BUILD)/app/telemetry.o: CPPFLAGS += -I$(GEN) -isystem $(MAVLINK)
+$(BUILD)/app/app.o $(BUILD)/app/main.o $(BUILD)/app/telemetry.o $(BUILD)/app/gcs.o $(BUILD)/app/param_proto.o $(BUILD)/app/params.o $(BUILD)/app/param_store.o: CPPFLAGS += -I$(GEN) -isystem $(MAVLINK)
 
 ifneq ($(SIGNING),)
-$(BUILD)/app/telemetry.o: CPPFLAGS += -DABC_SIGNING -I$(SIGNING)
+$(BUILD)/app/telemetry.o $(BUILD)/app/gcs.o $(BUILD)/app/param_proto.o $(BUILD)/app/params.o: CPPFLAGS += -DABC_SIGNING -I$(SIGNING)
 endif
 
 $(CTL_OBJ): $(GEN)/abc_controller.c $(GEN)/abc_controller.h $(GEN)/abc_config.h | $(BUILD)/generated_obj

@@ -24,8 +24,10 @@ from .plant import Plant, PlantParams
 from .sim import Run, Schedule, setpoint_at
 
 FW = firmware_dir()
-APP_SOURCES = ["app/app.c", "app/ms5837.c", "app/telemetry.c", "host/hal_host.c"]
-HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "hal/abc_hal.h", "host/hal_host.h"]
+APP_SOURCES = ["app/app.c", "app/ms5837.c", "app/telemetry.c", "app/gcs.c", "app/param_proto.c", "app/params.c",
+               "app/param_store.c", "host/hal_host.c"]
+HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "app/telem_link.h", "app/gcs.h",
+           "app/gcs_link.h", "app/params.h", "app/param_store.h", "hal/abc_hal.h", "host/hal_host.h"]
 G = 9.80665
 CDEF = """
 extern "Python+C" {
@@ -44,6 +46,12 @@ uint32_t host_uart_take(uint8_t *buf, uint32_t max);
 uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
 uint16_t abc_hal_pwm_write_us(uint16_t us);
 uint32_t telem_count(int what);
+int host_param_file(const char *path);
+void host_param_cut_after(int32_t words);
+uint32_t host_param_stat(int what);
+int host_param_set(uint32_t idx, float value);
+float host_param_get(uint32_t idx);
+uint32_t host_param_count(void);
 """ + host_enum_cdef("host_get_id") + "\n" + host_enum_cdef("host_telem_id") + "\n" + \
     host_enum_cdef("telem_count_id", "app/telemetry.h")
 

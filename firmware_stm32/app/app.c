@@ -4,6 +4,7 @@
 #include "app.h"
 
 #include "abc_hal.h"
+#include "params.h"
 
 /* The controller's neutral (abc_config.h) and the firmware's (abc_app_config.h) are rendered
  * from the one profile value; a header pair from two profiles stops the build. */
@@ -89,10 +90,12 @@ void app_init(app_t *app)
     }
     app->mode = APP_MODE_ARMING;
     app->armed = APP_START_ARMED != 0;
+    app->depth_hold = true;
     app->t_boot_us = abc_hal_micros();
     app->t_next_ctl_us = app->t_boot_us;
     app->setpoint_um = APP_SETPOINT_UM;
     abc_init(&app->ctl);
+    params_apply_controller(&app->ctl);   /* the stored tunable gains (params.c) */
     (void)ms5837_init(&app->sensor, abc_hal_i2c_bus(), (ms5837_variant_t)APP_SENSOR_VARIANT,
                       (ms5837_osr_t)APP_SENSOR_OSR);
     app->sensor.retry_limit = (uint8_t)APP_BUS_RETRIES;
@@ -122,8 +125,8 @@ static int32_t sat_i32(int64_t x)
 static int32_t gate_band_um(uint32_t dt_us)
 {
     const int64_t dt = (int64_t)dt_us;
-    const int64_t accel = (int64_t)APP_GATE_MAX_ACCEL_UM_S2 * dt / 1000000 * dt / 1000000;  /* a dt^2, um */
-    return sat_i32((int64_t)GATE_K_NOISE * (int64_t)APP_GATE_NOISE_UM + (accel * 9) / 2);
+    const int64_t accel = (int64_t)APP_RT(gate_max_accel_um_s2) * dt / 1000000 * dt / 1000000;  /* a dt^2, um */
+    return sat_i32((int64_t)GATE_K_NOISE * (int64_t)APP_RT(gate_noise_um) + (accel * 9) / 2);
 }
 
 /* Judge one depth sample; returns the depth to use (the sample, or the prediction if the sample
@@ -166,10 +169,10 @@ static int32_t gate_sample(app_t *app, int32_t depth_um, uint32_t now, bool *acc
     }
     g->z_um = sat_i32(pred + r / 2);
     v = (int64_t)g->v_um_s + (dt_us > 0u ? r * 1000000 / 4 / (int64_t)dt_us : 0);
-    if (v > (int64_t)APP_GATE_MAX_SPEED_UM_S) {
-        v = (int64_t)APP_GATE_MAX_SPEED_UM_S;
-    } else if (v < -(int64_t)APP_GATE_MAX_SPEED_UM_S) {
-        v = -(int64_t)APP_GATE_MAX_SPEED_UM_S;
+    if (v > (int64_t)APP_RT(gate_max_speed_um_s)) {
+        v = (int64_t)APP_RT(gate_max_speed_um_s);
+    } else if (v < -(int64_t)APP_RT(gate_max_speed_um_s)) {
+        v = -(int64_t)APP_RT(gate_max_speed_um_s);
     }
     g->v_um_s = (int32_t)v;
     g->t_us = now;
@@ -222,7 +225,7 @@ static void poll_sensor(app_t *app, uint32_t now)
             }
             depth = app->depth_um;
         }
-        if (!accepted && app->gate.run >= (uint16_t)APP_GATE_MAX_REJECTS) {
+        if (!accepted && app->gate.run >= APP_RT(gate_max_rejects)) {
             fail(app, in_range ? APP_FAULT_SENSOR_GATE : APP_FAULT_DEPTH_RANGE);
             return;
         }
@@ -239,12 +242,13 @@ static void poll_sensor(app_t *app, uint32_t now)
 void app_step(app_t *app)
 {
     uint32_t now = abc_hal_micros();
+    app->t_pass_us = now;
     app->passes += 1u;
     app->fault_now = 0u;
     poll_sensor(app, now);
 
     if (app->mode == APP_MODE_ARMING) {
-        if (!app->armed_time && elapsed(now, app->t_boot_us, APP_ARMING_US)) {
+        if (!app->armed_time && elapsed(now, app->t_boot_us, APP_RT(arming_us))) {
             app->armed_time = true;
         }
         /* the loop starts only after the arming time and a PROM that passed its CRC (a sample) */
@@ -282,7 +286,7 @@ void app_step(app_t *app)
                 app->t_next_ctl_us = now + APP_PERIOD_US;  /* overrun: do not try to catch up */
             }
             app->have_sample = false;
-            if (app->armed) {
+            if (app->armed && app->depth_hold) {   /* MANUAL (gcs.c): neutral, as disarmed */
                 abc_step(&app->ctl, app->depth_um, app->setpoint_um);
                 app->control_steps += 1u;
                 output(app, (uint16_t)app->ctl.pwm);

@@ -60,6 +60,8 @@ struct app {
     uint32_t t_last_sample_us; /* when the last good sample arrived */
     bool armed_time;           /* the ESC arming time has passed */
     bool armed;                /* control allowed (set by the telemetry layer; true by default) */
+    bool depth_hold;           /* the selected mode: depth hold (ALT_HOLD), else thruster neutral (MANUAL) */
+    uint32_t t_pass_us;        /* abc_hal_micros() at the start of this pass (SYS_STATUS load) */
     bool have_sample;          /* a good sample is waiting for the next control period */
     ms5837_dev_t sensor;
     abc_state_t ctl;

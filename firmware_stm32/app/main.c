@@ -4,6 +4,7 @@
  */
 #include "abc_hal.h"
 #include "app.h"
+#include "params.h"
 #include "telemetry.h"
 
 static app_t g_app;
@@ -12,6 +13,7 @@ static telem_t g_telem;
 int main(void)
 {
     (void)abc_hal_init();
+    (void)params_boot();   /* the stored parameters (flash), or the profile's */
     app_init(&g_app);
     telem_init(&g_telem);
     for (;;) {

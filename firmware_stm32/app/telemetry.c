@@ -14,15 +14,17 @@
 #include <string.h>
 
 #include "abc_hal.h"
-#include "common/mavlink.h"
+#include "gcs.h"
+#include "gcs_link.h"
+#include "params.h"
+#include "telem_link.h"
 
 #ifdef ABC_SIGNING
 #include "abc_signing_key.h"
 static const uint8_t k_signing_key[32] = ABC_SIGNING_KEY_BYTES;
 #endif
 
-#define TELEM_COMPID 1u
-#define TELEM_HB_PERIOD_US 1000000u
+#define TELEM_HB_PERIOD_US 1000000u   /* HEARTBEAT, SYS_STATUS and VFR_HUD: 1 Hz */
 #define TELEM_TEXT_MIN_US 1000000u  /* at most one STATUSTEXT per second */
 #define TELEM_COUNTS_PERIOD_US 10000000u  /* the robustness counters' STATUSTEXT: at most every 10 s */
 #define ACK_SETPOINT_CMD 84u         /* COMMAND_ACK.command for a set-point: the message id */
@@ -36,12 +38,7 @@ static mavlink_signing_t g_signing;          /* used only with a key */
 static mavlink_signing_streams_t g_streams;
 static telem_t *g_telem_last;                /* for telem_count() */
 
-/* the last command of each kind acted on, to answer its retries without acting again */
-static struct {
-    uint8_t valid, sysid, compid, result;
-    uint16_t command;
-    float param[7];
-} g_last_cmd;
+/* the last set-point acted on, to answer its retries without acting again (commands: gcs.c) */
 static struct {
     uint8_t valid, sysid, compid, result, frame;
     uint16_t type_mask;
@@ -49,7 +46,7 @@ static struct {
     float z;
 } g_last_sp;
 
-static void send(telem_t *t, const mavlink_message_t *msg)
+void telem_send(telem_t *t, const mavlink_message_t *msg)
 {
     uint8_t buf[MAVLINK_MAX_PACKET_LEN];
     uint16_t len = mavlink_msg_to_send_buffer(buf, msg);
@@ -74,28 +71,6 @@ void telem_state_values(const app_t *app, float out[TELEM_STATE_N])
     out[TELEM_IX_PWM_US] = (float)app->pwm_us;
     out[TELEM_IX_ARMED] = app->armed ? 1.0f : 0.0f;
     abc_telemetry_fill(c, out);  /* the law's own values (abc_law.h, generated per law) */
-}
-
-static uint8_t system_status(telem_t *t, const app_t *app)
-{
-    uint32_t new_faults = app->fault_flags & ~t->hb_faults;
-    t->hb_faults = app->fault_flags;
-    if (app->mode == APP_MODE_FAULT || new_faults != 0u) {  /* in failsafe, or a fault since the last one */
-        return MAV_STATE_CRITICAL;
-    }
-    if (app->mode == APP_MODE_ARMING) {
-        return MAV_STATE_BOOT;
-    }
-    return app->armed ? MAV_STATE_ACTIVE : MAV_STATE_STANDBY;
-}
-
-static void send_heartbeat(telem_t *t, const app_t *app)
-{
-    mavlink_message_t msg;
-    uint8_t base = (uint8_t)(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (app->armed ? MAV_MODE_FLAG_SAFETY_ARMED : 0));
-    mavlink_msg_heartbeat_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, MAV_TYPE_SUBMARINE,
-                                    MAV_AUTOPILOT_GENERIC, base, (uint32_t)app->mode, system_status(t, app));
-    send(t, &msg);
 }
 
 /* Append the NUL-terminated string a to the NUL-terminated string s (size n), truncating. */
@@ -145,22 +120,22 @@ static void send_text(telem_t *t, uint8_t severity, const char *text)
         buf[i] = text[i];
     }
     mavlink_msg_statustext_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, severity, buf, 0u, 0u);
-    send(t, &msg);
+    telem_send(t, &msg);
 }
 
 /* tag (COMMAND_ACK.result_param2): which command of its kind the ack answers, so that a late ack of
  * a retried command does not settle the next one: a set-point's time_boot_ms, 1 + param1 for an
  * arm/disarm, 0 otherwise (docs/telemetry.md, "Reliability") */
-static void send_ack(telem_t *t, uint16_t command, uint8_t result, int32_t tag, uint8_t to_sys, uint8_t to_comp)
+void telem_ack(telem_t *t, uint16_t command, uint8_t result, int32_t tag, uint8_t to_sys, uint8_t to_comp)
 {
     mavlink_message_t msg;
     mavlink_msg_command_ack_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, command, result, 0u, tag,
                                       to_sys, to_comp);
-    send(t, &msg);
+    telem_send(t, &msg);
     t->acks_sent += 1u;
 }
 
-static int for_us(uint8_t sys, uint8_t comp)
+int telem_for_us(uint8_t sys, uint8_t comp)
 {
     return (sys == APP_MAV_SYSID || sys == 0u) && (comp == TELEM_COMPID || comp == 0u);
 }
@@ -168,7 +143,10 @@ static int for_us(uint8_t sys, uint8_t comp)
 static int from_gcs(uint8_t sysid)
 {
     uint32_t i;
-    for (i = 0u; i < (uint32_t)APP_GCS_SYSID_N; ++i) {
+    if (sysid == APP_RT(gcs_sysid)) {   /* the first ground station: parameter SYSID_MYGCS */
+        return 1;
+    }
+    for (i = 1u; i < (uint32_t)APP_GCS_SYSID_N; ++i) {
         if (k_gcs_sysids[i] == sysid) {
             return 1;
         }
@@ -181,51 +159,13 @@ static int same_floats(const float *a, const float *b, uint32_t n)
     return memcmp(a, b, n * sizeof(float)) == 0;  /* bit for bit: a retry carries the same bytes */
 }
 
-static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t *msg)
-{
-    mavlink_command_long_t c;
-    float param[7];
-    uint8_t result;
-    int32_t tag;
-    mavlink_msg_command_long_decode(msg, &c);
-    if (!for_us(c.target_system, c.target_component)) {
-        return;
-    }
-    param[0] = c.param1; param[1] = c.param2; param[2] = c.param3; param[3] = c.param4;
-    param[4] = c.param5; param[5] = c.param6; param[6] = c.param7;
-    tag = (c.command == MAV_CMD_COMPONENT_ARM_DISARM && (c.param1 == 1.0f || c.param1 == 0.0f)) ?
-          1 + (int32_t)c.param1 : 0;
-    /* a retransmission (confirmation > 0) of the command acted on last: the same answer, no action */
-    if (c.confirmation > 0u && g_last_cmd.valid && g_last_cmd.sysid == msg->sysid && g_last_cmd.compid == msg->compid &&
-        g_last_cmd.command == c.command && same_floats(g_last_cmd.param, param, 7u)) {
-        t->rx_duplicates += 1u;
-        send_ack(t, c.command, g_last_cmd.result, tag, msg->sysid, msg->compid);
-        return;
-    }
-    if (c.command == MAV_CMD_COMPONENT_ARM_DISARM && (c.param1 == 1.0f || c.param1 == 0.0f)) {
-        app->armed = c.param1 == 1.0f;
-        result = MAV_RESULT_ACCEPTED;
-    } else {
-        t->rx_refused += 1u;
-        result = c.command == MAV_CMD_COMPONENT_ARM_DISARM ? MAV_RESULT_DENIED : MAV_RESULT_UNSUPPORTED;
-    }
-    t->cmds_applied += 1u;
-    g_last_cmd.valid = 1u;
-    g_last_cmd.sysid = msg->sysid;
-    g_last_cmd.compid = msg->compid;
-    g_last_cmd.command = c.command;
-    g_last_cmd.result = result;
-    memcpy(g_last_cmd.param, param, sizeof(param));
-    send_ack(t, c.command, result, tag, msg->sysid, msg->compid);
-}
-
 static void handle_setpoint(telem_t *t, app_t *app, const mavlink_message_t *msg)
 {
     mavlink_set_position_target_local_ned_t p;
     float z_um;
     uint8_t result;
     mavlink_msg_set_position_target_local_ned_decode(msg, &p);
-    if (!for_us(p.target_system, p.target_component)) {
+    if (!telem_for_us(p.target_system, p.target_component)) {
         return;
     }
     /* a resend of the last set-point (the sender keeps time_boot_ms across its retries) */
@@ -233,13 +173,13 @@ static void handle_setpoint(telem_t *t, app_t *app, const mavlink_message_t *msg
         g_last_sp.time_boot_ms == p.time_boot_ms && g_last_sp.frame == p.coordinate_frame &&
         g_last_sp.type_mask == p.type_mask && same_floats(&g_last_sp.z, &p.z, 1u)) {
         t->rx_duplicates += 1u;
-        send_ack(t, ACK_SETPOINT_CMD, g_last_sp.result, (int32_t)p.time_boot_ms, msg->sysid, msg->compid);
+        telem_ack(t, ACK_SETPOINT_CMD, g_last_sp.result, (int32_t)p.time_boot_ms, msg->sysid, msg->compid);
         return;
     }
     z_um = p.z * 1e6f;
     /* z must be finite (NaN fails both comparisons) and inside the profile's limits */
     if (p.coordinate_frame == MAV_FRAME_LOCAL_NED && (p.type_mask & POSITION_TARGET_TYPEMASK_Z_IGNORE) == 0u &&
-        z_um >= (float)APP_SETPOINT_MIN_UM && z_um <= (float)APP_SETPOINT_MAX_UM) {
+        z_um >= (float)APP_RT(setpoint_min_um) && z_um <= (float)APP_RT(setpoint_max_um)) {
         app_set_setpoint(app, (int32_t)(z_um + 0.5f));
         result = MAV_RESULT_ACCEPTED;
     } else {
@@ -255,12 +195,21 @@ static void handle_setpoint(telem_t *t, app_t *app, const mavlink_message_t *msg
     g_last_sp.type_mask = p.type_mask;
     g_last_sp.z = p.z;
     g_last_sp.result = result;
-    send_ack(t, ACK_SETPOINT_CMD, result, (int32_t)p.time_boot_ms, msg->sysid, msg->compid);
+    telem_ack(t, ACK_SETPOINT_CMD, result, (int32_t)p.time_boot_ms, msg->sysid, msg->compid);
 }
 
+/* the messages the vehicle acts on or answers: each must pass the uplink policy */
 static int is_command(uint32_t msgid)
 {
-    return msgid == MAVLINK_MSG_ID_COMMAND_LONG || msgid == MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED;
+    switch (msgid) {
+    case MAVLINK_MSG_ID_COMMAND_LONG: case MAVLINK_MSG_ID_COMMAND_INT: case MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+    case MAVLINK_MSG_ID_SET_MODE: case MAVLINK_MSG_ID_PARAM_REQUEST_LIST: case MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+    case MAVLINK_MSG_ID_PARAM_SET: case MAVLINK_MSG_ID_MISSION_REQUEST_LIST: case MAVLINK_MSG_ID_PING:
+    case MAVLINK_MSG_ID_TIMESYNC:
+        return 1;
+    default:
+        return 0;
+    }
 }
 
 /* The uplink policy: a command is acted on only if it passes every check, in this order (a refused
@@ -300,10 +249,10 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t
         t->rx_not_gcs += 1u;
         return;
     }
-    if (msg->msgid == MAVLINK_MSG_ID_COMMAND_LONG) {
-        handle_command_long(t, app, msg);
-    } else {
+    if (msg->msgid == MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED) {
         handle_setpoint(t, app, msg);
+    } else if (!gcs_handle(t, app, msg)) {
+        (void)param_proto_handle(t, app, msg);
     }
 }
 
@@ -337,7 +286,8 @@ void telem_init(telem_t *t)
     mavlink_status_t *st = mavlink_get_channel_status(MAVLINK_COMM_0);
     memset(t, 0, sizeof(*t));
     memset(st, 0, sizeof(*st));  /* a boot: the sequence restarts at 0, the parser is idle */
-    memset(&g_last_cmd, 0, sizeof(g_last_cmd));
+    gcs_init();
+    param_proto_init();
     memset(&g_last_sp, 0, sizeof(g_last_sp));
     memset(&g_signing, 0, sizeof(g_signing));
     memset(&g_streams, 0, sizeof(g_streams));
@@ -351,6 +301,51 @@ void telem_init(telem_t *t)
     st->signing_streams = &g_streams;
 #endif
     g_telem_last = t;
+    t->text_tokens = APP_TEXT_BURST;
+    switch ((params_origin_t)params_stat(PARAMS_STAT_ORIGIN)) {   /* where this boot's parameters came from */
+    case PARAMS_FALLBACK_CRC:
+        telem_note(t, MAV_SEVERITY_CRITICAL, "ABC: params: bad CRC in flash, profile values");
+        break;
+    case PARAMS_FALLBACK_LAYOUT:
+        telem_note(t, MAV_SEVERITY_WARNING, "ABC: params: stored set of another layout, profile values");
+        break;
+    default:
+        break;
+    }
+}
+
+void telem_note(telem_t *t, uint8_t severity, const char *text)
+{
+    size_t i;
+    for (i = 0u; i + 1u < sizeof(t->note) && text[i] != '\0'; ++i) {
+        t->note[i] = text[i];
+    }
+    t->note[i] = '\0';
+    t->note_severity = severity;
+    t->note_pending = 1u;
+}
+
+/* the STATUSTEXT budget: at most one a second, at most APP_TEXT_BURST in a row, then one every
+ * APP_TEXT_PERIOD_US (codegen/telemetry.py STATUSTEXT_PER_S) */
+static int text_ready(telem_t *t, uint32_t now)
+{
+    while (t->text_tokens < APP_TEXT_BURST && (uint32_t)(now - t->t_text_refill_us) >= APP_TEXT_PERIOD_US) {
+        t->text_tokens += 1u;
+        t->t_text_refill_us += APP_TEXT_PERIOD_US;
+    }
+    if (t->text_tokens >= APP_TEXT_BURST) {
+        t->t_text_refill_us = now;
+    }
+    return t->text_tokens > 0u && (int32_t)(now - t->t_next_text_us) >= 0;
+}
+
+static void text_used(telem_t *t, uint32_t now)
+{
+    if (t->text_tokens >= APP_TEXT_BURST) {
+        t->t_text_refill_us = now;
+    }
+    t->text_tokens -= 1u;
+    t->t_next_text_us = now + TELEM_TEXT_MIN_US;
 }
 
 void telem_poll(telem_t *t, app_t *app)
@@ -367,6 +362,8 @@ void telem_poll(telem_t *t, app_t *app)
         t->t_next_us = now;
         t->t_next_hb_us = now;
         t->t_next_text_us = now;
+        t->t_text_refill_us = now;
+        t->t_load_us = now;
         t->t_next_counts_us = now + TELEM_COUNTS_PERIOD_US;
         t->last_mode = (uint32_t)app->mode;
         abc_hal_status(&hs);
@@ -375,7 +372,7 @@ void telem_poll(telem_t *t, app_t *app)
                                     ABC_HAL_FLAG_CLOCK_FALLBACK);
         t->boot_watchdog_resets = hs.watchdog_resets;
     }
-    if (t->boot_notes != 0u && (int32_t)(now - t->t_next_text_us) >= 0) {
+    if (t->boot_notes != 0u && text_ready(t, now)) {
         if ((t->boot_notes & ABC_HAL_FLAG_FAULT_RESET) != 0u) {
             send_text(t, MAV_SEVERITY_CRITICAL, "ABC: fault reset (stack guard or CPU fault)");
             t->boot_notes &= ~ABC_HAL_FLAG_FAULT_RESET;
@@ -389,7 +386,12 @@ void telem_poll(telem_t *t, app_t *app)
             send_text(t, MAV_SEVERITY_CRITICAL, "ABC: on the backup clock (HSI): thruster held");
             t->boot_notes &= ~ABC_HAL_FLAG_CLOCK_FALLBACK;
         }
-        t->t_next_text_us = now + TELEM_TEXT_MIN_US;
+        text_used(t, now);
+    }
+    if (t->note_pending && text_ready(t, now)) {   /* a note of the parameter store */
+        send_text(t, t->note_severity, t->note);
+        t->note_pending = 0u;
+        text_used(t, now);
     }
     {   /* the signing clock follows the local time between accepted timestamps */
         uint32_t ticks = (now - t->t_sign_us) / SIGN_TICK_US;
@@ -410,10 +412,11 @@ void telem_poll(telem_t *t, app_t *app)
     }
     if ((int32_t)(now - t->t_next_hb_us) >= 0) {
         t->t_next_hb_us = now + TELEM_HB_PERIOD_US;
-        send_heartbeat(t, app);
+        gcs_send_heartbeat(t, app);
+        gcs_send_sys_status(t, app, now);
+        gcs_send_vfr_hud(t, app);
     }
-    if ((app->fault_flags != t->last_faults || (uint32_t)app->mode != t->last_mode) &&
-        (int32_t)(now - t->t_next_text_us) >= 0) {
+    if ((app->fault_flags != t->last_faults || (uint32_t)app->mode != t->last_mode) && text_ready(t, now)) {
         uint32_t new_faults = app->fault_flags & ~t->last_faults;
         if (new_faults != 0u) {
             send_text(t, MAV_SEVERITY_CRITICAL, (new_faults & APP_FAULT_SENSOR_CRC) ? "ABC: sensor PROM CRC fault" :
@@ -430,9 +433,9 @@ void telem_poll(telem_t *t, app_t *app)
         }
         t->last_faults = app->fault_flags;
         t->last_mode = (uint32_t)app->mode;
-        t->t_next_text_us = now + TELEM_TEXT_MIN_US;
+        text_used(t, now);
     }
-    if ((int32_t)(now - t->t_next_counts_us) >= 0 && (int32_t)(now - t->t_next_text_us) >= 0) {
+    if ((int32_t)(now - t->t_next_counts_us) >= 0 && text_ready(t, now)) {
         /* the robustness counters, at most every TELEM_COUNTS_PERIOD_US and only when one moved:
          * samples the gate rejected, bus transfers retried, control periods lost to bus errors */
         uint32_t rej = app->gate.rejected, rtr = app->sensor.bus_retries, fail = app->bus_failed_periods;
@@ -448,7 +451,7 @@ void telem_poll(telem_t *t, app_t *app)
             t->rep_rejected = rej;
             t->rep_retries = rtr;
             t->rep_failed = fail;
-            t->t_next_text_us = now + TELEM_TEXT_MIN_US;
+            text_used(t, now);
         }
     }
     if ((int32_t)(now - t->t_next_us) >= 0) {
@@ -457,22 +460,28 @@ void telem_poll(telem_t *t, app_t *app)
         float v[58];
         uint16_t servo = app->pwm_us;
         uint32_t k;
-        t->t_next_us += APP_TELEM_PERIOD_US;
+        t->t_next_us += APP_RT(telem_period_us);   /* parameter TELEM_RATE_HZ: takes effect at once */
         if ((int32_t)(now - t->t_next_us) >= 0) {
-            t->t_next_us = now + APP_TELEM_PERIOD_US;
+            t->t_next_us = now + APP_RT(telem_period_us);
         }
-        mavlink_msg_scaled_pressure_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now / 1000u,
-                                              (float)app->pressure_pa * 0.01f, 0.0f, (int16_t)app->temp_centi_c, 0);
-        send(t, &m);
-        mavlink_msg_servo_output_raw_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now, 0u, servo, 0u,
-                                               0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
-        send(t, &m);
+        if (t->detail_n % APP_DETAIL_DIV == 0u) {   /* the raw values at a fraction of the state's rate */
+            mavlink_msg_scaled_pressure_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now / 1000u,
+                                                  (float)app->pressure_pa * 0.01f, 0.0f, (int16_t)app->temp_centi_c, 0);
+            telem_send(t, &m);
+            mavlink_msg_servo_output_raw_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now, 0u, servo, 0u,
+                                                   0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
+            telem_send(t, &m);
+        }
+        t->detail_n += 1u;
         for (k = 0u; k < 58u; ++k) {
             v[k] = 0.0f;
         }
         telem_state_values(app, v);
         mavlink_msg_debug_float_array_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, (uint64_t)now,
                                                 name, (uint16_t)TELEM_STATE_ARRAY_ID, v);
-        send(t, &m);
+        telem_send(t, &m);
     }
+    param_proto_poll(t, app, now);
+    /* the busy time of this pass (app_step's start to here), for SYS_STATUS.load */
+    t->busy_us += abc_hal_micros() - app->t_pass_us;
 }

@@ -1,11 +1,13 @@
 /*
  * telemetry.h - MAVLink 2 telemetry and uplink over the UART (abc_hal.h), portable.
  *
- * Sent: HEARTBEAT at 1 Hz; per telemetry period SCALED_PRESSURE, SERVO_OUTPUT_RAW and the
- * controller state as DEBUG_FLOAT_ARRAY "ABCSTATE", or "PIDSTATE" for the PID: the array names
- * the law (docs/telemetry.md has the layouts);
- * STATUSTEXT on faults and mode changes. Received: COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM
- * and SET_POSITION_TARGET_LOCAL_NED (z = depth), each answered with COMMAND_ACK.
+ * Sent: HEARTBEAT, SYS_STATUS and VFR_HUD at 1 Hz (gcs.c); per telemetry period (parameter
+ * TELEM_RATE_HZ) the controller state as DEBUG_FLOAT_ARRAY "ABCSTATE", or "PIDSTATE" for the PID:
+ * the array names the law (docs/telemetry.md has the layouts), and every APP_DETAIL_DIV-th period
+ * SCALED_PRESSURE and SERVO_OUTPUT_RAW; STATUSTEXT on faults and mode changes (a budget of
+ * them); PARAM_VALUE paced to what the rest leaves (param_proto.c). Received: commands
+ * (COMMAND_LONG, COMMAND_INT, SET_MODE; gcs.c), SET_POSITION_TARGET_LOCAL_NED (z = depth), the
+ * parameter protocol, MISSION_REQUEST_LIST, PING, TIMESYNC.
  * The MAVLink C library is generated at build time by pymavlink's mavgen.
  *
  * The uplink is closed (docs/telemetry.md, "Uplink policy"): commands count only from the
@@ -54,6 +56,13 @@ typedef struct {
     uint32_t cmds_applied;     /* commands acted on (accepted or refused on their content) */
     uint32_t t_sign_us;        /* time of the last signing-clock update */
     uint32_t t_rx_us;          /* time of the last uplink bytes */
+    uint32_t t_text_refill_us; /* the STATUSTEXT bucket's last refill */
+    uint32_t text_tokens;      /* STATUSTEXTs that may go now (at most APP_TEXT_BURST) */
+    uint32_t detail_n;         /* telemetry periods, for the raw values' divider (APP_DETAIL_DIV) */
+    uint32_t busy_us;          /* busy time of the passes since the last SYS_STATUS */
+    uint32_t t_load_us;        /* time of the last SYS_STATUS */
+    char note[50];             /* a STATUSTEXT waiting for its slot (telem_note) */
+    uint8_t note_severity, note_pending;
     uint8_t started;
 } telem_t;
 

@@ -173,6 +173,19 @@ bool board_watchdog_hw_option(void);
 /* Reload the watchdog. Call from the superloop only, once per pass, never from an interrupt. */
 void board_watchdog_refresh(void);
 
+/* Lengthen the watchdog's timeout to about 33 s (PR /256, RLR 0xFFF) for a flash erase, which stalls
+ * every fetch from flash (code and vectors) for up to seconds; board_watchdog_start() restores it. */
+void board_watchdog_stretch(void);
+
+/* Parameter flash (flash.c): sectors BOARD_PARAM_SECTOR0 and + 1 of BOARD_PARAM_SECTOR_BYTES at
+ * BOARD_PARAM_BASE (the linker script keeps the image out of them). Erase and program: unlock
+ * (FLASH_KEYR), x32, wait BSY, check and clear the SR errors, lock again. 0 or -1. */
+#define BOARD_PARAM_SECTOR0 10u
+#define BOARD_PARAM_BASE 0x080C0000u
+#define BOARD_PARAM_SECTOR_BYTES (128u * 1024u)
+int board_flash_erase_sector(uint32_t snb);
+int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n);
+
 /* ---- Faults (board.c) ----------------------------------------------------------------------- */
 
 /* From a fault handler on a fresh stack: ESC to neutral, the cause and SCB_CFSR into the CCM

@@ -87,3 +87,52 @@ void abc_hal_status(abc_hal_status_t *out)
     out->watchdog_resets = d.watchdog_resets;
     out->pwm_us = d.pwm_us;
 }
+
+/* ---- parameter storage: flash sectors 10 and 11 (board.h, flash.c) ---- */
+uint32_t abc_hal_param_sector_size(void)
+{
+    return BOARD_PARAM_SECTOR_BYTES;
+}
+
+int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n)
+{
+    const volatile uint8_t *src;
+    uint8_t *dst = (uint8_t *)buf;
+    uint32_t i;
+    if (s >= ABC_HAL_PARAM_SECTORS || off > BOARD_PARAM_SECTOR_BYTES || n > BOARD_PARAM_SECTOR_BYTES - off) {
+        return -1;
+    }
+    src = (const volatile uint8_t *)(BOARD_PARAM_BASE + s * BOARD_PARAM_SECTOR_BYTES + off);  /* memory mapped */
+    for (i = 0u; i < n; ++i) {
+        dst[i] = src[i];
+    }
+    return 0;
+}
+
+int abc_hal_param_erase(uint32_t s)
+{
+    if (s >= ABC_HAL_PARAM_SECTORS) {
+        return -1;
+    }
+    return board_flash_erase_sector(BOARD_PARAM_SECTOR0 + s);
+}
+
+int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)
+{
+    if (s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u || off > BOARD_PARAM_SECTOR_BYTES ||
+        n > (BOARD_PARAM_SECTOR_BYTES - off) / 4u) {
+        return -1;
+    }
+    return board_flash_program(BOARD_PARAM_BASE + s * BOARD_PARAM_SECTOR_BYTES + off, words, n);
+}
+
+/* The 96-bit unique device id, factory programmed at 0x1FFF7A10 (RM0090 section 39.1). */
+#define UID_BASE 0x1FFF7A10u
+void abc_hal_unique_id(uint8_t out[12])
+{
+    const volatile uint8_t *uid = (const volatile uint8_t *)UID_BASE;
+    uint32_t i;
+    for (i = 0u; i < 12u; ++i) {
+        out[i] = uid[i];
+    }
+}

@@ -62,3 +62,15 @@ void board_watchdog_refresh(void)
 {
     IWDG_KR = IWDG_KR_RELOAD;
 }
+
+void board_watchdog_stretch(void)
+{
+    uint32_t start = board_micros();
+    IWDG_KR = IWDG_KR_RELOAD;
+    IWDG_KR = IWDG_KR_UNLOCK;
+    IWDG_PR = 6u;                 /* /256: 4 * 64 * 4096 / 32 kHz = 32.8 s nominal */
+    IWDG_RLR = IWDG_RLR_MASK;
+    while ((IWDG_SR & (IWDG_SR_PVU | IWDG_SR_RVU)) != 0u && (uint32_t)(board_micros() - start) < IWDG_UPDATE_WAIT_US) {
+    }
+    IWDG_KR = IWDG_KR_RELOAD;
+}

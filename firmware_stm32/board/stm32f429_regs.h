@@ -181,6 +181,27 @@
 #define FLASH_ACR_DCEN           (1u << 10)
 #define FLASH_OPTCR              MMIO32(FLASH_R_BASE + 0x14u)
 #define FLASH_OPTCR_WDG_SW       (1u << 5)    /* option byte: 0 = hardware watchdog (IWDG on from reset) */
+#define FLASH_KEYR               MMIO32(FLASH_R_BASE + 0x04u)
+#define FLASH_SR                 MMIO32(FLASH_R_BASE + 0x0Cu)
+#define FLASH_CR                 MMIO32(FLASH_R_BASE + 0x10u)
+#define FLASH_KEY1               0x45670123u  /* FLASH_KEYR unlock sequence (RM0090 3.7.2) */
+#define FLASH_KEY2               0xCDEF89ABu
+#define FLASH_SR_EOP             (1u << 0)
+#define FLASH_SR_OPERR           (1u << 1)
+#define FLASH_SR_WRPERR          (1u << 4)
+#define FLASH_SR_PGAERR          (1u << 5)
+#define FLASH_SR_PGPERR          (1u << 6)
+#define FLASH_SR_PGSERR          (1u << 7)
+#define FLASH_SR_BSY             (1u << 16)
+#define FLASH_SR_ERRORS          (FLASH_SR_OPERR | FLASH_SR_WRPERR | FLASH_SR_PGAERR | FLASH_SR_PGPERR | FLASH_SR_PGSERR)
+#define FLASH_CR_PG              (1u << 0)
+#define FLASH_CR_SER             (1u << 1)
+#define FLASH_CR_SNB_SHIFT       3            /* SNB[4:0], bits 7:3 */
+#define FLASH_CR_SNB_MASK        (0x1Fu << FLASH_CR_SNB_SHIFT)
+#define FLASH_CR_PSIZE_X32       (2u << 8)    /* program parallelism x32 (2.7-3.6 V) */
+#define FLASH_CR_PSIZE_MASK      (3u << 8)
+#define FLASH_CR_STRT            (1u << 16)
+#define FLASH_CR_LOCK            (1u << 31)
 
 /* ======================================================================================
  * PWR (RM0090 section 5.4, STM32F42xxx/43xxx variant with over-drive)

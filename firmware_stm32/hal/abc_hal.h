@@ -76,6 +76,28 @@ void abc_hal_status(abc_hal_status_t *out);
  * (its time is set by the simulator). Main loop only, once per pass, after the work. */
 void abc_hal_idle(void);
 
+/* ---- parameter storage: ABC_HAL_PARAM_SECTORS erasable sectors kept apart from the code ----
+ * STM32F429: flash sectors 10 and 11 (128 KB each at 0x080C0000 and 0x080E0000, outside the image's
+ * region in the linker script); host port and virtual board: a file. Main loop only. */
+#define ABC_HAL_PARAM_SECTORS 2u
+
+/* Bytes per sector (a multiple of 4). */
+uint32_t abc_hal_param_sector_size(void);
+
+/* Copy n bytes at byte offset off of sector s into buf; 0, or < 0 when out of range. */
+int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n);
+
+/* Erase sector s (every byte 0xFF). Blocks until done (STM32: up to seconds for 128 KB; the port keeps
+ * the watchdog from firing meanwhile); 0, or < 0 on a flash error. */
+int abc_hal_param_erase(uint32_t s);
+
+/* Program n 32-bit words at byte offset off (a multiple of 4) of sector s, in order, into erased
+ * flash; 0, or < 0 on a flash error. */
+int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n);
+
+/* The chip's 96-bit unique id (STM32: the factory-programmed UID, RM0090 39.1), as 12 bytes. */
+void abc_hal_unique_id(uint8_t out[12]);
+
 #ifdef __cplusplus
 }
 #endif

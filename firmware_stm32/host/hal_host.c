@@ -9,8 +9,13 @@
 #include "abc_app_config.h"
 #include "abc_law.h"
 #include "app.h"
+#include "gcs.h"
 #include "hal_host.h"
+#include "params.h"
 #include "telemetry.h"
+
+#include <stdio.h>
+#include <string.h>
 
 static uint32_t g_now_us;
 static uint16_t g_pwm_us = APP_PWM_NEUTRAL_US;
@@ -28,6 +33,13 @@ static int32_t g_log_pwm[HOST_LOG_MAX];
 static uint32_t g_log_time[HOST_LOG_MAX];
 static int32_t g_log_sp[HOST_LOG_MAX];
 static uint32_t g_log_n;
+/* the parameter flash: two sectors in RAM, kept in a file (host_param_file) after every change */
+static uint8_t g_flash[ABC_HAL_PARAM_SECTORS][HOST_PARAM_SECTOR_BYTES];
+static char g_flash_path[1024];
+static int32_t g_flash_cut = -1;   /* words the next program writes before the power is cut; -1: all */
+static uint32_t g_flash_erases, g_flash_programs;
+/* the chip's unique id on the host port: a fixed, documented value ("ABCDEPTHHOST") */
+static const uint8_t k_host_uid[12] = {'A', 'B', 'C', 'D', 'E', 'P', 'T', 'H', 'H', 'O', 'S', 'T'};
 
 static int bus_write(void *ctx, uint8_t addr7, const uint8_t *buf, size_t n)
 {
@@ -127,6 +139,106 @@ void abc_hal_status(abc_hal_status_t *out)
     out->pwm_us = g_pwm_us;
 }
 
+static void flash_save(void)
+{
+    FILE *f;
+    if (g_flash_path[0] == '\0') {
+        return;
+    }
+    f = fopen(g_flash_path, "wb");
+    if (f != NULL) {
+        (void)fwrite(g_flash, 1u, sizeof(g_flash), f);
+        (void)fclose(f);
+    }
+}
+
+uint32_t abc_hal_param_sector_size(void)
+{
+    return HOST_PARAM_SECTOR_BYTES;
+}
+
+int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n)
+{
+    if (s >= ABC_HAL_PARAM_SECTORS || off > HOST_PARAM_SECTOR_BYTES || n > HOST_PARAM_SECTOR_BYTES - off) {
+        return -1;
+    }
+    memcpy(buf, &g_flash[s][off], n);
+    return 0;
+}
+
+int abc_hal_param_erase(uint32_t s)
+{
+    if (s >= ABC_HAL_PARAM_SECTORS) {
+        return -1;
+    }
+    memset(g_flash[s], 0xFF, HOST_PARAM_SECTOR_BYTES);
+    g_flash_erases += 1u;
+    flash_save();
+    return 0;
+}
+
+int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)
+{
+    uint32_t i, k;
+    if (s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u || off > HOST_PARAM_SECTOR_BYTES ||
+        n > (HOST_PARAM_SECTOR_BYTES - off) / 4u) {
+        return -1;
+    }
+    g_flash_programs += 1u;
+    for (i = 0u; i < n; ++i) {
+        if (g_flash_cut >= 0 && i >= (uint32_t)g_flash_cut) {
+            break;   /* the power went: the rest of the record never reaches the flash */
+        }
+        for (k = 0u; k < 4u; ++k) {   /* programming clears bits only, as flash does */
+            g_flash[s][off + 4u * i + k] &= (uint8_t)(words[i] >> (8u * k));
+        }
+    }
+    g_flash_cut = -1;
+    flash_save();
+    return 0;
+}
+
+void abc_hal_unique_id(uint8_t out[12])
+{
+    memcpy(out, k_host_uid, sizeof(k_host_uid));
+}
+
+int host_param_file(const char *path)
+{
+    FILE *f;
+    size_t n = 0u;
+    memset(g_flash, 0xFF, sizeof(g_flash));
+    g_flash_path[0] = '\0';
+    if (path == NULL || path[0] == '\0') {
+        return 0;   /* no file: an erased flash that lives as long as the process */
+    }
+    if (strlen(path) >= sizeof(g_flash_path)) {
+        return -1;
+    }
+    strcpy(g_flash_path, path);
+    f = fopen(path, "rb");
+    if (f != NULL) {
+        n = fread(g_flash, 1u, sizeof(g_flash), f);
+        (void)fclose(f);
+    }
+    (void)n;   /* a short (or missing) file: the rest reads as erased */
+    return 0;
+}
+
+void host_param_cut_after(int32_t words)
+{
+    g_flash_cut = words;
+}
+
+uint32_t host_param_stat(int what)
+{
+    switch (what) {
+    case 100: return g_flash_erases;
+    case 101: return g_flash_programs;
+    default: return params_stat(what);
+    }
+}
+
 /* ---- simulator side ---------------------------------------------------------------- */
 
 static void log_hook(const app_t *app, void *ctx)
@@ -149,6 +261,7 @@ void host_boot(uint32_t now_us)
     g_tx_dropped = 0u;
     g_log_n = 0u;
     (void)abc_hal_init();
+    (void)params_boot();
     app_init(&g_app);
     telem_init(&g_telem);
     g_app.hook = log_hook;
@@ -181,6 +294,21 @@ void host_set_setpoint(int32_t setpoint_um)
 void host_set_armed(int armed)
 {
     g_app.armed = armed != 0;
+}
+
+int host_param_set(uint32_t idx, float value)
+{
+    return params_set(&g_app.ctl, idx, value, gcs_thruster_idle(&g_app));
+}
+
+float host_param_get(uint32_t idx)
+{
+    return params_get(&g_app.ctl, idx);
+}
+
+uint32_t host_param_count(void)
+{
+    return PARAMS_COUNT;
 }
 
 /* CTL_* and host_theta: the raw field (Q-format integer; float32 variant: truncated to an integer) */
@@ -218,6 +346,10 @@ int32_t host_get(int what)
     case HOST_BUS_GIVEUPS: return (int32_t)g_app.bus_giveups;
     case HOST_BUS_FAILED_PERIODS: return (int32_t)g_app.bus_failed_periods;
     case HOST_PROM_CHECK: return (int32_t)g_app.sensor.prom_check;
+    case HOST_DEPTH_HOLD: return g_app.depth_hold ? 1 : 0;
+    case HOST_TELEM_PERIOD_US: return (int32_t)APP_RT(telem_period_us);
+    case HOST_GATE_NOISE_UM: return (int32_t)APP_RT(gate_noise_um);
+    case HOST_ARMING_US: return (int32_t)APP_RT(arming_us);
     default: return 0;
     }
 }

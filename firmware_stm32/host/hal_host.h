@@ -9,6 +9,7 @@
 
 #define HOST_UART_BUF 4096u
 #define HOST_LOG_MAX 4096u
+#define HOST_PARAM_SECTOR_BYTES 16384u   /* the host port's parameter sectors (the board's are 128 KB) */
 
 /* host_get() ids; the simulator reads these names through cffi (codegen/contract.py). */
 enum host_get_id {
@@ -17,7 +18,8 @@ enum host_get_id {
     HOST_SENSOR_LAST_ERROR, HOST_CTL_U, HOST_CTL_S, HOST_CTL_S_EPS, HOST_CTL_DM, HOST_CTL_STARTED,
     HOST_PRESSURE_PA, HOST_TEMP_CENTI_C, HOST_PASSES, HOST_UART_BAUD,
     HOST_GATE_REJECTED, HOST_GATE_ACCEPTED, HOST_GATE_RUN, HOST_GATE_INNOV_UM, HOST_GATE_BAND_UM, HOST_BUS_RETRIES,
-    HOST_BUS_GIVEUPS, HOST_BUS_FAILED_PERIODS, HOST_PROM_CHECK
+    HOST_BUS_GIVEUPS, HOST_BUS_FAILED_PERIODS, HOST_PROM_CHECK, HOST_DEPTH_HOLD, HOST_TELEM_PERIOD_US,
+    HOST_GATE_NOISE_UM, HOST_ARMING_US
 };
 
 /* host_telem() ids */
@@ -40,5 +42,14 @@ int32_t host_telem(int what);                    /* HOST_TELEM_* */
 uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
 uint32_t host_uart_take(uint8_t *buf, uint32_t max);
 uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
+/* the parameter flash as a file (before host_boot; NULL: no file); 0, or -1 for a path too long */
+int host_param_file(const char *path);
+/* the next flash program writes only `words` words, then the power is cut (a test of the log) */
+void host_param_cut_after(int32_t words);
+/* params_stat() ids (params.h), and 100: erases, 101: program operations of the port */
+uint32_t host_param_stat(int what);
+int host_param_set(uint32_t idx, float value);
+float host_param_get(uint32_t idx);
+uint32_t host_param_count(void);
 
 #endif /* HAL_HOST_H */

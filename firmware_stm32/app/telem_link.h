@@ -1,0 +1,25 @@
+/*
+ * telem_link.h - what the telemetry modules share (telemetry.c, gcs.c, params.c); not for the rest
+ * of the application. Needs the generated MAVLink C library (common/mavlink.h).
+ */
+#ifndef TELEM_LINK_H
+#define TELEM_LINK_H
+
+#include <stdint.h>
+
+#include "common/mavlink.h"
+#include "telemetry.h"
+
+#define TELEM_COMPID 1u
+
+/* Pack-and-send helpers: every frame goes through telem_send (counted; signed with a key). */
+void telem_send(telem_t *t, const mavlink_message_t *msg);
+/* COMMAND_ACK to (to_sys, to_comp); tag in result_param2 (docs/telemetry.md, "Reliability"). */
+void telem_ack(telem_t *t, uint16_t command, uint8_t result, int32_t tag, uint8_t to_sys, uint8_t to_comp);
+/* 1 when a frame addressed to (sys, comp) is for this vehicle (0 = broadcast). */
+int telem_for_us(uint8_t sys, uint8_t comp);
+/* Queue a STATUSTEXT for the next free slot of the STATUSTEXT budget (one at a time; a newer one
+ * replaces an unsent one). */
+void telem_note(telem_t *t, uint8_t severity, const char *text);
+
+#endif /* TELEM_LINK_H */

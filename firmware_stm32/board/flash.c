@@ -1,0 +1,90 @@
+/*
+ * flash.c - erase and program of the parameter sectors of the embedded flash (RM0090 section 3.5-3.9).
+ *
+ * Sequence (RM0090 3.5.3 sector erase, 3.5.4 programming, 3.7.2 unlocking): wait until FLASH_SR.BSY
+ * is clear; unlock FLASH_CR with KEY1 then KEY2 in FLASH_KEYR when LOCK is set; clear the error
+ * flags of an earlier operation (write 1); x32 parallelism (PSIZE = 10, for 2.7-3.6 V); erase: SER
+ * with SNB, then STRT; program: PG, then one 32-bit write per word at its address; wait BSY after
+ * each; check OPERR/WRPERR/PGAERR/PGPERR/PGSERR; clear PG/SER and set LOCK again. The CPU stalls on
+ * every fetch from flash while an operation runs (one bank on the 1 MB part): a word program takes
+ * microseconds, a 128 KB sector erase up to seconds, so the erase lengthens the watchdog first and
+ * restores it after (iwdg.c); the PWM timer keeps its output meanwhile, received UART bytes may be
+ * lost to overrun (the ground station retries).
+ */
+#include "board.h"
+#include "board_periph.h"
+
+#define FLASH_WAIT_POLLS 0x40000000u  /* bounded; BSY ends long before */
+
+static int wait_idle(void)
+{
+    uint32_t polls;
+    for (polls = 0u; polls < FLASH_WAIT_POLLS; ++polls) {
+        if ((FLASH_SR & FLASH_SR_BSY) == 0u) {
+            return (FLASH_SR & FLASH_SR_ERRORS) != 0u ? -1 : 0;
+        }
+    }
+    return -1;
+}
+
+static int unlock(void)
+{
+    if (wait_idle() != 0 && (FLASH_SR & FLASH_SR_BSY) != 0u) {
+        return -1;
+    }
+    FLASH_SR = FLASH_SR_ERRORS | FLASH_SR_EOP;     /* rc_w1: clear what an earlier operation left */
+    if ((FLASH_CR & FLASH_CR_LOCK) != 0u) {
+        FLASH_KEYR = FLASH_KEY1;
+        FLASH_KEYR = FLASH_KEY2;
+    }
+    if ((FLASH_CR & FLASH_CR_LOCK) != 0u) {
+        return -1;
+    }
+    FLASH_CR = (FLASH_CR & ~(FLASH_CR_PSIZE_MASK | FLASH_CR_SNB_MASK | FLASH_CR_PG | FLASH_CR_SER)) | FLASH_CR_PSIZE_X32;
+    return 0;
+}
+
+static void lock(void)
+{
+    FLASH_CR = (FLASH_CR & ~(FLASH_CR_PG | FLASH_CR_SER | FLASH_CR_SNB_MASK)) | FLASH_CR_LOCK;
+}
+
+int board_flash_erase_sector(uint32_t snb)
+{
+    int r;
+    if (snb < BOARD_PARAM_SECTOR0 || snb > BOARD_PARAM_SECTOR0 + 1u) {
+        return -1;                               /* only the parameter sectors, never the image's */
+    }
+    if (unlock() != 0) {
+        lock();
+        return -1;
+    }
+    board_watchdog_stretch();
+    FLASH_CR = (FLASH_CR & ~FLASH_CR_SNB_MASK) | FLASH_CR_SER | ((snb << FLASH_CR_SNB_SHIFT) & FLASH_CR_SNB_MASK);
+    FLASH_CR |= FLASH_CR_STRT;
+    r = wait_idle();
+    lock();
+    (void)board_watchdog_start();                /* the profile's timeout again */
+    return r;
+}
+
+int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n)
+{
+    uint32_t i;
+    int r = 0;
+    if ((addr & 3u) != 0u || addr < BOARD_PARAM_BASE ||
+        addr + 4u * n > BOARD_PARAM_BASE + 2u * BOARD_PARAM_SECTOR_BYTES) {
+        return -1;
+    }
+    if (unlock() != 0) {
+        lock();
+        return -1;
+    }
+    FLASH_CR |= FLASH_CR_PG;
+    for (i = 0u; i < n && r == 0; ++i) {
+        *(volatile uint32_t *)(addr + 4u * i) = words[i];
+        r = wait_idle();
+    }
+    lock();
+    return r;
+}
