@@ -106,7 +106,7 @@ class FirmwareSim:
     """One firmware instance (the host port is a singleton in C: one FirmwareSim at a time)."""
 
     def __init__(self, profile: Profile, plant: PlantParams, z0: float, pass_us: int = 1000, sanitize: str = "none",
-                 temp_centi_c: int = 1500, key: bytes | None = None):
+                 temp_centi_c: int = 1500, key: bytes | None = None, param_file: str | os.PathLike | None = None):
         self.p = profile
         self.mod = build(profile, sanitize, key)
         self.ffi, self.lib = self.mod.ffi, self.mod.lib
@@ -123,7 +123,22 @@ class FirmwareSim:
         self.log = ([], [], [], [])
         self.on_pass = None           # called after every pass when run_until is given none (host/faults.py)
         self._install_callbacks()
+        self.param_file = None if param_file is None else os.fspath(param_file)
+        self._load_flash()
         self.lib.host_boot(0)
+
+    def _load_flash(self) -> None:
+        """The parameter flash from `param_file` (missing: erased), or an erased one without a file."""
+        path = self.ffi.NULL if self.param_file is None else self.param_file.encode()
+        if self.lib.host_param_file(path) != 0:
+            from codegen.errors import AbcDepthError
+
+            raise AbcDepthError(f"--param-file {self.param_file}: path too long (at most 1023 bytes)")
+
+    def power_cycle(self) -> None:
+        """Power off and on: the RAM is gone, the parameter flash (its file) stays; boots at the current time."""
+        self._load_flash()
+        self.lib.host_boot(self.t_us & 0xFFFFFFFF)
 
     def _depth_now(self) -> float:
         self._advance_plant()

@@ -47,8 +47,11 @@ static uint16_t pack_value(mavlink_message_t *m, const app_t *app, uint32_t i)
 {
     char id[16];
     const char *name = params_name(i);
+    uint32_t k;
     memset(id, 0, sizeof(id));
-    strncpy(id, name, sizeof(id));   /* char[16], NUL-padded, no terminator when 16 long */
+    for (k = 0u; k < sizeof(id) && name[k] != '\0'; ++k) {   /* char[16], NUL-padded, no terminator when 16 long */
+        id[k] = name[k];
+    }
     return mavlink_msg_param_value_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, id,
                                              params_get(&app->ctl, i), MAV_PARAM_TYPE_REAL32,
                                              (uint16_t)PARAMS_COUNT, (uint16_t)i);
