@@ -172,6 +172,24 @@ def cmd_verify(a) -> int:
     return 0
 
 
+def check_param_file(path: str, board: str) -> str:
+    """--param-file: a file the parameter flash lives in (created when missing); one line if it cannot be."""
+    import os
+
+    from host.vehicle import param_flash_bytes
+
+    size = param_flash_bytes(board)
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ProfileError(f"--param-file {path}: directory {parent} does not exist; create it or give another path")
+    if os.path.isdir(path):
+        raise ProfileError(f"--param-file {path}: is a directory; give a file name")
+    if os.path.exists(path) and os.path.getsize(path) not in (0, size):
+        raise ProfileError(f"--param-file {path}: {os.path.getsize(path)} bytes, not the {size} of the --board {board} "
+                           f"parameter flash (a file of another board?); give a new path")
+    return path
+
+
 def cmd_vehicle(a) -> int:
     from host.plant import load_plant
     from host.sim import parse_setpoint
@@ -195,6 +213,7 @@ def cmd_vehicle(a) -> int:
         from host.telemetry.signing import key_id, read_key
 
         key = read_key(a.key)
+    param_file = check_param_file(a.param_file, a.board) if a.param_file else None
     baud = a.baud or fw_baud(prof)
     port = PtyPort() if a.pty else SerialPort(a.port, baud)
     print(port.name, flush=True)
@@ -206,10 +225,10 @@ def cmd_vehicle(a) -> int:
             from host.vboard.loop import run_vehicle_elf
 
             res = run_vehicle_elf(prof, plant, port, a.initial_depth, parse_setpoint(a.setpoint), a.duration, a.speed,
-                                  elf=require_elf(a.elf), out_csv=a.out)
+                                  elf=require_elf(a.elf), out_csv=a.out, param_file=param_file)
         else:
             res = run_vehicle(prof, plant, port, a.initial_depth, parse_setpoint(a.setpoint), a.duration, a.speed,
-                              a.out, key=key)
+                              a.out, key=key, param_file=param_file)
     except KeyboardInterrupt:   # while the firmware was still building
         print("vehicle: stopped", file=sys.stderr)
         return 0
@@ -307,6 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--elf", default=None, help="firmware image for --board elf (default: build/firmware/abc-depth.elf)")
     w.add_argument("--key", metavar="FILE", help="MAVLink signing key (abcdepth keygen), built into the host build "
                                                 "as make firmware SIGNING_KEY=FILE does")
+    w.add_argument("--param-file", metavar="FILE", help="the parameter flash as a file: parameters set by a ground "
+                   "station are kept there across runs (created when missing; default: an erased flash, forgotten)")
     w.set_defaults(func=cmd_vehicle)
     from host.sweep.cli import add_sweep_parser
 

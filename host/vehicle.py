@@ -62,6 +62,23 @@ def fw_baud(profile) -> int:
     return dict((s.name, v) for s, v in settings_values(profile))["APP_UART_BAUD"]
 
 
+def param_flash_bytes(board: str = "host") -> int:
+    """Bytes of the parameter flash's file: two sectors, HOST_PARAM_SECTOR_BYTES of the host port
+    (firmware_stm32/host/hal_host.h) or the board's 128 KB flash sectors (the virtual board)."""
+    import re
+
+    from codegen.resources import firmware_dir
+
+    if board == "elf":
+        from host.vboard.clock import ParamFlash
+
+        return 2 * ParamFlash.SECTOR
+    m = re.search(r"#define\s+HOST_PARAM_SECTOR_BYTES\s+(\d+)u", (firmware_dir() / "host" / "hal_host.h").read_text())
+    if m is None:
+        raise RuntimeError("hal_host.h: HOST_PARAM_SECTOR_BYTES not found")
+    return 2 * int(m.group(1))
+
+
 class SerialPort:
     """A pyserial URL (device, socket://, loop://)."""
 
@@ -85,12 +102,14 @@ class SerialPort:
 
 
 def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule: Schedule, duration: float | None,
-                speed: float = 1.0, out_csv: str | None = None, status=sys.stderr, key: bytes | None = None) -> dict:
+                speed: float = 1.0, out_csv: str | None = None, status=sys.stderr, key: bytes | None = None,
+                param_file: str | None = None) -> dict:
     """Run until `duration` s of vehicle time (or forever); return counters.
 
     `key` builds MAVLink signing into the host build (the same generated header as `make firmware
-    SIGNING_KEY=...`): the vehicle signs its frames and takes only signed commands."""
-    fw = FirmwareSim(profile, plant, z0, key=key)
+    SIGNING_KEY=...`): the vehicle signs its frames and takes only signed commands. `param_file`: the
+    parameter flash (the host port keeps it in that file)."""
+    fw = FirmwareSim(profile, plant, z0, key=key, param_file=param_file)
     buf = fw.ffi.new("uint8_t[]", 4096)
     csv = open(out_csv, "w", buffering=1) if out_csv else None
     if csv:

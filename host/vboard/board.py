@@ -13,7 +13,8 @@ from codegen.resources import firmware_dir
 from .core import PS, Machine, Stop
 from .elf import VBoardError, load_image
 from .i2c import I2C, BusFaults, SensorBridge
-from .clock import PWR, RCC, FlashIface
+from .clock import PWR, RCC, FlashIface, ParamFlash
+from .core import PARAM
 from .periph import GPIO, IWDG, TIM
 from .scs import DBGMCU, SCS
 from .usart import USART
@@ -40,7 +41,8 @@ class VirtualBoard:
 
     def __init__(self, elf: str | Path = DEFAULT_ELF, water=None, sensor_model: str = "30BA",
                  lsi_hz: int = 32_000, hse_hz: int = 8_000_000, omit: tuple = (), hse_ok: bool = True,
-                 hsi_hz: int = 16_000_000, hw_watchdog: bool = False):
+                 hsi_hz: int = 16_000_000, hw_watchdog: bool = False, param_file=None,
+                 uid: bytes = b"ABCDEPTHVBRD"):
         from host.ms5837_model import MS5837Model
 
         self.image = load_image(elf)
@@ -51,8 +53,17 @@ class VirtualBoard:
         m.map_periph(0xE0042000, 0x400, self.dbgmcu)
         self.rcc = RCC(m, hse_hz=hse_hz, lsi_hz=lsi_hz, hsi_hz=hsi_hz, hse_ok=hse_ok)
         m.map_periph(0x40023800, 0x400, self.rcc)
-        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog)
+        self.param_flash = ParamFlash(param_file)
+        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash)
+        self.param_flash.iface = self.flash
         m.map_periph(0x40023C00, 0x400, self.flash)
+        for off in range(0, PARAM[1], 0x1000):    # the parameter sectors: reads and programming through the model
+            m.map_periph(PARAM[0] + off, 0x1000, self.param_flash.page(off))
+        # the 96-bit unique device id (RM0090 39.1, 0x1FFF7A10): a fixed, documented value on the virtual board
+        if len(uid) != 12:
+            raise ValueError("uid: 12 bytes")
+        m.uc.mem_map(0x1FFF7000, 0x1000, m.U.UC_PROT_READ)
+        m.uc.mem_write(0x1FFF7A10, bytes(uid))
         self.pwr = PWR(m, self.rcc)
         m.map_periph(0x40007000, 0x400, self.pwr)
         self.gpio = [GPIO(m, self.rcc, n) for n in range(11)]

@@ -1,6 +1,10 @@
-"""Register models of the reset and clock control (RCC), the flash interface (ACR) and PWR (RM0090)."""
+"""Register models of the reset and clock control (RCC), the flash interface (ACR, erase and program) and PWR (RM0090)."""
+
 from __future__ import annotations
 
+from pathlib import Path
+
+from .core import Stop
 from .periph import Reg
 
 HPRE = {8: 2, 9: 4, 10: 8, 11: 16, 12: 64, 13: 128, 14: 256, 15: 512}
@@ -194,13 +198,22 @@ class RCC(Reg):
 
 
 class FlashIface(Reg):
-    """Embedded flash interface, RM0090 section 3.9: ACR only (LATENCY, PRFTEN, ICEN, DCEN, ICRST, DCRST)."""
+    """Embedded flash interface, RM0090 section 3.9: ACR (LATENCY, PRFTEN, ICEN, DCEN, ICRST, DCRST), OPTCR
+    read-only, and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
+    unlocks CR; a wrong key locks it until reset and is a bus error: the run stops), SR (EOP, OPERR,
+    WRPERR, PGAERR, PGPERR, PGSERR rc_w1; BSY), CR (PG, SER, SNB, PSIZE, STRT, EOPIE, ERRIE, LOCK).
+    STRT with SER erases sector SNB (sectors 10 and 11 only: an erase of the image's sectors stops the
+    run); with PG, each write into the parameter sectors programs it: its width must be PSIZE's (else
+    PGPERR), bits only go 1 -> 0. Operations finish at once: BSY is never seen set (the core's stall
+    for the erase time is not modelled)."""
 
     name = "FLASH"
+    KEY1, KEY2 = 0x45670123, 0xCDEF89AB
 
-    def __init__(self, m, rcc, hw_watchdog=False):
+    def __init__(self, m, rcc, hw_watchdog=False, param=None):
         super().__init__(m)
         rcc.flash = self
+        self.param = param
         # OPTCR as loaded from the option bytes (RM0090 3.9.10): reset value 0x0FFFAAED, WDG_SW
         # (bit 5) 0 when the hardware watchdog option is programmed
         self.optcr = 0x0FFFAAED & ~(0x20 if hw_watchdog else 0)
@@ -208,18 +221,120 @@ class FlashIface(Reg):
 
     def reset(self, cause):
         self.acr = 0
+        self.cr = 0x80000000           # LOCK
+        self.sr = 0
+        self._key = 0                   # KEYR sequence: 0 none, 1 KEY1 seen, -1 locked until reset
+        self.erases = self.programs = 0
 
     def read(self, off, size):
         if off == 0x14:
             return self.optcr
+        if off == 0x0C:
+            return self.sr
+        if off == 0x10:
+            return self.cr
         if off != 0:
             self.bad("read", off)
         return self.acr
 
     def write(self, off, size, value):
+        if off == 0x04:                 # KEYR
+            if self._key == 0 and value == self.KEY1:
+                self._key = 1
+            elif self._key == 1 and value == self.KEY2:
+                self._key = 0
+                self.cr &= ~0x80000000
+            else:
+                self._key = -1
+                m = self.m
+                raise Stop("FLASH_KEYR wrong key sequence (bus error, CR locked until reset)", m.pc,
+                           m.image.symbolize(m.pc), f"0x{value:08x}")
+            return
+        if off == 0x0C:                 # SR: rc_w1
+            self.sr &= ~(value & 0xF3)
+            return
+        if off == 0x10:                 # CR
+            if self.cr & 0x80000000:
+                self.note("FLASH_CR written while locked (RM0090 3.9.7: ignored)")
+                if value & 0x80000000:
+                    return
+                return
+            self.cr = value & 0x830103FF
+            if value & (1 << 16):       # STRT
+                self.cr &= ~(1 << 16)
+                if self.cr & 0x2:       # SER
+                    snb = (self.cr >> 3) & 0x1F
+                    if self.param is None or snb not in (10, 11):
+                        m = self.m
+                        raise Stop("FLASH erase of a sector outside the parameter sectors", m.pc,
+                                   m.image.symbolize(m.pc), f"SNB {snb}")
+                    self.param.erase(snb - 10)
+                    self.erases += 1
+                    self.sr |= 0x1       # EOP
+            return
         if off != 0:
             self.bad("write", off, value)
         self.acr = value & 0x70F
+
+    def program(self, addr_off: int, size: int, value: int) -> None:
+        """A write of `size` bytes at `addr_off` into the parameter sectors (ParamFlash forwards it)."""
+        if self.cr & 0x80000000 or not self.cr & 0x1:
+            self.sr |= 0x80              # PGSERR: a write without PG (or locked)
+            return
+        psize = {0: 1, 1: 2, 2: 4, 3: 8}[(self.cr >> 8) & 3]
+        if size != psize:
+            self.sr |= 0x40              # PGPERR
+            return
+        self.param.program(addr_off, size, value)
+        self.programs += 1
+        self.sr |= 0x1
+
+
+class ParamFlash:
+    """The two parameter sectors (flash sectors 10 and 11) as bytes, kept in a file when `path` is given
+    (`abcdepth vehicle --board elf --param-file FILE`): read at construction (a missing file is an erased
+    flash), written whole after every erase and every programmed word."""
+
+    SECTOR = 128 * 1024
+
+    def __init__(self, path=None):
+        self.path = path
+        self.data = bytearray(b"\xff" * (2 * self.SECTOR))
+        if path is not None and Path(path).exists():
+            raw = Path(path).read_bytes()
+            self.data[:len(raw)] = raw[:len(self.data)]
+        self.iface = None
+
+    def save(self):
+        if self.path is not None:
+            tmp = Path(str(self.path) + ".tmp")
+            tmp.write_bytes(bytes(self.data))
+            tmp.replace(self.path)
+
+    def erase(self, sector: int):
+        self.data[sector * self.SECTOR:(sector + 1) * self.SECTOR] = b"\xff" * self.SECTOR
+        self.save()
+
+    def program(self, off: int, size: int, value: int):
+        for k in range(size):
+            self.data[off + k] &= (value >> (8 * k)) & 0xFF
+        self.save()
+
+    def page(self, base_off: int):
+        """The model for one 4 KB page of the region (map_periph gives offsets within a page)."""
+        flash = self
+
+        class Page:
+            name = "FLASH parameter sectors"
+            notes: list = []
+
+            def read(self, off, size):
+                o = base_off + off
+                return int.from_bytes(flash.data[o:o + size], "little")
+
+            def write(self, off, size, value):
+                flash.iface.program(base_off + off, size, value)
+        return Page()
 
 
 class PWR(Reg):

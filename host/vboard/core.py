@@ -35,6 +35,9 @@ from .elf import Image, VBoardError
 from .native import Counter, RegBatch, hook_lib
 
 FLASH = (0x08000000, 1024 * 1024)
+#: flash sectors 10 and 11 (RM0090 3.3, table 6: 128 KB each): the parameter log, served by the FLASH
+#: interface model (clock.py ParamFlash) as MMIO, so that programming and erasing are modelled
+PARAM = (0x080C0000, 256 * 1024)
 SRAM = (0x20000000, 192 * 1024)
 CCM = (0x10000000, 64 * 1024)
 PS = 10**12
@@ -70,16 +73,19 @@ class Machine:
         self.U, self.A, self.image = unicorn, A, image
         uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
         uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
-        uc.mem_map(FLASH[0], FLASH[1], unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC)
+        uc.mem_map(FLASH[0], PARAM[0] - FLASH[0], unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC)
         uc.mem_map(SRAM[0], SRAM[1])
         uc.mem_map(CCM[0], CCM[1], unicorn.UC_PROT_READ | unicorn.UC_PROT_WRITE)
         flash = bytearray(b"\xff" * FLASH[1])
         for paddr, data in image.segments:
             if not (FLASH[0] <= paddr and paddr + len(data) <= FLASH[0] + FLASH[1]):
                 raise VBoardError(f"{image.path.name}: a load segment at 0x{paddr:08x} is outside the flash")
+            if paddr + len(data) > PARAM[0]:
+                raise VBoardError(f"{image.path.name}: a load segment at 0x{paddr:08x} reaches into the parameter "
+                                  f"sectors at 0x{PARAM[0]:08x} (firmware_stm32/ld/stm32f429_memory.ld keeps them free)")
             flash[paddr - FLASH[0]: paddr - FLASH[0] + len(data)] = data
         self.flash = bytes(flash)
-        uc.mem_write(FLASH[0], self.flash)
+        uc.mem_write(FLASH[0], self.flash[:PARAM[0] - FLASH[0]])
         self.uc = uc
         self._pages: dict[int, list] = {}
         self.mmio_last, self.mmio_repeat = None, 0   # consecutive reads of one address (poll loops)

@@ -236,9 +236,11 @@ def telem_counters(board: VirtualBoard) -> dict:
 
 
 def run_vehicle_elf(profile, plant, port, z0: float, schedule, duration: float | None, speed: float = 1.0,
-                    elf: str | Path = DEFAULT_ELF, chunk_us: float = 10_000.0, out_csv: str | None = None) -> dict:
-    """`abcdepth vehicle --board elf`: the image's USART1 bytes to `port`, the port's bytes to its RX."""
-    lp = ElfLoop(profile, plant, z0, elf)
+                    elf: str | Path = DEFAULT_ELF, chunk_us: float = 10_000.0, out_csv: str | None = None,
+                    param_file: str | Path | None = None) -> dict:
+    """`abcdepth vehicle --board elf`: the image's USART1 bytes to `port`, the port's bytes to its RX; the
+    parameter sectors of its flash in `param_file` (none: erased, forgotten at exit)."""
+    lp = ElfLoop(profile, plant, z0, elf, board_args={"param_file": param_file})
     lp.boot()
     t_wall0 = time.monotonic()
     csv = open(out_csv, "w", buffering=1) if out_csv else None
