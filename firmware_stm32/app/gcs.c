@@ -81,7 +81,7 @@ void gcs_send_heartbeat(telem_t *t, const app_t *app)
 {
     mavlink_message_t msg;
     uint8_t base = (uint8_t)(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (app->armed ? MAV_MODE_FLAG_SAFETY_ARMED : 0));
-    mavlink_msg_heartbeat_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, MAV_TYPE_SUBMARINE,
+    mavlink_msg_heartbeat_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, MAV_TYPE_SUBMARINE,
                                     MAV_AUTOPILOT_ARDUPILOTMEGA, base, gcs_custom_mode(app), system_status(t, app));
     telem_send(t, &msg);
 }
@@ -118,13 +118,16 @@ void gcs_send_sys_status(telem_t *t, const app_t *app, uint32_t now)
     if (app->mode != APP_MODE_FAULT) {
         health |= zctl;
     }
+    /* no geofence, so none breached: the bit set in health only (not present), as ArduPilot does, so that a
+     * ground station (MAVProxy's fence module) does not report a breach */
+    health |= MAV_SYS_STATUS_GEOFENCE;
     if (window > 0u) {   /* the share of the time the superloop was busy (not asleep in abc_hal_idle) */
         uint64_t l = (uint64_t)t->busy_us * 1000u / window;
         load = (uint16_t)(l > 1000u ? 1000u : l);
     }
     t->busy_us = 0u;
     t->t_load_us = now;
-    mavlink_msg_sys_status_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, sensor | motors | zctl, enabled,
+    mavlink_msg_sys_status_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, sensor | motors | zctl, enabled,
                                      health, load, UINT16_MAX, -1, -1, 0u, sat16(hs.uart_rx_dropped),
                                      sat16(hs.bus_errors), sat16(app->gate.rejected), sat16(hs.watchdog_resets),
                                      sat16(app->bus_failed_periods), 0u, 0u, 0u);
@@ -142,7 +145,7 @@ void gcs_send_vfr_hud(telem_t *t, const app_t *app)
         int32_t a = u >= 0 ? u : -u;
         throttle = (uint16_t)((a * 100 + span / 2) / span);
     }
-    mavlink_msg_vfr_hud_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, 0.0f, 0.0f, 0, throttle,
+    mavlink_msg_vfr_hud_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, 0.0f, 0.0f, 0, throttle,
                                   -(float)app->depth_um * 1e-6f, -(float)app->gate.v_um_s * 1e-6f);
     telem_send(t, &msg);
 }
@@ -160,7 +163,7 @@ static void send_autopilot_version(telem_t *t)
     for (i = 0u; i < 8u; ++i) {
         uid64 |= (uint64_t)uid[i] << (8u * i);
     }
-    mavlink_msg_autopilot_version_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, GCS_CAPABILITIES,
+    mavlink_msg_autopilot_version_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, GCS_CAPABILITIES,
                                             APP_FW_VERSION | FIRMWARE_VERSION_TYPE_DEV, 0u, 0u, 0u, zero8, zero8,
                                             zero8, 0u, 0u, uid64, uid2);
     telem_send(t, &msg);
@@ -175,7 +178,7 @@ static void send_protocol_version(telem_t *t)
     p[2] = 200u; p[3] = 0u;   /* min_version: MAVLink 1 commands are refused (the uplink policy) */
     p[4] = 200u; p[5] = 0u;   /* max_version; spec and library hashes left 0 (not known to the build) */
     msg.msgid = GCS_MSG_ID_PROTOCOL_VERSION;
-    mavlink_finalize_message_chan(&msg, APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, GCS_PROTOCOL_VERSION_LEN,
+    mavlink_finalize_message_buffer(&msg, APP_MAV_SYSID, TELEM_COMPID, telem_status(), GCS_PROTOCOL_VERSION_LEN,
                                   GCS_PROTOCOL_VERSION_LEN, GCS_PROTOCOL_VERSION_CRC_EXTRA);
     telem_send(t, &msg);
 }
@@ -331,7 +334,7 @@ int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
         mavlink_msg_mission_request_list_decode(msg, &r);
         if (telem_for_us(r.target_system, r.target_component)) {
             /* no missions, fences or rally points: an empty list of the type asked for */
-            mavlink_msg_mission_count_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &out, msg->sysid,
+            mavlink_msg_mission_count_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, msg->sysid,
                                                 msg->compid, 0u, r.mission_type);
             telem_send(t, &out);
         }
@@ -341,8 +344,32 @@ int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
         mavlink_ping_t p;
         mavlink_msg_ping_decode(msg, &p);
         if (p.target_system == 0u && p.target_component == 0u) {  /* a request, not someone's answer */
-            mavlink_msg_ping_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &out, p.time_usec, p.seq,
+            mavlink_msg_ping_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, p.time_usec, p.seq,
                                        msg->sysid, msg->compid);
+            telem_send(t, &out);
+        }
+        return 1;
+    }
+    case MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: {
+        /* no MAVLink FTP here (MAV_PROTOCOL_CAPABILITY_FTP is not claimed), but MAVProxy tries it for the
+         * parameters anyway: a NAK (ERR_UnknownCommand) to every request makes it fall back to
+         * PARAM_REQUEST_LIST at once instead of after its time-outs */
+        mavlink_file_transfer_protocol_t f;
+        uint8_t pl[251];
+        mavlink_msg_file_transfer_protocol_decode(msg, &f);
+        if ((f.target_system == APP_MAV_SYSID || f.target_system == 0u) && f.payload[3] != 129u && f.payload[3] != 128u) {
+            uint16_t seq = (uint16_t)(f.payload[0] | (f.payload[1] << 8));
+            memset(pl, 0, sizeof(pl));
+            seq = (uint16_t)(seq + 1u);
+            pl[0] = (uint8_t)seq;
+            pl[1] = (uint8_t)(seq >> 8);
+            pl[2] = f.payload[2];   /* session */
+            pl[3] = 129u;           /* Nack */
+            pl[4] = 1u;             /* size: the error code */
+            pl[5] = f.payload[3];   /* req_opcode */
+            pl[12] = 7u;            /* ERR_UnknownCommand */
+            mavlink_msg_file_transfer_protocol_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, 0u,
+                                                           msg->sysid, msg->compid, pl);
             telem_send(t, &out);
         }
         return 1;
@@ -351,7 +378,7 @@ int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
         mavlink_timesync_t s;
         mavlink_msg_timesync_decode(msg, &s);
         if (s.tc1 == 0) {   /* a request: our time (ns since boot) and theirs back */
-            mavlink_msg_timesync_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &out,
+            mavlink_msg_timesync_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out,
                                            (int64_t)abc_hal_micros() * 1000, s.ts1);
             telem_send(t, &out);
         }

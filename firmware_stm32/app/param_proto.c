@@ -20,6 +20,12 @@
 #define BUDGET_FIXED APP_BUDGET_FIXED_BPS
 #define BUDGET_PER_HZ APP_BUDGET_PER_HZ_BPS
 #endif
+/* the longest PARAM_VALUE frame (every field non-zero; signed: + 13) */
+#ifdef ABC_SIGNING
+#define FRAME_MAX ((float)(MAVLINK_MSG_ID_PARAM_VALUE_LEN + MAVLINK_NUM_NON_PAYLOAD_BYTES + MAVLINK_SIGNATURE_BLOCK_LEN))
+#else
+#define FRAME_MAX ((float)(MAVLINK_MSG_ID_PARAM_VALUE_LEN + MAVLINK_NUM_NON_PAYLOAD_BYTES))
+#endif
 #define CREDIT_MAX 64.0f            /* bytes: about one frame, so the stream never bursts */
 #define SHARE_MIN (0.05f * APP_LINK_BPS)  /* a floor, should the streams ever take it all */
 
@@ -52,7 +58,7 @@ static uint16_t pack_value(mavlink_message_t *m, const app_t *app, uint32_t i)
     for (k = 0u; k < sizeof(id) && name[k] != '\0'; ++k) {   /* char[16], NUL-padded, no terminator when 16 long */
         id[k] = name[k];
     }
-    return mavlink_msg_param_value_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, id,
+    return mavlink_msg_param_value_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), m, id,
                                              params_get(&app->ctl, i), MAV_PARAM_TYPE_REAL32,
                                              (uint16_t)PARAMS_COUNT, (uint16_t)i);
 }
@@ -130,10 +136,9 @@ void param_proto_poll(telem_t *t, app_t *app, uint32_t now)
     for (k = 0u; k < PARAMS_COUNT; ++k) {
         uint32_t i = (g_next + k) % PARAMS_COUNT;
         if ((g_queue[i / 32u] & (1u << (i % 32u))) != 0u) {
-            mavlink_message_t m;
-            uint16_t len = pack_value(&m, app, i);
-            (void)len;
-            if (g_credit >= (float)mavlink_msg_get_send_buffer_length(&m)) {
+            if (g_credit >= FRAME_MAX) {   /* pack only what goes now: a pack takes a sequence number */
+                mavlink_message_t m;
+                pack_value(&m, app, i);
                 g_credit -= (float)mavlink_msg_get_send_buffer_length(&m);
                 g_queue[i / 32u] &= ~(1u << (i % 32u));
                 g_next = (i + 1u) % PARAMS_COUNT;

@@ -12,6 +12,11 @@
 
 #define TELEM_COMPID 1u
 
+/* The channel status every frame is packed with (sequence number, signing): the library keeps one per
+ * translation unit (a static inside mavlink_get_channel_status), so the other modules pack with the
+ * library's _pack_status functions and this one, telemetry.c's. */
+mavlink_status_t *telem_status(void);
+
 /* Pack-and-send helpers: every frame goes through telem_send (counted; signed with a key). */
 void telem_send(telem_t *t, const mavlink_message_t *msg);
 /* COMMAND_ACK to (to_sys, to_comp); tag in result_param2 (docs/telemetry.md, "Reliability"). */

@@ -46,6 +46,11 @@ static struct {
     float z;
 } g_last_sp;
 
+mavlink_status_t *telem_status(void)
+{
+    return mavlink_get_channel_status(MAVLINK_COMM_0);
+}
+
 void telem_send(telem_t *t, const mavlink_message_t *msg)
 {
     uint8_t buf[MAVLINK_MAX_PACKET_LEN];
@@ -205,7 +210,7 @@ static int is_command(uint32_t msgid)
     case MAVLINK_MSG_ID_COMMAND_LONG: case MAVLINK_MSG_ID_COMMAND_INT: case MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
     case MAVLINK_MSG_ID_SET_MODE: case MAVLINK_MSG_ID_PARAM_REQUEST_LIST: case MAVLINK_MSG_ID_PARAM_REQUEST_READ:
     case MAVLINK_MSG_ID_PARAM_SET: case MAVLINK_MSG_ID_MISSION_REQUEST_LIST: case MAVLINK_MSG_ID_PING:
-    case MAVLINK_MSG_ID_TIMESYNC:
+    case MAVLINK_MSG_ID_TIMESYNC: case MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
         return 1;
     default:
         return 0;
