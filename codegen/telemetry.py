@@ -114,9 +114,9 @@ def frame_sizes_pymavlink() -> dict[str, int]:
         "DEBUG_FLOAT_ARRAY": m.MAVLink_debug_float_array_message(2**63, ABCSTATE_NAME.encode(), ABCSTATE_ARRAY_ID,
                                                                  [1.0] * len(ABCSTATE_FIELDS) + [0.0] * (58 - len(ABCSTATE_FIELDS))),
         "STATUSTEXT": m.MAVLink_statustext_message(3, b"x" * 50),
-        "SYS_STATUS": m.MAVLink_sys_status_message(1, 1, 1, 1, 1, -1, 1, 1, 1, 1, 1, 1, -1),
-        "VFR_HUD": m.MAVLink_vfr_hud_message(1.0, 1.0, 1.0, 1.0, 1, 1),
-        "PARAM_VALUE": m.MAVLink_param_value_message(b"X" * 16, 1.0, 9, 20, 19),
+        "SYS_STATUS": m.MAVLink_sys_status_message(1, 1, 1, 1, 1, -1, -1, 1, 1, 1, 1, 1, 1),
+        "VFR_HUD": m.MAVLink_vfr_hud_message(airspeed=1.0, groundspeed=1.0, heading=1, throttle=257, alt=1.0, climb=1.0),
+        "PARAM_VALUE": m.MAVLink_param_value_message(param_id=b"X" * 16, param_value=1.0, param_type=9, param_count=20, param_index=19),
     }
     return {k: len(v.pack(mav)) for k, v in msgs.items()}
 

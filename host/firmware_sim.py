@@ -53,7 +53,8 @@ int host_param_set(uint32_t idx, float value);
 float host_param_get(uint32_t idx);
 uint32_t host_param_count(void);
 """ + host_enum_cdef("host_get_id") + "\n" + host_enum_cdef("host_telem_id") + "\n" + \
-    host_enum_cdef("telem_count_id", "app/telemetry.h")
+    host_enum_cdef("telem_count_id", "app/telemetry.h") + "\n" + host_enum_cdef("params_stat_id", "app/params.h") + \
+    "\n" + host_enum_cdef("params_origin", "app/params.h")
 
 
 def build(profile: Profile, sanitize: str = "none", key: bytes | None = None):
@@ -91,7 +92,7 @@ def build(profile: Profile, sanitize: str = "none", key: bytes | None = None):
                 f.write(c_header(key))
         ffi = cffi.FFI()
         ffi.cdef(CDEF)
-        ffi.set_source(modname, '#include "hal_host.h"\n#include "abc_hal.h"\n#include "telemetry.h"',
+        ffi.set_source(modname, '#include "hal_host.h"\n#include "abc_hal.h"\n#include "telemetry.h"\n#include "params.h"',
                        sources=[str(src_dir / "abc_controller.c")] + [str(FW / s) for s in APP_SOURCES],
                        include_dirs=[str(src_dir), str(FW / "app"), str(FW / "hal"), str(FW / "host")],
                        extra_compile_args=BASE_FLAGS + cflags + signing + ["-isystem", str(mav)],

@@ -35,7 +35,7 @@ extern app_rt_t g_app_rt;
 #define APP_RT(field) (g_app_rt.field)
 
 /* Where the values at boot came from (params_boot) */
-typedef enum {
+typedef enum params_origin {
     PARAMS_FROM_PROFILE = 0,  /* nothing stored */
     PARAMS_FROM_FLASH,        /* the newest complete record */
     PARAMS_FALLBACK_CRC,      /* records, none good: the profile's values */
