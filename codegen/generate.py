@@ -113,6 +113,7 @@ def link_context(profile: Profile) -> dict:
     fs, ps = tm.steady_coefficients(True)
     major, minor, patch = firmware_version()
     return dict(limit=tm.link_limit(profile), fixed_u=fu, per_hz_u=pu, fixed_s=fs, per_hz_s=ps,
+                rate_max_signed=tm.rate_max(profile, signed=True),
                 text_period_us=int(round(1e6 / tm.STATUSTEXT_PER_S)), text_burst=tm.TEXT_BURST,
                 detail_div=tm.DETAIL_DIV, steady_max=tm.STEADY_MAX_SHARE,
                 fw_version=(major << 24) | (minor << 16) | (patch << 8), fw_version_text=f"{major}.{minor}.{patch}")

@@ -44,6 +44,19 @@ static void apply(uint32_t idx, float v)
     APP_PARAM_FIELDS(PARAMS_APPLY_FIELD)
 }
 
+/* signed, every frame is 13 bytes longer: the telemetry rate's bound is the signed budget's */
+static float rate_cap(uint32_t idx, float v)
+{
+#ifdef ABC_SIGNING
+    if (idx == (uint32_t)APP_PARAM_TELEM_RATE_HZ && v > APP_TELEM_RATE_MAX_SIGNED) {
+        return APP_TELEM_RATE_MAX_SIGNED;
+    }
+#else
+    (void)idx;
+#endif
+    return v;
+}
+
 static float dflt(uint32_t idx)
 {
 #if PARAMS_N_TUNABLE > 0
@@ -51,7 +64,7 @@ static float dflt(uint32_t idx)
         return abc_tunables[idx - APP_PARAM_N].dflt;
     }
 #endif
-    return k_params[idx].dflt;
+    return rate_cap(idx, k_params[idx].dflt);
 }
 
 static int in_range(uint32_t idx, float v)
@@ -65,7 +78,7 @@ static int in_range(uint32_t idx, float v)
 #endif
     {
         lo = k_params[idx].lo;
-        hi = k_params[idx].hi;
+        hi = rate_cap(idx, k_params[idx].hi);
         if ((k_params[idx].flags & APP_PARAM_F_WHOLE) != 0u && (float)round_i(v) != v) {
             return 0;
         }

@@ -70,8 +70,9 @@ def test_contents(stream):
     t_frame = st[-1].time_usec
     near = [d * 1e-6 for d, t in zip(depth_um, time_us) if t_frame - 100_000 <= t <= t_frame + 60_000]
     assert near and min(near) - 3e-3 <= last["depth_m"] <= max(near) + 3e-3
-    servo = [m for m in msgs if m.get_type() == "SERVO_OUTPUT_RAW"][-1]
-    assert servo.servo1_raw == int(last["pwm_us"])
+    servo = [m for m in msgs if m.get_type() == "SERVO_OUTPUT_RAW"][-1]   # every 2nd period (codegen/telemetry.py)
+    same = [dict(zip(ABCSTATE_FIELDS, s.data)) for s in st if s.time_usec == servo.time_usec]
+    assert same and servo.servo1_raw == int(same[0]["pwm_us"])
     pres = [m for m in msgs if m.get_type() == "SCALED_PRESSURE"][-1]
     assert pres.temperature == 1500 and 1000 < pres.press_abs < 1200
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]

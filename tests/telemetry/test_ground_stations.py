@@ -1,0 +1,127 @@
+"""Real ground-station software against `abcdepth vehicle --pty` (the whole firmware, host build, in its own
+process): MAVProxy from the registry, headless, commands piped into its stdin; and a pymavlink script that
+sends QGroundControl's start-up requests in its order, unsigned and through signing."""
+import hashlib
+import json
+import os
+import re
+import select
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from codegen.contract import PARAMS
+from codegen.profile import load_profile
+from codegen.telemetry import n_params
+
+ROOT = Path(__file__).resolve().parents[2]
+MAVPROXY = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
+ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+
+
+class Vehicle:
+    def __init__(self, tmp_path, *extra):
+        self.p = subprocess.Popen([sys.executable, "-m", "host.cli", "vehicle", "--pty", "--duration", "400", *extra],
+                                  cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert select.select([self.p.stdout], [], [], 180)[0], "the vehicle printed no pty name"
+        self.name = self.p.stdout.readline().strip()
+        assert self.name.startswith("/dev/")
+
+    def stop(self):
+        self.p.send_signal(2)
+        try:
+            return self.p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            return self.p.communicate()
+
+
+def mavproxy(port, script, tmp_path, timeout=120):
+    """Run MAVProxy headless on `port`; `script` is a list of (delay s, command); returns its output."""
+    lines = []
+    for delay, command in script:
+        lines.append(f"sleep {delay}; echo '{command}'")
+    feeder = subprocess.Popen(["bash", "-c", "; ".join(lines) + "; sleep 2; echo 'exit'"], stdout=subprocess.PIPE)
+    r = subprocess.run([MAVPROXY, f"--master={port}", "--nowait", f"--state-basedir={tmp_path}", "--cmd=set moddebug 0"],
+                       stdin=feeder.stdout, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=tmp_path)
+    feeder.wait(timeout=10)
+    return r.stdout + r.stderr
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install 'abc-depth[test]')")
+def test_mavproxy_params_modes_arming_missions(tmp_path):
+    pfile = tmp_path / "params.bin"
+    veh = Vehicle(tmp_path, "--param-file", str(pfile))
+    try:
+        out = mavproxy(veh.name, [
+            (4, "param fetch"), (10, "param show GATE*"),
+            (0.5, "param set GATE_NOISE_M 0.003"), (2, "param show GATE_NOISE_M"),
+            (0.5, "param set GATE_NOISE_M 5"), (3, "mode MANUAL"), (3, "mode ALT_HOLD"), (3, "disarm"),
+            (2, "arm throttle"), (2, "wp list"), (3, "fence list"), (3, "rally list"), (3, "status")], tmp_path)
+    finally:
+        _, err = veh.stop()
+    n = n_params(load_profile())
+    assert f"Received {n} parameters" in out, out[-3000:]
+    assert re.search(r"GATE_NOISE_M\s+0\.003", out), out[-3000:]
+    assert "Failed to set GATE_NOISE_M to 5" in out            # out of range: the old value came back
+    assert "Mode MANUAL" in out and "MANUAL>" in out and out.index("Mode MANUAL") < out.rindex("Mode ALT_HOLD")
+    assert "DISARMED" in out and out.rindex("ARMED") > out.index("DISARMED")
+    assert "Requesting 0 waypoints" in out and "Requesting 0 fence items" in out and "Requesting 0 rally items" in out
+    assert "fence breach" not in out and "FTP: request timed out" not in out
+    # the set value was stored: a new vehicle on the same file reads it back (a power cycle)
+    veh = Vehicle(tmp_path, "--param-file", str(pfile))
+    try:
+        m = mavutil.mavlink_connection(veh.name, source_system=255, source_component=190)
+        assert m.wait_heartbeat(timeout=30)
+        m.mav.param_request_read_send(1, 1, b"GATE_NOISE_M", -1)
+        v = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=10)
+        assert v is not None and abs(v.param_value - 0.003) < 1e-7
+        m.close()
+    finally:
+        veh.stop()
+
+
+def qgc_startup(port, key=None):
+    """tests/telemetry/qgc_startup.py in its own process (MAVLink 2 dialect, as QGroundControl speaks it)."""
+    args = [sys.executable, str(Path(__file__).with_name("qgc_startup.py")), port, str(n_params(load_profile()))]
+    if key is not None:
+        args.append(key.hex())
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300, env=dict(ENV, MAVLINK20="1"))
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_qgroundcontrol_startup_sequence(tmp_path):
+    veh = Vehicle(tmp_path)
+    try:
+        t = qgc_startup(veh.name)
+    finally:
+        veh.stop()
+    assert t["params"] - t["protocol_version"] < 10.0   # every parameter in 10 s
+
+
+def test_qgroundcontrol_startup_sequence_signed(tmp_path):
+    key = hashlib.sha256(b"abc-depth ground station test").digest()
+    kf = tmp_path / "fleet.key"
+    fd = os.open(kf, os.O_WRONLY | os.O_CREAT, 0o600)
+    os.write(fd, key)
+    os.close(fd)
+    veh = Vehicle(tmp_path, "--key", str(kf))
+    try:
+        qgc_startup(veh.name, key=key)
+        # a ground station without the key gets nothing answered (this process's pymavlink speaks MAVLink 1 until
+        # it hears MAVLink 2: refused as MAVLink 1 or as unsigned)
+        m = mavutil.mavlink_connection(veh.name, source_system=255, source_component=190)
+        m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+        m.mav.param_request_list_send(1, 1)
+        assert m.recv_match(type=["COMMAND_ACK", "PARAM_VALUE", "AUTOPILOT_VERSION"], blocking=True, timeout=3) is None
+        m.close()
+    finally:
+        _, err = veh.stop()
+    refused = re.search(r"uplink commands refused: (.*)", err)
+    assert refused and sum(int(k) for k in re.findall(r"(\d+) (?:unsigned|MAVLink 1)", refused.group(1))) >= 2, err[-2000:]
