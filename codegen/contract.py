@@ -341,7 +341,9 @@ def n_tunables(profile) -> int:
 
 
 def _c_float(x: float) -> str:
-    r = repr(float(x))
+    import numpy as np
+
+    r = repr(float(np.float32(x)))   # the float the C table holds (a value below float's range is 0)
     return (r if ("e" in r or "." in r) else r + ".0") + "f"
 
 

@@ -364,7 +364,9 @@ void telem_poll(telem_t *t, app_t *app)
     if (!t->started) {
         t->started = 1u;
         t->t_sign_us = now;
-        t->t_next_us = now;
+        /* the state frames half a period after the 1 Hz group: two smaller bursts instead of one (an ack
+         * waits behind less) */
+        t->t_next_us = now + APP_RT(telem_period_us) / 2u;
         t->t_next_hb_us = now;
         t->t_next_text_us = now;
         t->t_text_refill_us = now;

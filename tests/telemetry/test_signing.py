@@ -114,17 +114,19 @@ def test_signed_commands_accepted_and_every_downlink_frame_signed_for_pymavlink(
     assert [(a.command, a.result, a.target_system) for a in ack] == [(84, m2.MAV_RESULT_ACCEPTED, 255)]
     assert fw.get("SETPOINT_UM") == 900_000
     assert give(fw, gcs.pack(arm(False)), key=KEY)[0].result == m2.MAV_RESULT_ACCEPTED and fw.telem("ARMED") == 0
-    fw.run_until(fw.t_us + 3_000_000)
+    fw.run_until(fw.t_us + 5_000_000)
     data = drain(fw)
     mav, msgs = decode_all(data, KEY)                 # pymavlink checks every signature and timestamp
-    assert len(msgs) >= 10 and all(m.get_type() != "BAD_DATA" for m in msgs)   # 3 s at 1 Hz: 3 heartbeats + 9 state frames
+    # 5 s: 5 x (HEARTBEAT, SYS_STATUS, VFR_HUD) and the state at the signed budget's telemetry rate
+    assert len(msgs) >= 17 and all(m.get_type() != "BAD_DATA" for m in msgs)
     assert mav.signing.goodsig_count == len(msgs) and mav.signing.badsig_count == 0
     assert {"HEARTBEAT", "SCALED_PRESSURE", "SERVO_OUTPUT_RAW", "DEBUG_FLOAT_ARRAY"} <= {m.get_type() for m in msgs}
     # the vehicle's clock took the ground station's timestamp and runs on from it (10 µs units)
     stamps = [signing.frame_timestamp(m.get_msgbuf())[1] for m in msgs]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     assert stamps[0] > gcs.mav.signing.timestamp - 1
-    sp = [(m.time_boot_ms, signing.frame_timestamp(m.get_msgbuf())[1]) for m in msgs if m.get_type() == "SCALED_PRESSURE"]
+    sp = [(m.time_usec // 1000, signing.frame_timestamp(m.get_msgbuf())[1]) for m in msgs
+          if m.get_type() == "DEBUG_FLOAT_ARRAY"]
     (ms0, ts0), (ms1, ts1) = sp[0], sp[-1]
     assert ms1 - ms0 >= 2000
     assert abs((ts1 - ts0) - (ms1 - ms0) * 100) <= len(msgs) + 100   # + 1 per frame signed, +- 1 ms

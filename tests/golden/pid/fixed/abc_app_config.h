@@ -58,6 +58,69 @@
 #define PIDSTATE_PWM_US 11
 #define PIDSTATE_ARMED 12
 
+/* Parameters (codegen/contract.py PARAMS; MAVLink PARAM_*, all MAV_PARAM_TYPE_REAL32, values in the unit
+ * of the name): served, stored and applied by firmware_stm32/app/params.c. The controller's tunable
+ * gains follow at index APP_PARAM_N + i. */
+#define APP_PARAM_N 9
+#define APP_PARAM_LAYOUT 0xFB50u  /* names and order: a stored set of another layout is not loaded */
+#define APP_PARAM_F_WHOLE 1u   /* only whole numbers */
+#define APP_PARAM_F_REBOOT 2u  /* takes effect at the next boot */
+#define APP_PARAM_SP_MIN_M 0
+#define APP_PARAM_SP_MAX_M 1
+#define APP_PARAM_ARMING_S 2
+#define APP_PARAM_TELEM_RATE_HZ 3
+#define APP_PARAM_SYSID_MYGCS 4
+#define APP_PARAM_GATE_SPEED_MAX 5
+#define APP_PARAM_GATE_ACCEL_MAX 6
+#define APP_PARAM_GATE_NOISE_M 7
+#define APP_PARAM_GATE_REJECT_MAX 8
+/* { param_id, lo, hi, default (the profile's), APP_PARAM_F_* } */
+#define APP_PARAM_TABLE { \
+    { "SP_MIN_M", 0.0f, 10.0f, 0.0f, 0u }, \
+    { "SP_MAX_M", 0.0f, 10.0f, 5.0f, 0u }, \
+    { "ARMING_S", 0.0f, 30.0f, 3.0f, 0u | APP_PARAM_F_REBOOT }, \
+    { "TELEM_RATE_HZ", 0.1f, 1.12f, 1.0f, 0u }, \
+    { "SYSID_MYGCS", 1.0f, 255.0f, 255.0f, APP_PARAM_F_WHOLE }, \
+    { "GATE_SPEED_MAX", 0.05f, 10.0f, 1.0f, 0u }, \
+    { "GATE_ACCEL_MAX", 0.05f, 50.0f, 2.0f, 0u }, \
+    { "GATE_NOISE_M", 0.0001f, 0.1f, 0.002f, 0u }, \
+    { "GATE_REJECT_MAX", 1.0f, 100.0f, 5.0f, APP_PARAM_F_WHOLE }, \
+}
+/* X(index, runtime field, C type, scale, conversion): field = round(value * scale) (SCALE) or
+ * round(1e6 / value) (PERIOD_US) */
+#define APP_PARAM_FIELDS(X) \
+    X(APP_PARAM_SP_MIN_M, setpoint_min_um, int32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_SP_MAX_M, setpoint_max_um, int32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_ARMING_S, arming_us, uint32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_TELEM_RATE_HZ, telem_period_us, uint32_t, 1.0f, PERIOD_US) \
+    X(APP_PARAM_SYSID_MYGCS, gcs_sysid, uint16_t, 1.0f, SCALE) \
+    X(APP_PARAM_GATE_SPEED_MAX, gate_max_speed_um_s, uint32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_GATE_ACCEL_MAX, gate_max_accel_um_s2, uint32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_GATE_NOISE_M, gate_noise_um, uint32_t, 1000000.0f, SCALE) \
+    X(APP_PARAM_GATE_REJECT_MAX, gate_max_rejects, uint16_t, 1.0f, SCALE) \
+
+/* pairs (a, b) with a <= b */
+#define APP_PARAM_ORDER_N 1
+#define APP_PARAM_ORDER { { 0u, 1u } }
+
+/* The link budget (codegen/telemetry.py): the link carries APP_LINK_BPS; the periodic streams use
+ * APP_BUDGET_FIXED_BPS + telemetry rate (Hz) x APP_BUDGET_PER_HZ_BPS (_SIGNED: every frame signed); the
+ * parameter stream is paced to what is left. STATUSTEXT: at most APP_TEXT_BURST at once, then one every
+ * APP_TEXT_PERIOD_US; SCALED_PRESSURE and SERVO_OUTPUT_RAW every APP_DETAIL_DIV-th telemetry period. */
+#define APP_LINK_BPS 300.0f
+#define APP_BUDGET_FIXED_BPS 111.75f
+#define APP_BUDGET_PER_HZ_BPS 114.5f
+#define APP_BUDGET_FIXED_BPS_SIGNED 154.0f
+#define APP_BUDGET_PER_HZ_BPS_SIGNED 140.5f
+/* signed (every frame 13 bytes longer), the telemetry rate that keeps both limits: TELEM_RATE_HZ's upper
+ * bound, and its value when the profile's is higher, in a build with signing */
+#define APP_TELEM_RATE_MAX_SIGNED 0.61f
+#define APP_TEXT_PERIOD_US 4000000u
+#define APP_TEXT_BURST 4u
+#define APP_DETAIL_DIV 2u
+/* AUTOPILOT_VERSION.flight_sw_version: this package's version 0.1.0 (major << 24 | minor << 16 | patch << 8; type DEV) */
+#define APP_FW_VERSION 0x00010000u
+
 /* C99 compile-time checks: the sensor's D1 + D2 cycle fits one control period; the neutral
  * pulse lies inside the band. */
 typedef char app_rate_fits_osr[(APP_SENSOR_CYCLE_US <= APP_PERIOD_US) ? 1 : -1];
