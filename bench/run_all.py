@@ -48,6 +48,12 @@ if __name__ == "__main__":
     subprocess.run([sys.executable, str(Path(__file__).with_name("sweep_bench.py"))], check=False)
     print()
 
+    # flash and static RAM per module, the stack's call-graph bound (needs arm-none-eabi-gcc)
+    subprocess.run([sys.executable, str(Path(__file__).with_name("memory_bench.py"))], check=False)
+    print()
+    # the robustness sweep at 20 Hz and at 50 Hz (paper ABC, robust ABC, PID)
+    subprocess.run([sys.executable, str(Path(__file__).with_name("sweep50.py"))], check=False)
+    print()
     # instructions per step on the emulated Cortex-M4, sizes (needs arm-none-eabi-gcc and unicorn)
     subprocess.run([sys.executable, str(Path(__file__).with_name("pil_bench.py"))], check=False)
     print()

@@ -294,7 +294,7 @@ def host_enum_cdef(enum: str, header: str = "host/hal_host.h") -> str:
 @lru_cache(maxsize=1)
 def firmware_flags() -> dict[str, list[str]]:
     """{"arch": [...], "cflags": [...]} as firmware_stm32/Makefile sets ARCH and CFLAGS (CFLAGS
-    without the dependency-file flags and EXTRA_CFLAGS)."""
+    without the dependency-file and call-graph flags and EXTRA_CFLAGS)."""
     text = (firmware_dir() / "Makefile").read_text().replace("\\\n", " ")
     var = {}
     for name in ("ARCH", "CFLAGS"):
@@ -306,7 +306,7 @@ def firmware_flags() -> dict[str, list[str]]:
     for w in var["CFLAGS"]:
         if w == "$(ARCH)":
             cflags += var["ARCH"]
-        elif w not in ("-MMD", "-MP", "$(EXTRA_CFLAGS)"):
+        elif w not in ("-MMD", "-MP", "-fcallgraph-info=su", "$(EXTRA_CFLAGS)"):
             if "$(" in w:
                 raise RuntimeError(f"firmware_stm32/Makefile: CFLAGS has {w}, which firmware_flags cannot expand")
             cflags.append(w)

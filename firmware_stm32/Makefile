@@ -28,7 +28,7 @@ SIZE  := $(CROSS)size
 ARCH     := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16
 EXTRA_CFLAGS ?=
 CFLAGS   := $(ARCH) -Os -std=c99 -ffunction-sections -fdata-sections -Wall -Wextra -Werror \
-            -ffp-contract=off -g -MMD -MP $(EXTRA_CFLAGS)
+            -ffp-contract=off -fno-math-errno -g -MMD -MP -fcallgraph-info=su $(EXTRA_CFLAGS)
 CPPFLAGS := -I$(FW_DIR)/board -I$(FW_DIR)/hal -I$(FW_DIR)/app
 LDSCRIPT := $(FW_DIR)/ld/stm32f429_memory.ld
 LDFLAGS  := $(ARCH) --specs=nano.specs -nostartfiles -Wl,--gc-sections -Wl,--fatal-warnings \
@@ -76,6 +76,7 @@ $(SELFTEST_ELF): $(SELFTEST_OBJ) $(BOARD_OBJS) $(LDSCRIPT) $(FW_DIR)/ld/sections
 firmware:
 	@test -f $(APPCFG) || { echo "$(APPCFG) missing: run abcdepth generate --out $(GEN) first (make firmware does)"; exit 1; }
 	@test -f $(MAVLINK)/common/mavlink.h || { echo "$(MAVLINK)/common/mavlink.h missing: run mavgen first (make firmware does)"; exit 1; }
+	@test -f $(MAVLINK)/abc_mavlink_rx.h || { echo "$(MAVLINK)/abc_mavlink_rx.h missing: run codegen.telemetry.generate_mavlink first (make firmware does)"; exit 1; }
 	@test -z "$(SIGNING)" || test -f $(SIGNING)/abc_signing_key.h || { echo "$(SIGNING)/abc_signing_key.h missing: build with make firmware SIGNING_KEY=FILE"; exit 1; }
 	$(MAKE) --no-print-directory -f $(FW_DIR)/Makefile BUILD=$(FW_BUILD) GEN=$(GEN) MAVLINK=$(MAVLINK) SIGNING=$(SIGNING) EXTRA_CFLAGS="-DABC_APP_SETTINGS -I$(GEN) $(EXTRA_CFLAGS)" fw-elf
 	cp $(FW_BUILD)/abc-depth.elf $(FW_BUILD)/abc-depth.bin $(FW_BUILD)/abc-depth.hex $(FW_BUILD)/abc-depth.map $(BUILD)/

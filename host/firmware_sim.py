@@ -25,7 +25,7 @@ from .sim import Run, Schedule, setpoint_at
 
 FW = firmware_dir()
 APP_SOURCES = ["app/app.c", "app/ms5837.c", "app/telemetry.c", "host/hal_host.c"]
-HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "hal/abc_hal.h", "host/hal_host.h"]
+HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "app/abc_mavlink.h", "hal/abc_hal.h", "host/hal_host.h"]
 G = 9.80665
 CDEF = """
 extern "Python+C" {
@@ -63,10 +63,10 @@ def build(profile: Profile, sanitize: str = "none", key: bytes | None = None):
         h.update((FW / rel).read_bytes())
     cflags, ldflags = SANITIZE[sanitize]
     h.update(" ".join(BASE_FLAGS + cflags).encode())
-    from codegen.telemetry import generate_mavlink
+    from codegen.telemetry import RX_TABLE, generate_mavlink
 
     mav = generate_mavlink(build_root().parent / "mavlink")
-    h.update(str(mav).encode() + (mav / ".pymavlink-version").read_bytes())
+    h.update(str(mav).encode() + (mav / ".pymavlink-version").read_bytes() + (mav / RX_TABLE).read_bytes())
     signing = []
     if key is not None:
         from .telemetry.signing import c_header

@@ -14,7 +14,7 @@
 #include <string.h>
 
 #include "abc_hal.h"
-#include "common/mavlink.h"
+#include "abc_mavlink.h"
 
 #ifdef ABC_SIGNING
 #include "abc_signing_key.h"

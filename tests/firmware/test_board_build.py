@@ -203,7 +203,8 @@ def test_ram_sections_in_sram(elf):
         addr, size, _, _ = elf.sections[name]
         assert in_range(addr, SRAM, size), name
     assert elf.sections[".bss"][2] == "NOBITS"
-    assert elf.sections[".stack"][1] >= 4096
+    # the guard, then the stack the call-graph bound sizes (tests/vboard/test_memory.py checks the bound)
+    assert elf.sections[".stack"][1] == 256 + elf.sym("_estack") - elf.sym("__stack_start__") >= 256 + 2048
     for sym in ("_sdata", "_edata", "_sbss", "_ebss", "_estack"):
         assert in_range(elf.sym(sym), SRAM), sym
     assert elf.sym("_sdata") <= elf.sym("_edata") <= elf.sym("_sbss") <= elf.sym("_ebss")
