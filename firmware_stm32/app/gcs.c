@@ -79,11 +79,11 @@ static uint8_t system_status(telem_t *t, const app_t *app)
 
 void gcs_send_heartbeat(telem_t *t, const app_t *app)
 {
-    mavlink_message_t msg;
+    mavlink_message_t *msg = telem_tx();
     uint8_t base = (uint8_t)(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (app->armed ? MAV_MODE_FLAG_SAFETY_ARMED : 0));
-    mavlink_msg_heartbeat_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, MAV_TYPE_SUBMARINE,
+    mavlink_msg_heartbeat_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), msg, MAV_TYPE_SUBMARINE,
                                     MAV_AUTOPILOT_ARDUPILOTMEGA, base, gcs_custom_mode(app), system_status(t, app));
-    telem_send(t, &msg);
+    telem_send(t, msg);
 }
 
 static uint16_t sat16(uint32_t v)
@@ -93,7 +93,7 @@ static uint16_t sat16(uint32_t v)
 
 void gcs_send_sys_status(telem_t *t, const app_t *app, uint32_t now)
 {
-    mavlink_message_t msg;
+    mavlink_message_t *msg = telem_tx();
     abc_hal_status_t hs;
     const uint32_t sensor = MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, motors = MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
                    zctl = MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
@@ -127,16 +127,16 @@ void gcs_send_sys_status(telem_t *t, const app_t *app, uint32_t now)
     }
     t->busy_us = 0u;
     t->t_load_us = now;
-    mavlink_msg_sys_status_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, sensor | motors | zctl, enabled,
+    mavlink_msg_sys_status_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), msg, sensor | motors | zctl, enabled,
                                      health, load, UINT16_MAX, -1, -1, 0u, sat16(hs.uart_rx_dropped),
                                      sat16(hs.bus_errors), sat16(app->gate.rejected), sat16(hs.watchdog_resets),
                                      sat16(app->bus_failed_periods), 0u, 0u, 0u);
-    telem_send(t, &msg);
+    telem_send(t, msg);
 }
 
 void gcs_send_vfr_hud(telem_t *t, const app_t *app)
 {
-    mavlink_message_t msg;
+    mavlink_message_t *msg = telem_tx();
     int32_t u = (int32_t)app->pwm_us - (int32_t)APP_PWM_NEUTRAL_US;
     int32_t span = u >= 0 ? (int32_t)APP_PWM_MAX_US - (int32_t)APP_PWM_NEUTRAL_US
                           : (int32_t)APP_PWM_NEUTRAL_US - (int32_t)APP_PWM_MIN_US;
@@ -145,14 +145,14 @@ void gcs_send_vfr_hud(telem_t *t, const app_t *app)
         int32_t a = u >= 0 ? u : -u;
         throttle = (uint16_t)((a * 100 + span / 2) / span);
     }
-    mavlink_msg_vfr_hud_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, 0.0f, 0.0f, 0, throttle,
+    mavlink_msg_vfr_hud_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), msg, 0.0f, 0.0f, 0, throttle,
                                   -(float)app->depth_um * 1e-6f, -(float)app->gate.v_um_s * 1e-6f);
-    telem_send(t, &msg);
+    telem_send(t, msg);
 }
 
-static void send_autopilot_version(telem_t *t)
+static __attribute__((noinline)) void send_autopilot_version(telem_t *t)
 {
-    mavlink_message_t msg;
+    mavlink_message_t *msg = telem_tx();
     static const uint8_t zero8[8] = {0};
     uint8_t uid[12], uid2[18];
     uint64_t uid64 = 0u;
@@ -163,37 +163,44 @@ static void send_autopilot_version(telem_t *t)
     for (i = 0u; i < 8u; ++i) {
         uid64 |= (uint64_t)uid[i] << (8u * i);
     }
-    mavlink_msg_autopilot_version_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &msg, GCS_CAPABILITIES,
+    mavlink_msg_autopilot_version_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), msg, GCS_CAPABILITIES,
                                             APP_FW_VERSION | FIRMWARE_VERSION_TYPE_DEV, 0u, 0u, 0u, zero8, zero8,
                                             zero8, 0u, 0u, uid64, uid2);
-    telem_send(t, &msg);
+    telem_send(t, msg);
 }
 
-static void send_protocol_version(telem_t *t)
+static __attribute__((noinline)) void send_protocol_version(telem_t *t)
 {
-    mavlink_message_t msg;
-    uint8_t *p = (uint8_t *)_MAV_PAYLOAD_NON_CONST(&msg);
+    mavlink_message_t *msg = telem_tx();
+    uint8_t *p = (uint8_t *)_MAV_PAYLOAD_NON_CONST(msg);
     memset(p, 0, GCS_PROTOCOL_VERSION_LEN);
     p[0] = 200u; p[1] = 0u;   /* version 2.0 (x100) */
     p[2] = 200u; p[3] = 0u;   /* min_version: MAVLink 1 commands are refused (the uplink policy) */
     p[4] = 200u; p[5] = 0u;   /* max_version; spec and library hashes left 0 (not known to the build) */
-    msg.msgid = GCS_MSG_ID_PROTOCOL_VERSION;
-    mavlink_finalize_message_buffer(&msg, APP_MAV_SYSID, TELEM_COMPID, telem_status(), GCS_PROTOCOL_VERSION_LEN,
+    msg->msgid = GCS_MSG_ID_PROTOCOL_VERSION;
+    mavlink_finalize_message_buffer(msg, APP_MAV_SYSID, TELEM_COMPID, telem_status(), GCS_PROTOCOL_VERSION_LEN,
                                   GCS_PROTOCOL_VERSION_LEN, GCS_PROTOCOL_VERSION_CRC_EXTRA);
-    telem_send(t, &msg);
+    telem_send(t, msg);
 }
 
-/* a message by id for MAV_CMD_REQUEST_MESSAGE; 0 when it is not one this vehicle sends */
+/* a message by id for MAV_CMD_REQUEST_MESSAGE (ids of messages sent, not parsed); 0 when it is not one
+ * this vehicle sends */
 static int send_message(telem_t *t, const app_t *app, uint32_t id)
 {
-    switch (id) {
-    case MAVLINK_MSG_ID_AUTOPILOT_VERSION: send_autopilot_version(t); return 1;
-    case GCS_MSG_ID_PROTOCOL_VERSION: send_protocol_version(t); return 1;
-    case MAVLINK_MSG_ID_HEARTBEAT: gcs_send_heartbeat(t, app); return 1;
-    case MAVLINK_MSG_ID_SYS_STATUS: gcs_send_sys_status(t, app, abc_hal_micros()); return 1;
-    case MAVLINK_MSG_ID_VFR_HUD: gcs_send_vfr_hud(t, app); return 1;
-    default: return 0;
+    if (id == MAVLINK_MSG_ID_AUTOPILOT_VERSION) {
+        send_autopilot_version(t);
+    } else if (id == GCS_MSG_ID_PROTOCOL_VERSION) {
+        send_protocol_version(t);
+    } else if (id == MAVLINK_MSG_ID_HEARTBEAT) {
+        gcs_send_heartbeat(t, app);
+    } else if (id == MAVLINK_MSG_ID_SYS_STATUS) {
+        gcs_send_sys_status(t, app, abc_hal_micros());
+    } else if (id == MAVLINK_MSG_ID_VFR_HUD) {
+        gcs_send_vfr_hud(t, app);
+    } else {
+        return 0;
     }
+    return 1;
 }
 
 /* A command's result, acting on it; *after: a message to send after the ack (0: none) */
@@ -257,7 +264,7 @@ static void finish(telem_t *t, app_t *app, const mavlink_message_t *msg, uint16_
     }
 }
 
-static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t *msg)
+static __attribute__((noinline)) void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t *msg)
 {
     mavlink_command_long_t c;
     float param[7];
@@ -286,7 +293,7 @@ static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t 
     finish(t, app, msg, c.command, result, arm_tag(c.command, c.param1), after);
 }
 
-static void handle_command_int(telem_t *t, app_t *app, const mavlink_message_t *msg)
+static __attribute__((noinline)) void handle_command_int(telem_t *t, app_t *app, const mavlink_message_t *msg)
 {
     mavlink_command_int_t c;
     float param[7];
@@ -302,7 +309,7 @@ static void handle_command_int(telem_t *t, app_t *app, const mavlink_message_t *
     finish(t, app, msg, c.command, result, arm_tag(c.command, c.param1), after);
 }
 
-static void handle_set_mode(telem_t *t, app_t *app, const mavlink_message_t *msg)
+static __attribute__((noinline)) void handle_set_mode(telem_t *t, app_t *app, const mavlink_message_t *msg)
 {
     mavlink_set_mode_t m;
     uint8_t result;
@@ -316,9 +323,46 @@ static void handle_set_mode(telem_t *t, app_t *app, const mavlink_message_t *msg
     finish(t, app, msg, MAVLINK_MSG_ID_SET_MODE, result, 0, 0xFFFFFFFFu);
 }
 
+/* No MAVLink FTP here (MAV_PROTOCOL_CAPABILITY_FTP is not claimed), but MAVProxy tries it for the
+ * parameters anyway: a NAK (ERR_UnknownCommand) to every request makes it fall back to PARAM_REQUEST_LIST
+ * at once instead of after its time-outs. */
+static __attribute__((noinline)) void handle_ftp(telem_t *t, const mavlink_message_t *msg)
+{
+    /* wire order: target_network, target_system, target_component, payload[251] (seq u16, session, opcode,
+     * size, req_opcode, burst_complete, padding, offset u32, data); read in place, trimmed bytes are 0 */
+    const uint8_t *in = (const uint8_t *)_MAV_PAYLOAD(msg);
+    mavlink_message_t *out = telem_tx();
+    uint8_t *o = (uint8_t *)_MAV_PAYLOAD_NON_CONST(out);
+    uint8_t b[7];
+    uint16_t seq;
+    uint32_t k;
+    for (k = 0u; k < sizeof(b); ++k) {
+        b[k] = k < msg->len ? in[k] : 0u;
+    }
+    if (!(b[1] == APP_MAV_SYSID || b[1] == 0u) || b[6] == 128u || b[6] == 129u) {
+        return;   /* not for us, or someone's answer */
+    }
+    seq = (uint16_t)((b[3] | (b[4] << 8)) + 1u);
+    memset(o, 0, MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL_LEN);
+    o[1] = msg->sysid;
+    o[2] = msg->compid;
+    o[3] = (uint8_t)seq;
+    o[4] = (uint8_t)(seq >> 8);
+    o[5] = b[5];          /* session */
+    o[6] = 129u;          /* Nack */
+    o[7] = 1u;            /* size: the error code */
+    o[8] = b[6];          /* req_opcode */
+    o[15] = 7u;           /* data[0]: ERR_UnknownCommand */
+    out->msgid = MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL;
+    mavlink_finalize_message_buffer(out, APP_MAV_SYSID, TELEM_COMPID, telem_status(),
+                                    MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL_MIN_LEN, MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL_LEN,
+                                    MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL_CRC);
+    telem_send(t, out);
+}
+
 int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
 {
-    mavlink_message_t out;
+    mavlink_message_t *out = telem_tx();
     switch (msg->msgid) {
     case MAVLINK_MSG_ID_COMMAND_LONG:
         handle_command_long(t, app, msg);
@@ -334,9 +378,9 @@ int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
         mavlink_msg_mission_request_list_decode(msg, &r);
         if (telem_for_us(r.target_system, r.target_component)) {
             /* no missions, fences or rally points: an empty list of the type asked for */
-            mavlink_msg_mission_count_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, msg->sysid,
+            mavlink_msg_mission_count_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), out, msg->sysid,
                                                 msg->compid, 0u, r.mission_type);
-            telem_send(t, &out);
+            telem_send(t, out);
         }
         return 1;
     }
@@ -344,43 +388,22 @@ int gcs_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
         mavlink_ping_t p;
         mavlink_msg_ping_decode(msg, &p);
         if (p.target_system == 0u && p.target_component == 0u) {  /* a request, not someone's answer */
-            mavlink_msg_ping_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, p.time_usec, p.seq,
+            mavlink_msg_ping_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), out, p.time_usec, p.seq,
                                        msg->sysid, msg->compid);
-            telem_send(t, &out);
+            telem_send(t, out);
         }
         return 1;
     }
-    case MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: {
-        /* no MAVLink FTP here (MAV_PROTOCOL_CAPABILITY_FTP is not claimed), but MAVProxy tries it for the
-         * parameters anyway: a NAK (ERR_UnknownCommand) to every request makes it fall back to
-         * PARAM_REQUEST_LIST at once instead of after its time-outs */
-        mavlink_file_transfer_protocol_t f;
-        uint8_t pl[251];
-        mavlink_msg_file_transfer_protocol_decode(msg, &f);
-        if ((f.target_system == APP_MAV_SYSID || f.target_system == 0u) && f.payload[3] != 129u && f.payload[3] != 128u) {
-            uint16_t seq = (uint16_t)(f.payload[0] | (f.payload[1] << 8));
-            memset(pl, 0, sizeof(pl));
-            seq = (uint16_t)(seq + 1u);
-            pl[0] = (uint8_t)seq;
-            pl[1] = (uint8_t)(seq >> 8);
-            pl[2] = f.payload[2];   /* session */
-            pl[3] = 129u;           /* Nack */
-            pl[4] = 1u;             /* size: the error code */
-            pl[5] = f.payload[3];   /* req_opcode */
-            pl[12] = 7u;            /* ERR_UnknownCommand */
-            mavlink_msg_file_transfer_protocol_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out, 0u,
-                                                           msg->sysid, msg->compid, pl);
-            telem_send(t, &out);
-        }
+    case MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+        handle_ftp(t, msg);
         return 1;
-    }
     case MAVLINK_MSG_ID_TIMESYNC: {
         mavlink_timesync_t s;
         mavlink_msg_timesync_decode(msg, &s);
         if (s.tc1 == 0) {   /* a request: our time (ns since boot) and theirs back */
-            mavlink_msg_timesync_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), &out,
+            mavlink_msg_timesync_pack_status(APP_MAV_SYSID, TELEM_COMPID, telem_status(), out,
                                            (int64_t)abc_hal_micros() * 1000, s.ts1);
-            telem_send(t, &out);
+            telem_send(t, out);
         }
         return 1;
     }

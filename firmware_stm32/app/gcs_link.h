@@ -1,5 +1,5 @@
 /*
- * gcs_link.h - the MAVLink side of gcs.c and param_proto.c, for telemetry.c (needs common/mavlink.h).
+ * gcs_link.h - the MAVLink side of gcs.c and param_proto.c, for telemetry.c (needs the MAVLink library: abc_mavlink.h).
  */
 #ifndef GCS_LINK_H
 #define GCS_LINK_H

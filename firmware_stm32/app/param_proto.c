@@ -65,10 +65,10 @@ static uint16_t pack_value(mavlink_message_t *m, const app_t *app, uint32_t i)
 
 static void send_now(telem_t *t, const app_t *app, uint32_t i)
 {
-    mavlink_message_t m;
-    pack_value(&m, app, i);
-    g_credit -= (float)(mavlink_msg_get_send_buffer_length(&m));
-    telem_send(t, &m);
+    mavlink_message_t *m = telem_tx();
+    pack_value(m, app, i);
+    g_credit -= (float)(mavlink_msg_get_send_buffer_length(m));
+    telem_send(t, m);
 }
 
 int param_proto_handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
@@ -137,12 +137,12 @@ void param_proto_poll(telem_t *t, app_t *app, uint32_t now)
         uint32_t i = (g_next + k) % PARAMS_COUNT;
         if ((g_queue[i / 32u] & (1u << (i % 32u))) != 0u) {
             if (g_credit >= FRAME_MAX) {   /* pack only what goes now: a pack takes a sequence number */
-                mavlink_message_t m;
-                pack_value(&m, app, i);
-                g_credit -= (float)mavlink_msg_get_send_buffer_length(&m);
+                mavlink_message_t *m = telem_tx();
+                pack_value(m, app, i);
+                g_credit -= (float)mavlink_msg_get_send_buffer_length(m);
                 g_queue[i / 32u] &= ~(1u << (i % 32u));
                 g_next = (i + 1u) % PARAMS_COUNT;
-                telem_send(t, &m);
+                telem_send(t, m);
             }
             break;
         }

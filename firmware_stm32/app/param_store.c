@@ -100,35 +100,33 @@ pstore_status_t pstore_load(pstore_t *s, uint32_t layout, uint32_t *out, uint32_
     return PSTORE_LOADED;
 }
 
-/* program the record at off of sector and read it back */
+/* program one word at off of sector; 0, or -1 when the flash refused it or does not read it back */
+static int put_word(uint32_t sec, uint32_t off, uint32_t w)
+{
+    return (abc_hal_param_program(sec, off, &w, 1u) == 0 && rd32(sec, off) == w) ? 0 : -1;
+}
+
+/* program the record at off of sector, word by word in order (CRC computed on the way: no copy of the
+ * record on the stack), each read back */
 static int write_record(pstore_t *s, uint32_t sec, uint32_t off, uint32_t layout, const uint32_t *vals, uint32_t n)
 {
-    uint32_t words[HDR_WORDS + PSTORE_MAX_VALUES + 1u];
-    uint32_t crc = 0u, i;
+    uint32_t crc = 0u, i, w;
     uint8_t b[4];
-    words[0] = PSTORE_MAGIC | (layout & 0xFFFFu);
-    words[1] = s->seq + 1u;
-    words[2] = n;
-    for (i = 0u; i < n; ++i) {
-        words[HDR_WORDS + i] = vals[i];
-    }
-    for (i = 0u; i < HDR_WORDS + n; ++i) {
-        put32(b, words[i]);
-        crc = pstore_crc32(crc, b, 4u);
-    }
-    words[HDR_WORDS + n] = crc;
+    int r = 0;
     s->writes += 1u;
-    if (abc_hal_param_program(sec, off, words, HDR_WORDS + n + 1u) != 0) {
+    for (i = 0u; i < HDR_WORDS + n && r == 0; ++i) {
+        w = i == 0u ? (PSTORE_MAGIC | (layout & 0xFFFFu)) : i == 1u ? s->seq + 1u : i == 2u ? n : vals[i - HDR_WORDS];
+        put32(b, w);
+        crc = pstore_crc32(crc, b, 4u);
+        r = put_word(sec, off + 4u * i, w);
+    }
+    if (r == 0) {
+        r = put_word(sec, off + 4u * (HDR_WORDS + n), crc);
+    }
+    if (r != 0) {
         s->errors += 1u;
         s->free_off[sec] = PSTORE_NONE;          /* do not append after a failed write */
         return -1;
-    }
-    for (i = 0u; i < HDR_WORDS + n + 1u; ++i) {
-        if (rd32(sec, off + 4u * i) != words[i]) {
-            s->errors += 1u;
-            s->free_off[sec] = PSTORE_NONE;
-            return -1;
-        }
     }
     s->seq += 1u;
     s->active = (uint8_t)sec;

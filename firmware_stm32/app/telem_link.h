@@ -1,13 +1,13 @@
 /*
  * telem_link.h - what the telemetry modules share (telemetry.c, gcs.c, params.c); not for the rest
- * of the application. Needs the generated MAVLink C library (common/mavlink.h).
+ * of the application. Needs the generated MAVLink C library (through abc_mavlink.h).
  */
 #ifndef TELEM_LINK_H
 #define TELEM_LINK_H
 
 #include <stdint.h>
 
-#include "common/mavlink.h"
+#include "abc_mavlink.h"
 #include "telemetry.h"
 
 #define TELEM_COMPID 1u
@@ -16,6 +16,8 @@
  * translation unit (a static inside mavlink_get_channel_status), so the other modules pack with the
  * library's _pack_status functions and this one, telemetry.c's. */
 mavlink_status_t *telem_status(void);
+/* The one buffer every frame is packed into, then sent with telem_send before the next is packed. */
+mavlink_message_t *telem_tx(void);
 
 /* Pack-and-send helpers: every frame goes through telem_send (counted; signed with a key). */
 void telem_send(telem_t *t, const mavlink_message_t *msg);

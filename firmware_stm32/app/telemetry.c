@@ -46,6 +46,14 @@ static struct {
     float z;
 } g_last_sp;
 
+/* every frame sent is packed here and sent at once (one buffer instead of one per function on the stack) */
+static mavlink_message_t g_tx;
+
+mavlink_message_t *telem_tx(void)
+{
+    return &g_tx;
+}
+
 mavlink_status_t *telem_status(void)
 {
     return mavlink_get_channel_status(MAVLINK_COMM_0);
@@ -115,7 +123,7 @@ static void append_u32(char *s, size_t n, uint32_t v)
 
 static void send_text(telem_t *t, uint8_t severity, const char *text)
 {
-    mavlink_message_t msg;
+    mavlink_message_t *msg = telem_tx();
     char buf[50];
     size_t i;
     for (i = 0u; i < sizeof(buf); ++i) {
@@ -124,8 +132,8 @@ static void send_text(telem_t *t, uint8_t severity, const char *text)
     for (i = 0u; i < sizeof(buf) && text[i] != '\0'; ++i) {
         buf[i] = text[i];
     }
-    mavlink_msg_statustext_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, severity, buf, 0u, 0u);
-    telem_send(t, &msg);
+    mavlink_msg_statustext_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, msg, severity, buf, 0u, 0u);
+    telem_send(t, msg);
 }
 
 /* tag (COMMAND_ACK.result_param2): which command of its kind the ack answers, so that a late ack of
@@ -133,10 +141,10 @@ static void send_text(telem_t *t, uint8_t severity, const char *text)
  * arm/disarm, 0 otherwise (docs/telemetry.md, "Reliability") */
 void telem_ack(telem_t *t, uint16_t command, uint8_t result, int32_t tag, uint8_t to_sys, uint8_t to_comp)
 {
-    mavlink_message_t msg;
-    mavlink_msg_command_ack_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &msg, command, result, 0u, tag,
+    mavlink_message_t *msg = telem_tx();
+    mavlink_msg_command_ack_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, msg, command, result, 0u, tag,
                                       to_sys, to_comp);
-    telem_send(t, &msg);
+    telem_send(t, msg);
     t->acks_sent += 1u;
 }
 
@@ -353,12 +361,43 @@ static void text_used(telem_t *t, uint32_t now)
     t->t_next_text_us = now + TELEM_TEXT_MIN_US;
 }
 
+/* The telemetry period's frames (its own function: its buffers are not on the stack while a request is
+ * handled) */
+static __attribute__((noinline)) void send_state(telem_t *t, const app_t *app, uint32_t now)
+{
+    mavlink_message_t *m = telem_tx();
+    static const char name[10] = TELEM_STATE_NAME;  /* char[10] on the wire, zero padded: names the law */
+    float v[58];
+    uint16_t servo = app->pwm_us;
+    uint32_t k;
+    t->t_next_us += APP_RT(telem_period_us);   /* parameter TELEM_RATE_HZ: takes effect at once */
+    if ((int32_t)(now - t->t_next_us) >= 0) {
+        t->t_next_us = now + APP_RT(telem_period_us);
+    }
+    if (t->detail_n % APP_DETAIL_DIV == 0u) {   /* the raw values at a fraction of the state's rate */
+        mavlink_msg_scaled_pressure_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, now / 1000u,
+                                              (float)app->pressure_pa * 0.01f, 0.0f, (int16_t)app->temp_centi_c, 0);
+        telem_send(t, m);
+        mavlink_msg_servo_output_raw_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, now, 0u, servo, 0u,
+                                               0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
+        telem_send(t, m);
+    }
+    t->detail_n += 1u;
+    for (k = 0u; k < 58u; ++k) {
+        v[k] = 0.0f;
+    }
+    telem_state_values(app, v);
+    mavlink_msg_debug_float_array_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, (uint64_t)now,
+                                            name, (uint16_t)TELEM_STATE_ARRAY_ID, v);
+    telem_send(t, m);
+}
+
 void telem_poll(telem_t *t, app_t *app)
 {
     uint32_t now = abc_hal_micros();
     uint8_t rx[32];
     size_t n, i;
-    mavlink_message_t msg;
+    mavlink_message_t msg;   /* the frame being parsed (frames sent are packed into telem_tx()) */
     mavlink_status_t status;
     abc_hal_status_t hs;
     if (!t->started) {
@@ -462,31 +501,7 @@ void telem_poll(telem_t *t, app_t *app)
         }
     }
     if ((int32_t)(now - t->t_next_us) >= 0) {
-        mavlink_message_t m;
-        static const char name[10] = TELEM_STATE_NAME;  /* char[10] on the wire, zero padded: names the law */
-        float v[58];
-        uint16_t servo = app->pwm_us;
-        uint32_t k;
-        t->t_next_us += APP_RT(telem_period_us);   /* parameter TELEM_RATE_HZ: takes effect at once */
-        if ((int32_t)(now - t->t_next_us) >= 0) {
-            t->t_next_us = now + APP_RT(telem_period_us);
-        }
-        if (t->detail_n % APP_DETAIL_DIV == 0u) {   /* the raw values at a fraction of the state's rate */
-            mavlink_msg_scaled_pressure_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now / 1000u,
-                                                  (float)app->pressure_pa * 0.01f, 0.0f, (int16_t)app->temp_centi_c, 0);
-            telem_send(t, &m);
-            mavlink_msg_servo_output_raw_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now, 0u, servo, 0u,
-                                                   0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
-            telem_send(t, &m);
-        }
-        t->detail_n += 1u;
-        for (k = 0u; k < 58u; ++k) {
-            v[k] = 0.0f;
-        }
-        telem_state_values(app, v);
-        mavlink_msg_debug_float_array_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, (uint64_t)now,
-                                                name, (uint16_t)TELEM_STATE_ARRAY_ID, v);
-        telem_send(t, &m);
+        send_state(t, app, now);
     }
     param_proto_poll(t, app, now);
     /* the busy time of this pass (app_step's start to here), for SYS_STATUS.load */

@@ -36,7 +36,7 @@ static uint32_t g_log_n;
 /* the parameter flash: two sectors in RAM, kept in a file (host_param_file) after every change */
 static uint8_t g_flash[ABC_HAL_PARAM_SECTORS][HOST_PARAM_SECTOR_BYTES];
 static char g_flash_path[1024];
-static int32_t g_flash_cut = -1;   /* words the next program writes before the power is cut; -1: all */
+static int32_t g_flash_cut = -1;   /* words still programmed before the power is cut; -1: no cut */
 static uint32_t g_flash_erases, g_flash_programs;
 /* the chip's unique id on the host port: a fixed, documented value ("ABCDEPTHHOST") */
 static const uint8_t k_host_uid[12] = {'A', 'B', 'C', 'D', 'E', 'P', 'T', 'H', 'H', 'O', 'S', 'T'};
@@ -186,14 +186,16 @@ int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint3
     }
     g_flash_programs += 1u;
     for (i = 0u; i < n; ++i) {
-        if (g_flash_cut >= 0 && i >= (uint32_t)g_flash_cut) {
-            break;   /* the power went: the rest of the record never reaches the flash */
+        if (g_flash_cut == 0) {
+            break;   /* the power went: nothing more reaches the flash (until host_param_file, a power cycle) */
+        }
+        if (g_flash_cut > 0) {
+            g_flash_cut -= 1;
         }
         for (k = 0u; k < 4u; ++k) {   /* programming clears bits only, as flash does */
             g_flash[s][off + 4u * i + k] &= (uint8_t)(words[i] >> (8u * k));
         }
     }
-    g_flash_cut = -1;
     flash_save();
     return 0;
 }
@@ -209,6 +211,7 @@ int host_param_file(const char *path)
     size_t n = 0u;
     memset(g_flash, 0xFF, sizeof(g_flash));
     g_flash_path[0] = '\0';
+    g_flash_cut = -1;
     if (path == NULL || path[0] == '\0') {
         return 0;   /* no file: an erased flash that lives as long as the process */
     }

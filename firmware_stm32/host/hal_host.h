@@ -44,7 +44,8 @@ uint32_t host_uart_take(uint8_t *buf, uint32_t max);
 uint32_t host_uart_give(const uint8_t *buf, uint32_t n);
 /* the parameter flash as a file (before host_boot; NULL: no file); 0, or -1 for a path too long */
 int host_param_file(const char *path);
-/* the next flash program writes only `words` words, then the power is cut (a test of the log) */
+/* only the next `words` programmed words reach the flash, then the power is cut: nothing more is written
+ * until host_param_file (a power cycle) - a test of the log */
 void host_param_cut_after(int32_t words);
 /* params_stat() ids (params.h), and 100: erases, 101: program operations of the port */
 uint32_t host_param_stat(int what);

@@ -79,11 +79,11 @@
     { "SP_MIN_M", 0.0f, 10.0f, 0.0f, 0u }, \
     { "SP_MAX_M", 0.0f, 10.0f, 5.0f, 0u }, \
     { "ARMING_S", 0.0f, 30.0f, 3.0f, 0u | APP_PARAM_F_REBOOT }, \
-    { "TELEM_RATE_HZ", 0.1f, 1.12f, 1.0f, 0u }, \
+    { "TELEM_RATE_HZ", 0.10000000149011612f, 1.1200000047683716f, 1.0f, 0u }, \
     { "SYSID_MYGCS", 1.0f, 255.0f, 255.0f, APP_PARAM_F_WHOLE }, \
-    { "GATE_SPEED_MAX", 0.05f, 10.0f, 1.0f, 0u }, \
-    { "GATE_ACCEL_MAX", 0.05f, 50.0f, 2.0f, 0u }, \
-    { "GATE_NOISE_M", 0.0001f, 0.1f, 0.002f, 0u }, \
+    { "GATE_SPEED_MAX", 0.05000000074505806f, 10.0f, 1.0f, 0u }, \
+    { "GATE_ACCEL_MAX", 0.05000000074505806f, 50.0f, 2.0f, 0u }, \
+    { "GATE_NOISE_M", 9.999999747378752e-05f, 0.10000000149011612f, 0.0020000000949949026f, 0u }, \
     { "GATE_REJECT_MAX", 1.0f, 100.0f, 5.0f, APP_PARAM_F_WHOLE }, \
 }
 /* X(index, runtime field, C type, scale, conversion): field = round(value * scale) (SCALE) or
