@@ -186,9 +186,11 @@ def test_telemetry_frames_name_the_law(pid, law):
     states = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY"]
     assert len(states) >= 7                  # 1 Hz telemetry (the radio budget) over 8 s
     assert all(s.name == arr.name and s.array_id == arr.array_id for s in states)
+    servo = [m for m in msgs if m.get_type() == "SERVO_OUTPUT_RAW"][-1]   # every 2nd period (codegen/telemetry.py)
+    same = next(s for s in states if s.time_usec == servo.time_usec)
+    assert dict(zip(arr.fields, same.data))["pwm_us"] == servo.servo1_raw
     last = dict(zip(arr.fields, states[-1].data))
-    servo = [m for m in msgs if m.get_type() == "SERVO_OUTPUT_RAW"][-1]
-    assert last["pwm_us"] == servo.servo1_raw and last["mode"] == 1 and last["sat_events"] == 0
+    assert last["mode"] == 1 and last["sat_events"] == 0
     # the frame's depth is the firmware's depth at the frame's time (1 Hz: the last frame may be
     # a second old, so not the plant's depth at the end of the run)
     fw.take_log()

@@ -44,19 +44,25 @@ def test_render_needs_no_pymavlink():
 
 def test_budget_refuses_telemetry_above_the_radio_air_rate():
     """The UART (960 B/s at 9600 baud, half of it allowed) is not the limit: the radio's air rate is.
-    2 Hz needs 374 B/s worst case, under the UART's 480 but over the radio's 300: refused, naming
-    [telemetry] radio_bytes_per_s; the default profile (1 Hz, 229 B/s) fits; a faster radio takes 2 Hz."""
+    The steady set may use 80 % of it. 2 Hz needs 340.75 B/s worst case (the 1 Hz group and the
+    STATUSTEXT budget 111.75, the state and the raw values 114.5 per Hz), under the UART's 480 but over
+    80 % of the radio's 300: refused, naming [telemetry] radio_bytes_per_s; the default profile (1 Hz,
+    226.25 B/s) fits; a radio fast enough that the UART's share is the limit takes 2 Hz."""
     from codegen.profile import ProfileError, load_profile
-    from codegen.telemetry import check_budget
+    from codegen.telemetry import check_budget, frame_sizes
 
     p = load_profile()
     b = check_budget(p)
-    assert b["total_bytes_per_s"] == 229.0 and b["radio_bytes_per_s"] == 300.0 and b["radio_share_used"] < 0.8
+    f = frame_sizes()
+    one_hz = f["HEARTBEAT"] + f["SYS_STATUS"] + f["VFR_HUD"] + 0.25 * f["STATUSTEXT"]
+    per_hz = f["DEBUG_FLOAT_ARRAY"] + 0.5 * (f["SCALED_PRESSURE"] + f["SERVO_OUTPUT_RAW"])
+    assert b["total_bytes_per_s"] == one_hz + per_hz == 226.25
+    assert b["radio_bytes_per_s"] == 300.0 and b["radio_share_used"] <= 0.8
     fast = p.with_changes(telemetry={"rate_hz": 2.0})
     with pytest.raises(ProfileError, match=r"radio_bytes_per_s.*lower rate_hz") as e:
         check_budget(fast)
-    assert "374 B/s" in str(e.value) and "300 B/s" in str(e.value)
-    assert check_budget(fast.with_changes(telemetry={"radio_bytes_per_s": 400}))["total_bytes_per_s"] == 374.0
+    assert "341 B/s" in str(e.value) and "300 B/s" in str(e.value)
+    assert check_budget(fast.with_changes(telemetry={"radio_bytes_per_s": 500}))["total_bytes_per_s"] == one_hz + 2 * per_hz
 
 
 def test_radio_rate_is_optional_with_the_documented_default(tmp_path):

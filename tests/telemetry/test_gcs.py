@@ -190,10 +190,15 @@ def param_values(msgs):
     return {m.param_id: m for m in of(msgs, "PARAM_VALUE")}
 
 
+def tunables(prof):
+    """The controller's tunable gains ([tunable] of the profile, through the tunable-gains API)."""
+    return tuple(getattr(prof, "tunable", ()) or ())
+
+
 def test_parameter_list_read_and_set(link):
     prof = load_profile()
     n = link.fw.lib.host_param_count()
-    assert n == tm.n_params(prof) == len(PARAMS)   # no tunable gains in this controller yet
+    assert n == tm.n_params(prof) == len(PARAMS) + len(tunables(prof))
     t0 = link.fw.t_us
     out = link.ask(m2.MAVLink_param_request_list_message(1, 1), 12_000_000)
     got = of(out, "PARAM_VALUE")
@@ -207,7 +212,10 @@ def test_parameter_list_read_and_set(link):
     st = [m for m in of(out, "DEBUG_FLOAT_ARRAY") if m._t_us <= t0 + t_last]
     assert len(st) >= int(t_last / 1e6) - 1
     vals = {q["param"].name: q["default"] for q in params_values(prof)}
+    vals.update({t.param: t.default for t in tunables(prof)})
     assert {m.param_id: m.param_value for m in got} == pytest.approx(vals, rel=1e-6)
+    assert [m.param_id for m in sorted(got, key=lambda m: m.param_index)] == \
+        [q.name for q in PARAMS] + [t.param for t in tunables(prof)]
     assert all(m.param_type == m2.MAV_PARAM_TYPE_REAL32 for m in got)
     # read by id and by index
     out = link.ask(m2.MAVLink_param_request_read_message(1, 1, b"GATE_NOISE_M", -1), 1_000_000)
@@ -286,12 +294,16 @@ def test_parameters_survive_a_power_cycle(tmp_path):
     assert lk.fw.get("GATE_NOISE_UM") == 4000 and lk.fw.get("ARMING_US") == 2_000_000
     assert not any("params" in t for t in texts(out))
     assert read_all(lk)["GATE_NOISE_M"] == pytest.approx(0.004)
-    # the file is the log: one record per change, CRC-32 as zlib's
+    # the file is the log: one record per change (sequence 1, 2), CRC-32 as zlib's
     data = f.read_bytes()
-    words = struct.unpack("<%dI" % 4, data[:16])
-    assert words[0] >> 16 == 0xA5C0 and words[1] == 1 and words[2] == len(PARAMS)
-    rec = data[:4 * (3 + len(PARAMS))]
-    assert struct.unpack("<I", data[len(rec):len(rec) + 4])[0] == zlib.crc32(rec)
+    n = lk.fw.lib.host_param_count()
+    size = 4 * (3 + n + 1)
+    for k in (0, 1):
+        rec = data[k * size:(k + 1) * size]
+        magic, seq, count = struct.unpack("<3I", rec[:12])
+        assert magic >> 16 == 0xA5C0 and seq == k + 1 and count == n
+        assert struct.unpack("<I", rec[-4:])[0] == zlib.crc32(rec[:-4])
+    assert data[2 * size:2 * size + 4] == b"\xff" * 4
 
 
 def test_a_damaged_sector_falls_back_to_the_profile_and_says_so(tmp_path):
@@ -330,7 +342,7 @@ def test_the_log_rolls_over_and_waits_for_a_neutral_thruster_to_erase(tmp_path):
     lk = Link(param_file=tmp_path / "params.bin")
     lk.run(4_000_000)
     lib, i = lk.fw.lib, next(i for i, q in enumerate(PARAMS) if q.name == "GATE_NOISE_M")
-    rec = 4 * (3 + len(PARAMS) + 1)
+    rec = 4 * (3 + lib.host_param_count() + 1)
     per_sector = 16384 // rec
     for k in range(per_sector):               # fills sector 0 (armed, depth hold: appends need no erase)
         assert lib.host_param_set(i, 0.001 + 1e-5 * k) == 0
@@ -354,3 +366,49 @@ def test_signing_pacing_uses_signed_frames():
     assert s["param_frame_bytes"] == tm.frame_sizes()["PARAM_VALUE"] + 13
     assert tm.rate_max(prof, signed=True) < tm.rate_max(prof)
     assert math.isfinite(s["param_download_s"])
+
+
+def test_tunable_gains_are_parameters_stored_and_reapplied(tmp_path):
+    prof = load_profile()
+    tun = tunables(prof)
+    if not tun:
+        pytest.skip("this controller has no tunable gains (profile without [tunable])")
+    lk = Link(param_file=tmp_path / "params.bin")
+    lk.run(4_000_000)
+    vals = read_all(lk)
+    for t in tun:
+        assert vals[t.param] == pytest.approx(t.default, rel=1e-6)
+    t = tun[0]
+    i = len(PARAMS)
+    v = (t.default + t.hi) / 2
+    out = lk.ask(m2.MAVLink_param_set_message(1, 1, t.param.encode(), v, 9))
+    assert param_values(out)[t.param].param_value == pytest.approx(v, rel=1e-6)
+    assert lk.fw.lib.host_param_get(i) == pytest.approx(v, rel=1e-6)      # the controller's value in force
+    for bad in (t.hi * 1.5 + 1.0, t.lo * 0.5 - 1.0, float("nan"), float("inf")):
+        out = lk.ask(m2.MAVLink_param_set_message(1, 1, t.param.encode(), bad, 9))
+        assert param_values(out)[t.param].param_value == pytest.approx(v, rel=1e-6)   # refused: the old value
+    lk.fw.power_cycle()                                     # abc_init puts the defaults back; the stored value returns
+    lk.run(1_000_000)
+    assert lk.fw.lib.host_param_get(i) == pytest.approx(v, rel=1e-6)
+
+
+def rise_s(value=None, name=None):
+    """Time from a 0.5 -> 0.8 m set-point step to 90 % of it, from the depth in the ABCSTATE telemetry."""
+    lk = Link()
+    lk.run(10_000_000)
+    if value is not None:
+        out = lk.ask(m2.MAVLink_param_set_message(1, 1, name.encode(), value, 9))
+        assert param_values(out)[name].param_value == pytest.approx(value, rel=1e-6)
+    sp = m2.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0b0000110111111011, 0, 0, 0.8, 0, 0, 0, 0, 0,
+                                                          0, 0, 0)
+    t0 = lk.fw.t_us * 1e-6
+    st = of(lk.ask(sp, 30_000_000), "DEBUG_FLOAT_ARRAY")
+    return next(m.time_usec * 1e-6 - t0 for m in st if m.time_usec * 1e-6 > t0 and m.data[0] >= 0.5 + 0.9 * 0.3)
+
+
+def test_a_larger_lambda_rises_faster_in_the_telemetry():
+    lam = next((t for t in tunables(load_profile()) if t.key == "lambda"), None)
+    if lam is None:
+        pytest.skip("this controller has no tunable lambda")
+    slow, fast = rise_s(), rise_s(lam.hi, lam.param)
+    assert fast < slow - 2.0, (slow, fast)   # measured: 15.5 s at the profile's 0.6, 11.2 s at 1.2

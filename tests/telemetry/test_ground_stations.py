@@ -53,22 +53,35 @@ def mavproxy(port, script, tmp_path, timeout=120):
     return r.stdout + r.stderr
 
 
+def shown(out, name):
+    """The value `param show NAME` printed last (MAVProxy prints the float32 value in full)."""
+    values = re.findall(r"^(?:\S+> )*" + name + r"\s+(-?[0-9.eE+-]+)\s*$", out, re.M)
+    return float(values[-1]) if values else None
+
+
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install 'abc-depth[test]')")
 def test_mavproxy_params_modes_arming_missions(tmp_path):
     pfile = tmp_path / "params.bin"
+    prof = load_profile()
+    gain = next(iter(getattr(prof, "tunable", ()) or ()), None)   # the first tunable gain, if the law has one
+    gain_cmds = [] if gain is None else [(0.5, f"param set {gain.param} {(gain.default + gain.hi) / 2:.6g}"),
+                                         (2, f"param show {gain.param}"), (0.5, f"param set {gain.param} {gain.hi * 3:.6g}")]
     veh = Vehicle(tmp_path, "--param-file", str(pfile))
     try:
         out = mavproxy(veh.name, [
             (4, "param fetch"), (10, "param show GATE*"),
             (0.5, "param set GATE_NOISE_M 0.003"), (2, "param show GATE_NOISE_M"),
-            (0.5, "param set GATE_NOISE_M 5"), (3, "mode MANUAL"), (3, "mode ALT_HOLD"), (3, "disarm"),
+            (0.5, "param set GATE_NOISE_M 5"), *gain_cmds, (3, "mode MANUAL"), (3, "mode ALT_HOLD"), (3, "disarm"),
             (2, "arm throttle"), (2, "wp list"), (3, "fence list"), (3, "rally list"), (3, "status")], tmp_path)
     finally:
         _, err = veh.stop()
-    n = n_params(load_profile())
+    n = n_params(prof)
     assert f"Received {n} parameters" in out, out[-3000:]
-    assert re.search(r"GATE_NOISE_M\s+0\.003", out), out[-3000:]
+    assert shown(out, "GATE_NOISE_M") == pytest.approx(0.003, rel=1e-6), out[-3000:]
     assert "Failed to set GATE_NOISE_M to 5" in out            # out of range: the old value came back
+    if gain is not None:                                         # a gain: in effect (its PARAM_VALUE), its box enforced
+        assert shown(out, gain.param) == pytest.approx(float(f"{(gain.default + gain.hi) / 2:.6g}"), rel=1e-6), out[-3000:]
+        assert f"Failed to set {gain.param}" in out
     assert "Mode MANUAL" in out and "MANUAL>" in out and out.index("Mode MANUAL") < out.rindex("Mode ALT_HOLD")
     assert "DISARMED" in out and out.rindex("ARMED") > out.index("DISARMED")
     assert "Requesting 0 waypoints" in out and "Requesting 0 fence items" in out and "Requesting 0 rally items" in out
