@@ -43,7 +43,12 @@ class StateField:
         return sig_ctype if self.kind == "sig" else "int32_t"
 
 
-STATE = (
+#: the runtime gains (docs/model.md, "Tunable gains"): the float32 bits (fixed point) or the float32
+#: value (f32) of every gain of the law, then every constant derived from them, in the order of
+#: the design's gain table (`ABC_G_*` indices in abc_config.h); the last field of every law's state
+GAINS_FIELD = StateField("gains", "sig", "gains")
+
+_ABC_CORE = (
     StateField("started", "int"), StateField("sat_events", "uint"), StateField("input_clamps", "uint"),
     StateField("z", "sig"), StateField("v", "sig"), StateField("a", "sig"), StateField("r", "sig"),
     StateField("r1", "sig"), StateField("r2", "sig"), StateField("theta", "sig", "rules"), StateField("dm", "sig"),
@@ -53,6 +58,7 @@ STATE = (
     StateField("fz", "sig"), StateField("u_c0", "sig"), StateField("u_c", "sig"), StateField("u", "sig"),
     StateField("pwm", "int"), StateField("norm", "sig"), StateField("projected", "int"),
 )
+STATE = _ABC_CORE + (GAINS_FIELD,)
 STATE_NAMES = tuple(f.name for f in STATE)
 #: fields that are integers in every variant (the rest are float32 in the f32 variant)
 INT_STATE_FIELDS = frozenset(f.name for f in STATE if f.kind != "sig")
@@ -66,15 +72,15 @@ PID_STATE = (
     StateField("r1", "sig"), StateField("r2", "sig"), StateField("integral", "sig"),
     StateField("zm", "int"), StateField("zd", "int"), StateField("e", "sig"), StateField("e1", "sig"),
     StateField("p_term", "sig"), StateField("d_term", "sig"), StateField("u_c0", "sig"), StateField("u_c", "sig"),
-    StateField("u", "sig"), StateField("pwm", "int"), StateField("held", "int"),
+    StateField("u", "sig"), StateField("pwm", "int"), StateField("held", "int"), GAINS_FIELD,
 )
 
 # The extended ABC ([extensions] of a profile, docs/model.md "The extended ABC"): the ABC's
 # state, then its own terms: the trim b-hat, the previous e and e' (increment form), the
 # adaptation step dl and whether the command clip acted.
-ABCX_STATE = STATE + (
+ABCX_STATE = _ABC_CORE + (
     StateField("b", "sig"), StateField("e_prev", "sig"), StateField("e1_prev", "sig"), StateField("dl", "sig"),
-    StateField("clipped", "int"),
+    StateField("clipped", "int"), GAINS_FIELD,
 )
 
 #: the state struct of each controller law, in the C struct's order
@@ -89,10 +95,49 @@ def state_for(law: str) -> tuple[StateField, ...]:
     return STATE_BY_LAW[law]
 
 
-def state_lengths(n_rules: int, n_memberships: int, law: str = "abc") -> dict[str, int]:
-    """Array length of each state field of `law` (0 for a scalar)."""
-    size = {None: 0, "rules": n_rules, "memberships": n_memberships}
+def state_lengths(n_rules: int, n_memberships: int, law: str = "abc", n_gains: int = 0) -> dict[str, int]:
+    """Array length of each state field of `law` (0 for a scalar; `n_gains` for the gains array)."""
+    size = {None: 0, "rules": n_rules, "memberships": n_memberships, "gains": n_gains}
     return {f.name: size[f.length] for f in state_for(law)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Tunable gains (a profile's optional [tunable]): per law, in index order (abc_tunables[] of the
+# generated abc_controller.c, the MAVLink parameter ids), each with the profile value it sets
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TunableGain:
+    """One gain the profile's [tunable] may name: its key there, its parameter id (<= 16 chars,
+    the C table's name and the MAVLink param id), where the profile keeps its value, and its sign."""
+
+    key: str
+    param: str
+    section: str      # "gains", "pid" or "extensions"
+    value_key: str    # the key in that section
+    positive: bool    # the law needs it > 0 (else >= 0)
+    doc: str
+
+
+_ABC_TUNABLE = (
+    TunableGain("lambda", "ABC_LAMBDA", "gains", "lambda", True, "sliding-surface pole, 1/s"),
+    TunableGain("gamma", "ABC_GAMMA", "gains", "gamma", True, "Theta-hat adaptation rate"),
+    TunableGain("kappa", "ABC_KAPPA", "gains", "kappa", True, "D_m-hat adaptation rate"),
+    TunableGain("epsilon", "ABC_EPSILON", "gains", "epsilon", True, "boundary layer width, L/s^2"),
+)
+#: the tunable gains of each law, in index order
+TUNABLE_BY_LAW = {
+    "abc": _ABC_TUNABLE,
+    "abcx": _ABC_TUNABLE + (
+        TunableGain("trim_gamma", "ABC_TRIM_GAMMA", "extensions", "trim_gamma", False, "trim b-hat rate"),
+        TunableGain("leakage_per_s", "ABC_LEAKAGE", "extensions", "leakage_per_s", False, "Theta-hat leakage, 1/s"),
+    ),
+    "pid": (
+        TunableGain("kp", "PID_KP", "pid", "kp_us_per_m", False, "proportional gain, µs/m"),
+        TunableGain("ki", "PID_KI", "pid", "ki_us_per_m_s", False, "integral gain, µs/(m s)"),
+        TunableGain("kd", "PID_KD", "pid", "kd_us_s_per_m", False, "derivative gain, µs s/m"),
+    ),
+}
+assert all(len(g.param) <= 16 for gs in TUNABLE_BY_LAW.values() for g in gs)
 
 
 # ---------------------------------------------------------------------------------------------

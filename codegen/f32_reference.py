@@ -60,6 +60,15 @@ class F32Design:
     inv_sigma: tuple      # per input: np.float32 (1 / sigma in length units)
     pow2_neg: tuple       # 2^-n for n = 0 ... EXP_N_MAX, np.float32 (exact)
     ints: dict            # sizes, switches, integer limits
+    slots: tuple = ()     # the law's gains: st->gains[0 ...] (float32 values)
+    defaults: tuple = ()  # their profile values, np.float32
+
+    # st->gains[len(slots) ...]: the constants derived from the gains (F32ABC.derive, derive_gains in the C)
+    DERIVED = ("TWO_LAM", "LAM2", "INV_EPS", "DT_GAMMA", "DT_KAPPA")
+
+    @property
+    def n_gains(self) -> int:
+        return len(self.slots) + len(self.DERIVED)
 
 
 def f32_design(profile: Profile, compensation: bool | None = None) -> F32Design:
@@ -69,9 +78,7 @@ def f32_design(profile: Profile, compensation: bool | None = None) -> F32Design:
     L, dt = p.length_unit_m, p.dt
     consts = {
         "UM": 1e-6, "DT": dt, "DT2H": 0.5 * dt * dt, "EST_G": g, "EST_H": h / dt, "EST_K": 2.0 * k / (dt * dt),
-        "WN2": p.reference_wn ** 2, "TWO_WN": 2.0 * p.reference_wn, "INV_L": 1.0 / L, "TWO_LAM": 2.0 * p.lam,
-        "LAM2": p.lam ** 2, "EPS": p.epsilon, "INV_EPS": 1.0 / p.epsilon, "DT_GAMMA": dt * p.gamma,
-        "DT_KAPPA": dt * p.kappa, "OM1": p.omega1, "OM2": p.omega2, "U_L": p.u_l, "U_R": p.u_r, "U_CL": p.u_cl,
+        "WN2": p.reference_wn ** 2, "TWO_WN": 2.0 * p.reference_wn, "INV_L": 1.0 / L, "OM1": p.omega1, "OM2": p.omega2, "U_L": p.u_l, "U_R": p.u_r, "U_CL": p.u_cl,
         "U_CR": p.u_cr, "THETA0": p.theta0_us, "DM0": p.d_m0_us, "LN2_HI": LN2_HI, "LN2_LO": LN2_LO,
         "INV_LN2": INV_LN2,
     }
@@ -92,7 +99,11 @@ def f32_design(profile: Profile, compensation: bool | None = None) -> F32Design:
         "PWM_NEUTRAL": int(round(p.neutral_us)), "PWM_LO_INC": int(math.ceil(p.u_cl)),
         "PWM_HI_INC": int(math.floor(p.u_cr)),
     }
-    return F32Design(consts, centres, inv_sigma, tuple(F(2.0 ** -n) for n in range(n_max + 1)), ints)
+    from .contract import TUNABLE_BY_LAW
+
+    slots = tuple(g.key for g in TUNABLE_BY_LAW[p.law])
+    return F32Design(consts, centres, inv_sigma, tuple(F(2.0 ** -n) for n in range(n_max + 1)), ints, slots,
+                     tuple(F(p.gain_value(k)) for k in slots))
 
 
 class _F32StateMethods:
@@ -155,13 +166,60 @@ class F32ABC:
     def __init__(self, profile: Profile, compensation: bool | None = None, fd: F32Design | None = None):
         self.p = profile
         self.d = fd or f32_design(profile, compensation)
-        self.K, self.I = self.d.consts, self.d.ints
+        self.K0, self.I = self.d.consts, self.d.ints
+        self.K = self.use_gains(self.derive(self.d.defaults))
+
+    # ---- the run-time gains (st.gains; docs/model.md, "Tunable gains") -----------------------
+    def derive(self, vals) -> tuple:
+        """st.gains for the gains `vals` (float32, slot order): the values, then what the C's
+        derive_gains computes from them, in the same float32 operations."""
+        v = dict(zip(self.d.slots, vals))
+        lam, eps = v["lambda"], v["epsilon"]
+        dt = self.K0["DT"]
+        return tuple(vals) + (F(2.0) * lam, lam * lam, F(1.0) / eps, dt * v["gamma"], dt * v["kappa"])
+
+    def use_gains(self, gains: tuple) -> dict:
+        """The constants of a step with these run-time gains (EPS is the epsilon slot itself)."""
+        n = len(self.d.slots)
+        k = dict(self.K0)
+        k.update(zip(F32Design.DERIVED, gains[n:]))
+        k["EPS"] = gains[self.d.slots.index("epsilon")]
+        self.K = k
+        return k
+
+    @property
+    def tunables(self) -> tuple:
+        return self.p.tunable
+
+    def tunable_set(self, st, idx: int, value: float):
+        """abc_tunable_set: (True, state with the gain in force from the next step) when float32(value)
+        is inside the box (NaN fails both comparisons); else (False, st)."""
+        from dataclasses import replace
+
+        from .fixedpoint import f32_bits_of, f32_value
+
+        if not 0 <= idx < len(self.p.tunable):
+            return False, st
+        t = self.p.tunable[idx]
+        v = F(f32_value(f32_bits_of(value)))
+        if not (v >= F(t.lo) and v <= F(t.hi)):
+            return False, st
+        if v == F(0.0):
+            v = F(0.0)  # -0 -> +0
+        vals = list(st.gains[:len(self.d.slots)])
+        vals[self.d.slots.index(t.key)] = v
+        return True, replace(st, gains=self.derive(vals))
+
+    def tunable_get(self, st, idx: int) -> float:
+        if not 0 <= idx < len(self.p.tunable):
+            return float("nan")
+        return float(st.gains[self.d.slots.index(self.p.tunable[idx].key)])
 
     def init(self) -> F32State:
-        I, K, z = self.I, self.K, F(0.0)
+        I, K, z = self.I, self.K0, F(0.0)
         n, m = I["N_RULES"], I["N_IN"] * I["N_SETS"]
         return F32State(0, 0, 0, z, z, z, z, z, z, (K["THETA0"],) * n, K["DM0"], 0, 0, z, z, z, z, z, z,
-                        (z,) * m, z, (z,) * n, z, z, z, z, I["PWM_NEUTRAL"], z, 0)
+                        (z,) * m, z, (z,) * n, z, z, z, z, I["PWM_NEUTRAL"], z, 0, self.derive(self.d.defaults))
 
     # ---- one function per stage, mirrored one to one in abc_controller_f32.c.j2 ----------
     def estimator(self, z, v, a, zmf):
@@ -242,6 +300,7 @@ class F32ABC:
         return tuple(th), _clamp(dm + inc, F(0.0), K["OM2"]), norm, projected
 
     def step(self, st: F32State, z_um: int, zd_um: int) -> F32State:
+        self.use_gains(st.gains)
         I, K = self.I, self.K
         zm = _clamp(z_um, I["Z_LO"], I["Z_HI"])
         zd = _clamp(zd_um, I["Z_LO"], I["Z_HI"])
@@ -259,7 +318,7 @@ class F32ABC:
         fz, u_c0, u_c, u, pwm = self.control(st.theta, xi, st.dm, satv)
         theta, dm, norm, projected = self.adapt(st.theta, xi, st.dm, s_eps)
         return F32State(1, 0, clamps, z, v, a, r, r1, r2, theta, dm, zm, zd, e, e1, e2, s, s_eps, satv,
-                        mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected)
+                        mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected, st.gains)
 
 
 def as_f32state(d: dict) -> F32State:

@@ -122,6 +122,8 @@ class FixedDesign:
     consts: dict[str, Const] = field(default_factory=dict)
     ints: dict[str, int] = field(default_factory=dict)        # integer constants (shifts, limits)
     exp_table: tuple[int, ...] = ()
+    slots: tuple[str, ...] = ()                                 # the law's gains: st->gains[0 ...] (float32 bits)
+    gains: dict[str, "RuntimeGain"] = field(default_factory=dict)  # derived at run time: st->gains[len(slots) ...]
 
     def f(self, name: str) -> int:
         return self.signals[name].frac
@@ -129,9 +131,35 @@ class FixedDesign:
     def c(self, name: str) -> int:
         return self.consts[name].q
 
+    # ---- the run-time gains (docs/model.md, "Tunable gains") ----------------------------------
+    @property
+    def n_gains(self) -> int:
+        return len(self.slots) + len(self.gains)
+
+    def gain_index(self, name: str) -> int:
+        """Index in st->gains of a gain slot (its key, "lambda") or of a derived constant ("TWO_LAM")."""
+        if name in self.slots:
+            return self.slots.index(name)
+        return len(self.slots) + list(self.gains).index(name)
+
+    def default_bits(self) -> tuple[int, ...]:
+        """The float32 bits of every slot's value at abc_init (the profile's values)."""
+        return tuple(fx.f32_bits_of(self.profile.gain_value(k)) for k in self.slots)
+
+    def derive(self, bits: tuple[int, ...]) -> tuple[int, ...]:
+        """Every derived constant from the slots' float32 bits, in table order (as abc_init and
+        abc_tunable_set compute them in the C: abcq_gain over the table)."""
+        return tuple(fx.gain_q(bits[self.slots.index(g.source)], g.power, g.cq, g.fc, g.frac)
+                     for g in self.gains.values())
+
+    def gains_vector(self, bits: tuple[int, ...]) -> tuple[int, ...]:
+        """The whole st->gains for these slot values: the bits (as int32) then the derived constants."""
+        return tuple(b - (1 << 32) if b & 0x80000000 else b for b in bits) + self.derive(bits)
+
     def shift(self, a: str, c: str | None, out: str, extra: int = 0) -> int:
         fa = self.f(a) if a in self.signals else int(a)
-        fc = 0 if c is None else self.consts[c].frac if c in self.consts else int(c)
+        fc = (0 if c is None else self.consts[c].frac if c in self.consts else
+              self.gains[c].frac if c in self.gains else int(c))
         n = fa + fc - self.f(out) + extra
         if n < 0 or n > 62:
             raise ProfileError(f"fixed-point design: shift {a}*{c}->{out} = {n} out of 0..62; adjust ranges")
@@ -158,6 +186,75 @@ def _const(name: str, value: float, doc: str, bits: int = 30) -> Const:
     if round(a * 2**frac) > INT32_MAX:
         raise ProfileError(f"fixed point: constant {name} = {value:g} does not fit int32")
     return Const(name, value, frac, doc)
+
+
+@dataclass
+class RuntimeGain:
+    """A constant derived from a gain at run time: round(c v^p 2^frac) for the gain's float32 value v
+    (fixedpoint.gain_q, abcq_gain), with frac chosen for the largest value over the gain's box."""
+
+    name: str
+    source: str     # the gain ([tunable] key) it comes from
+    power: int      # 1, 2 or -1
+    factor: float   # c
+    frac: int
+    doc: str
+    cq: int
+    fc: int
+    q_default: int  # at the profile's value
+    q_max: int      # the largest over the box (v at the box's high end; the low end for p = -1)
+
+    @property
+    def value(self) -> float:
+        """The default's real value (what the integer stands for)."""
+        return self.q_default * 2.0 ** -self.frac
+
+    @property
+    def max_value(self) -> float:
+        """The largest real value over the box, as the integer has it (rounding included)."""
+        return self.q_max * 2.0 ** -self.frac
+
+
+def _gain(d: FixedDesign, name: str, source: str, power: int, factor: float, doc: str, frac: int | None = None,
+          fine: bool = False) -> RuntimeGain:
+    """Add a derived run-time constant to `d`: its format from the box's extreme, checked to fit int32
+    there (gain_q is monotone in v, so the extreme bounds every accepted value)."""
+    p = d.profile
+    lo, hi = p.gain_box(source)
+    lo_b, hi_b = fx.f32_bits_of(lo), fx.f32_bits_of(hi)
+    ext_b = lo_b if power == -1 else hi_b
+    v_ext = fx.f32_value(ext_b)
+    if power == -1 and not v_ext > 0:
+        raise ProfileError(f"fixed point: {source} must stay > 0 for 1/{source}; raise [tunable] {source} low end")
+    vmax = factor * (v_ext ** power)
+    cq, fc = fx.factor_q(factor)
+    if frac is None:
+        frac = (_fine_const if fine else _const)(name, vmax, doc).frac
+    while True:
+        q_max = fx.gain_q(ext_b, power, cq, fc, frac)
+        if q_max < INT32_MAX or frac == 0:
+            break
+        frac -= 1
+    if q_max >= INT32_MAX:
+        raise ProfileError(f"fixed point: {name} = {vmax:g} at the end of [tunable] {source} does not fit int32; "
+                           f"narrow the box")
+    if power == -1:
+        # the rescale 2^(frac - fc - x) / m must stay in 0..32 over the whole box
+        for b in (lo_b, hi_b):
+            x = ((b >> 23) & 0xFF) - 150 if (b >> 23) & 0xFF else -149
+            if not 0 <= frac - fc - x <= 32:
+                raise ProfileError(f"fixed point: 1/{source} over [tunable] {source} = [{lo:g}, {hi:g}] needs a "
+                                   f"rescale of {frac - fc - x} bits (0..32); narrow the box")
+    g = RuntimeGain(name, source, power, factor, frac, doc, cq, fc,
+                    fx.gain_q(fx.f32_bits_of(p.gain_value(source)), power, cq, fc, frac), q_max)
+    d.gains[name] = g
+    return g
+
+
+def _slots(d: FixedDesign) -> None:
+    from .contract import TUNABLE_BY_LAW
+
+    d.slots = tuple(g.key for g in TUNABLE_BY_LAW[d.profile.law])
 
 
 def front_end(p: Profile, d: FixedDesign) -> tuple[float, float, float]:
@@ -235,14 +332,16 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     S["e"] = _fmt("e", -dz / L_um, dz / L_um, "L", "e = z - z_d")
     S["e1"] = _fmt("e1", -dv / L_um, dv / L_um, "L/s", "e'")
     S["e2"] = _fmt("e2", -da / L_um, da / L_um, "L/s^2", "e''")
-    lam = p.lam
-    s_max = da / L_um + 2 * lam * dv / L_um + lam * lam * dz / L_um
+    # the law's gains are run-time values (st->gains): every range below holds over the whole
+    # [tunable] box, with each derived constant at its largest value there
+    _slots(d)
+    two_lam = _gain(d, "TWO_LAM", "lambda", 1, 2.0, "2 lambda").max_value
+    lam2 = _gain(d, "LAM2", "lambda", 2, 1.0, "lambda^2").max_value
+    s_max = da / L_um + two_lam * dv / L_um + lam2 * dz / L_um
     S["s"] = _fmt("s", -s_max, s_max, "L/s^2", "sliding surface s (eq. 20), also s_eps")
-    C["TWO_LAM"] = _const("TWO_LAM", 2 * lam, "2 lambda")
-    C["LAM2"] = _const("LAM2", lam * lam, "lambda^2")
-    C["EPS"] = _const("EPS", p.epsilon, "epsilon (L/s^2)")
-    C["INV_EPS"] = _const("INV_EPS", 1.0 / p.epsilon, "1/epsilon")
-    d.ints["EPS_S"] = fx.QFormat(S["s"].frac, -p.epsilon, p.epsilon).to_int(p.epsilon)
+    _gain(d, "EPS", "epsilon", 1, 1.0, "epsilon (L/s^2)")
+    _gain(d, "INV_EPS", "epsilon", -1, 1.0, "1/epsilon")
+    _gain(d, "EPS_S", "epsilon", 1, 1.0, "epsilon in the format of s", frac=S["s"].frac)
     S["sat"] = Signal("sat", -1.0, 1.0, Q_SAT, "1", "sat(s/epsilon)")
 
     # --- fuzzy memberships: d = (x - c)/sigma, q = d^2/2, mu = exp(-q) from a table
@@ -293,9 +392,8 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
 
     # --- adaptive states and command
     om1, om2 = p.omega1, p.omega2
-    C["DT_GAMMA"] = _const("DT_GAMMA", dt * p.gamma, "dt gamma")
-    C["DT_KAPPA"] = _const("DT_KAPPA", dt * p.kappa, "dt kappa")
-    a_max = dt * p.gamma * s_max
+    a_max = _gain(d, "DT_GAMMA", "gamma", 1, dt, "dt gamma").max_value * s_max
+    inc_max = _gain(d, "DT_KAPPA", "kappa", 1, dt, "dt kappa").max_value * s_max
     ext = p.law == "abcx"
     if ext:  # the extended ABC: the adaptation step dl and the terms it feeds (docs/fixed-point.md)
         x = p.ext
@@ -303,14 +401,18 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
             raise ProfileError("fixed point: [extensions] feedforward is in the float references only; "
                                "set feedforward = false for the generated controller")
         e_m, e1_m = dz / L_um, dv / L_um
-        dl_max = max(2 * e1_m + 4 * lam * e_m + lam * lam * dt * e_m + dt * p.epsilon, dt * s_max)
+        lam2_dt = _gain(d, "LAM2_DT", "lambda", 2, dt, "lambda^2 dt").max_value
+        dt_eps = _gain(d, "DT_EPS", "epsilon", 1, dt, "dt epsilon").max_value
+        gam = _gain(d, "GAMMA", "gamma", 1, 1.0, "gamma").max_value
+        tg = _gain(d, "TRIM_GAMMA", "trim_gamma", 1, 1.0, "trim rate (as gamma)").max_value
+        _gain(d, "DT_SIGMA", "leakage_per_s", 1, dt, "dt sigma (leakage)")
+        dl_max = max(2 * e1_m + 2 * two_lam * e_m + lam2_dt * e_m + dt_eps, dt * s_max)
         S["dl"] = _fmt("dl", -dl_max, dl_max, "L/s", "adaptation step: increment of the integral of s_eps")
-        a_max = max(a_max, p.gamma * dl_max)
+        a_max = max(a_max, gam * dl_max)
         om0 = x["omega0_us"] if x["trim"] else 0.0
-        b_inc = x["trim_gamma"] * dl_max
+        b_inc = tg * dl_max
     S["ga"] = _fmt("ga", -a_max, a_max, "µs", "dt gamma s_eps (Theta-hat step before Xi)")
     S["theta"] = _fmt("theta", -(om1 + a_max), om1 + a_max, "µs", "Theta-hat (before and after projection)")
-    inc_max = dt * p.kappa * s_max
     S["dm"] = _fmt("dm", 0.0, om2 + inc_max, "µs", "D_m-hat (before and after the clamp)")
     u_abs = max(abs(p.u_cl), abs(p.u_cr), abs(p.u_l) + om1 + om2, abs(p.u_r) + om1 + om2, om1 + om2)
     if ext:
@@ -370,28 +472,23 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
 
 def _design_ext(p: Profile, d: FixedDesign, om0: float) -> None:
     """Constants and shifts of the extended ABC's stages ([extensions]); formats set in `design`."""
-    S, C, x, dt, lam = d.signals, d.consts, p.ext, p.dt, p.lam
+    S, C, x, dt = d.signals, d.consts, p.ext, p.dt
     sh_ = d.shift
     d.ints["EXT"] = 1
     d.ints["INCR"] = 1 if x["adaptation"] == "increment" else 0
     d.ints["BOX"] = 1 if x["projection"] == "box" else 0
     d.ints["TRIM"] = 1 if x["trim"] else 0
     d.ints["CLIP"] = 1 if x["clip_command"] else 0
-    d.ints["LEAK"] = 1 if x["leakage_per_s"] > 0 else 0
+    d.ints["LEAK"] = 1 if p.gain_box("leakage_per_s")[1] > 0 else 0
     d.ints["AW"] = 1 if x["antiwindup"] else 0
     C["DT_C"] = _const("DT_C", dt, "dt (integral form: dl = dt s_eps)")
-    C["LAM2_DT"] = _const("LAM2_DT", lam * lam * dt, "lambda^2 dt")
-    C["DT_EPS"] = _const("DT_EPS", dt * p.epsilon, "dt epsilon")
-    C["GAMMA"] = _const("GAMMA", p.gamma, "gamma")
-    C["TRIM_GAMMA"] = _const("TRIM_GAMMA", x["trim_gamma"], "trim rate (as gamma)")
-    C["DT_SIGMA"] = _const("DT_SIGMA", dt * x["leakage_per_s"], "dt sigma (leakage)")
     for a in ("e", "e1"):
         if S[a].frac < S["dl"].frac:
             raise ProfileError(f"fixed point: {a} has fewer fraction bits than the adaptation step; adjust ranges")
     d.ints.update(
         SH_E1_DL=S["e1"].frac - S["dl"].frac, SH_E_TL_DL=sh_("e", "TWO_LAM", "dl"), SH_E_L2DT_DL=sh_("e", "LAM2_DT", "dl"),
         SH_SAT_DTE_DL=sh_("sat", "DT_EPS", "dl"), SH_S_DT_DL=sh_("s", "DT_C", "dl"), SH_DL_GA=sh_("dl", "GAMMA", "ga"),
-        SH_DL_B=sh_("dl", "TRIM_GAMMA", "b"), SH_TH_SIG=C["DT_SIGMA"].frac,
+        SH_DL_B=sh_("dl", "TRIM_GAMMA", "b"), SH_TH_SIG=d.gains["DT_SIGMA"].frac,
     )
     if S["b"].frac < S["u"].frac:
         raise ProfileError("fixed point: the trim b-hat's format is coarser than u's; adjust [extensions] omega0_us")
@@ -437,12 +534,12 @@ def design_pid(profile: Profile, compensation: bool | None = None) -> FixedDesig
     S, C = d.signals, d.consts
     dz, dv, _ = front_end(p, d)
     g, dt = p.pid, p.dt
-    kp, ki, kd, lim = (g[k] for k in ("kp_us_per_m", "ki_us_per_m_s", "kd_us_s_per_m", "integral_limit_us"))
+    lim = g["integral_limit_us"]
     # e = z-hat - r is kept in the format of z (µm), e' = v-hat - r' in that of v (µm/s): no rescale
-    C["KP"] = _fine_const("KP", kp * 1e-6, "kp, µs per µm")
-    C["KD"] = _fine_const("KD", kd * 1e-6, "kd, µs per µm/s")
-    C["DT_KI"] = _fine_const("DT_KI", dt * ki * 1e-6, "dt ki, µs per µm (integral step per step)")
-    p_max, d_max, inc_max = kp * 1e-6 * dz, kd * 1e-6 * dv, dt * ki * 1e-6 * dz
+    _slots(d)
+    p_max = _gain(d, "KP", "kp", 1, 1e-6, "kp, µs per µm", fine=True).max_value * dz
+    d_max = _gain(d, "KD", "kd", 1, 1e-6, "kd, µs per µm/s", fine=True).max_value * dv
+    inc_max = _gain(d, "DT_KI", "ki", 1, dt * 1e-6, "dt ki, µs per µm (integral step per step)", fine=True).max_value * dz
     S["integ"] = _fmt("integ", -(lim + inc_max), lim + inc_max, "µs",
                       "integral (ki times the integral of e), before and after the clamp")
     dead = max(abs(p.u_l), abs(p.u_r))

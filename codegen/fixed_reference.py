@@ -44,7 +44,51 @@ class FixedFrontEnd:
         self.p = profile
         self.d = fd or self.make_design(profile, compensation)
         self.I = self.d.ints
-        self.K = {n: c.q for n, c in self.d.consts.items()}
+        self.K0 = {n: c.q for n, c in self.d.consts.items()}   # the compile-time constants
+        self._k_cache: dict = {}
+        self.K = self.use_gains(self.init_gains())
+
+    # ---- the run-time gains (st.gains; docs/model.md, "Tunable gains") -----------------------
+    def init_gains(self) -> tuple[int, ...]:
+        """st.gains after abc_init: the profile's values (float32 bits), then what is derived from them."""
+        return self.d.gains_vector(self.d.default_bits())
+
+    def use_gains(self, gains: tuple[int, ...]) -> dict:
+        """The constants of a step with these run-time gains: the compile-time ones and the derived."""
+        k = self._k_cache.get(gains)
+        if k is None:
+            n = len(self.d.slots)
+            k = {**self.K0, **dict(zip(self.d.gains, gains[n:]))}
+            if len(self._k_cache) > 256:
+                self._k_cache.clear()
+            self._k_cache[gains] = k
+        self.K = k
+        return k
+
+    @property
+    def tunables(self) -> tuple:
+        """The profile's [tunable] gains (codegen.profile.Tunable: key, param, lo, hi, default), index order."""
+        return self.p.tunable
+
+    def tunable_set(self, st, idx: int, value: float):
+        """abc_tunable_set: (True, the state with the gain applied from the next step on) when value
+        (rounded to float32, as the C argument is) is finite and inside the box; else (False, st)."""
+        if not 0 <= idx < len(self.p.tunable):
+            return False, st
+        t = self.p.tunable[idx]
+        b = fx.f32_bits_of(value)
+        if not fx.f32_in_box(b, fx.f32_bits_of(t.lo), fx.f32_bits_of(t.hi)):
+            return False, st
+        n = len(self.d.slots)
+        bits = [x & 0xFFFFFFFF for x in st.gains[:n]]
+        bits[self.d.slots.index(t.key)] = b
+        return True, replace(st, gains=self.d.gains_vector(tuple(bits)))
+
+    def tunable_get(self, st, idx: int) -> float:
+        """abc_tunable_get: the float32 value in force (NaN for an index beyond the table)."""
+        if not 0 <= idx < len(self.p.tunable):
+            return float("nan")
+        return fx.f32_value(st.gains[self.d.slots.index(self.p.tunable[idx].key)])
 
     def front(self, st, z_um: int, zd_um: int, sat):
         """Inputs clamped to the sensor range, estimator (or its start at the measurement), shaping:
@@ -98,7 +142,7 @@ class FixedABC(FixedFrontEnd):
         I = self.I
         n, m = I["N_RULES"], I["N_IN"] * I["N_SETS"]
         return FState(0, 0, 0, 0, 0, 0, 0, 0, 0, (I["THETA0"],) * n, I["DM0"], 0, 0, 0, 0, 0, 0, 0, 0,
-                      (0,) * m, 0, (0,) * n, 0, 0, 0, 0, I["PWM_NEUTRAL"], 0, 0)
+                      (0,) * m, 0, (0,) * n, 0, 0, 0, 0, I["PWM_NEUTRAL"], 0, 0, self.init_gains())
 
     def errors(self, z, v, a, r, r1, r2, sat):
         """e, e', e'' in the length unit."""
@@ -117,9 +161,9 @@ class FixedABC(FixedFrontEnd):
     def saturation_s(self, s, sat):
         """sat(s/epsilon) in Q30 and eq. (21) s_eps."""
         I, K = self.I, self.K
-        if s >= I["EPS_S"]:
+        if s >= K["EPS_S"]:
             sv = 1 << 30
-        elif s <= -I["EPS_S"]:
+        elif s <= -K["EPS_S"]:
             sv = -(1 << 30)
         else:
             sv = fx.mul_q(s, K["INV_EPS"], I["SH_S_SAT"], sat)
@@ -204,12 +248,13 @@ class FixedABC(FixedFrontEnd):
 
     def step(self, st: FState, z_um: int, zd_um: int) -> FState:
         """One control period: depth and set-point in µm -> the whole new state."""
+        self.use_gains(st.gains)
         sat = fx.SatCounter(st.sat_events)
         zm, zd, clamps, z, v, a, r, r1, r2, e, e1, e2, s, satv, s_eps, mu, w_sum, xi = self.sliding(st, z_um, zd_um, sat)
         fz, u_c0, u_c, u, pwm = self.control(st.theta, xi, st.dm, satv, sat)
         theta, dm, norm, projected = self.adapt(st.theta, xi, st.dm, s_eps, sat)
         return FState(1, sat.count, clamps, z, v, a, r, r1, r2, theta, dm, zm, zd, e, e1, e2, s, s_eps, satv,
-                      mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected)
+                      mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected, st.gains)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,6 +343,7 @@ class FixedABCX(FixedABC):
         return tuple(th), dm2, b, norm, projected
 
     def step(self, st: XFState, z_um: int, zd_um: int) -> XFState:
+        self.use_gains(st.gains)
         sat = fx.SatCounter(st.sat_events)
         zm, zd, clamps, z, v, a, r, r1, r2, e, e1, e2, s, satv, s_eps, mu, w_sum, xi = self.sliding(st, z_um, zd_um, sat)
         fz, u_c0, u_c, u, pwm, clipped = self.control_x(st.theta, xi, st.dm, satv, st.b, sat)
@@ -305,7 +351,7 @@ class FixedABCX(FixedABC):
         dl = self.step_size(e, e1, ep, e1p, s_eps, satv, u_c0, sat)
         theta, dm, b, norm, projected = self.adapt_x(st.theta, xi, st.dm, st.b, dl, s_eps, sat)
         return XFState(1, sat.count, clamps, z, v, a, r, r1, r2, theta, dm, zm, zd, e, e1, e2, s, s_eps, satv,
-                       mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected, b, e, e1, dl, clipped)
+                       mu, w_sum, xi, fz, u_c0, u_c, u, pwm, norm, projected, b, e, e1, dl, clipped, st.gains)
 
 
 def as_fstate(d: dict) -> FState:
@@ -323,7 +369,8 @@ PIDFState = make_dataclass(
     "PIDFState", [(f.name, tuple if f.length else int) for f in state_for("pid")], frozen=True,
     namespace={"as_dict": _as_dict, "__doc__": "The fixed-point PID state (all int), fields from codegen/contract.py."})
 PIDFState.__module__ = __name__
-PIDFState.from_values = staticmethod(lambda d: PIDFState(**{k: int(v) for k, v in d.items()}))
+PIDFState.from_values = staticmethod(
+    lambda d: PIDFState(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()}))
 
 
 class FixedPID(FixedFrontEnd):
@@ -336,6 +383,7 @@ class FixedPID(FixedFrontEnd):
     def init(self) -> PIDFState:
         vals = {f.name: 0 for f in state_for("pid")}
         vals["pwm"] = self.I["PWM_NEUTRAL"]
+        vals["gains"] = self.init_gains()
         return PIDFState(**vals)
 
     def control(self, e, e1, integral, sat):
@@ -365,6 +413,7 @@ class FixedPID(FixedFrontEnd):
 
     def step(self, st: PIDFState, z_um: int, zd_um: int) -> PIDFState:
         """One control period: depth and set-point in µm -> the whole new state."""
+        self.use_gains(st.gains)
         sat = fx.SatCounter(st.sat_events)
         zm, zd, clamps, z, v, a, r, r1, r2 = self.front(st, z_um, zd_um, sat)
         e, e1 = fx.sub_sat(z, r, sat), fx.sub_sat(v, r1, sat)
@@ -372,7 +421,7 @@ class FixedPID(FixedFrontEnd):
         integral, held = self.integrate(st.integral, e, u, sat)
         return PIDFState(started=1, sat_events=sat.count, input_clamps=clamps, z=z, v=v, a=a, r=r, r1=r1, r2=r2,
                          integral=integral, zm=zm, zd=zd, e=e, e1=e1, p_term=pt, d_term=dt_, u_c0=u_c0, u_c=u_c,
-                         u=u, pwm=pwm, held=held)
+                         u=u, pwm=pwm, held=held, gains=st.gains)
 
 
 __all__ = ["FState", "FixedABC", "FixedABCX", "XFState", "FixedFrontEnd", "FixedPID", "PIDFState", "STATE_FIELDS", "as_fstate", "replace"]

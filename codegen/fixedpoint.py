@@ -716,3 +716,87 @@ def format_for_range(
         f"range [{lo!r}, {hi!r}] (margin {margin!r}) does not fit int32 "
         f"with {min_frac} fraction bits"
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# Run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only; the same
+# steps as abcq_f32_order, abcq_f32_in_box, abcq_rnd_u64 and abcq_gain in abc_fixed.h
+# ---------------------------------------------------------------------------------------------
+def f32_order(b: int) -> int:
+    """The float32 with bits b as an integer that orders like the floats (-0 and +0 both 0)."""
+    return -(b & 0x7FFFFFFF) if b & 0x80000000 else b
+
+
+def f32_in_box(b: int, lo: int, hi: int) -> bool:
+    """True when the float32 with bits b is finite and lo <= b <= hi (lo, hi: float32 bits)."""
+    if b & 0x7F800000 == 0x7F800000:
+        return False
+    return f32_order(lo) <= f32_order(b) <= f32_order(hi)
+
+
+def rnd_u64(a: int, n: int) -> int:
+    """floor(a / 2^n + 1/2) for n > 0, a * 2^-n for n <= 0; 0 for n > 62 (a >= 0, uint64)."""
+    if not 0 <= a < 2**64:
+        raise OverflowError(f"rnd_u64: {a} outside uint64")
+    if n > 62:
+        return 0
+    r = (a + (1 << (n - 1))) >> n if n > 0 else a << -n
+    if r >= 2**64:
+        raise OverflowError(f"rnd_u64: {a} << {-n} overflows uint64")
+    return r
+
+
+def gain_q(bits: int, power: int, cq: int, fc: int, frac: int) -> int:
+    """round(c v^p 2^frac) for the float32 v = |bits| and c = cq 2^-fc, as abcq_gain computes it."""
+    e = (bits >> 23) & 0xFF
+    m = bits & 0x7FFFFF
+    x = -149
+    if e:
+        m |= 0x800000
+        x = e - 150
+    if power == 1:
+        r = rnd_u64(m * cq, fc - x - frac)
+    elif power == 2:
+        r = rnd_u64(rnd_u64(m * m, 17) * cq, fc - 2 * x - 17 - frac)
+    else:
+        s = frac - fc - x
+        if m == 0 or s < 0 or s > 32:
+            return INT32_MAX
+        r = ((cq << s) + (m >> 1)) // m
+    return INT32_MAX if r > INT32_MAX else r
+
+
+def factor_q(c: float) -> tuple[int, int]:
+    """(cq, fc) with c = cq 2^-fc rounded, 2^30 <= cq < 2^31 (c > 0)."""
+    from fractions import Fraction
+
+    if not c > 0:
+        raise ValueError(f"factor {c!r} must be > 0")
+    v = Fraction(c)
+    fc = 30 - (v.numerator.bit_length() - v.denominator.bit_length())
+    while True:
+        cq = int(v * 2**fc + Fraction(1, 2))
+        if cq >= 2**31:
+            fc -= 1
+        elif cq < 2**30:
+            fc += 1
+        else:
+            return cq, fc
+
+
+def f32_bits_of(x: float) -> int:
+    """The float32 bit pattern of x rounded to float32 (round to nearest even)."""
+    import struct
+
+    x = float(x)
+    try:
+        return struct.unpack("<I", struct.pack("<f", x))[0]
+    except OverflowError:   # beyond float32: a C conversion gives +-inf
+        return 0xFF800000 if x < 0 else 0x7F800000
+
+
+def f32_value(bits: int) -> float:
+    """The float32 with bit pattern `bits`, as a Python float (exact)."""
+    import struct
+
+    return struct.unpack("<f", struct.pack("<I", bits & 0xFFFFFFFF))[0]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -275,6 +275,7 @@ class Profile:
     calibration: dict = field(default_factory=lambda: dict(CALIBRATION_DEFAULTS), hash=False, compare=False)
     controller: str = "abc"  # the control law the generator builds: "abc" (the paper's) or "pid"
     ext: dict = field(default_factory=lambda: dict(EXT_DEFAULTS), hash=False, compare=False)
+    tunable: tuple = ()      # the [tunable] gains (Tunable), in the law's index order
     source: str = ""
     sha256: str = ""
     raw: dict = field(default_factory=dict, hash=False, compare=False, repr=False)
@@ -299,6 +300,23 @@ class Profile:
         if self.controller == "abc" and self.extended:
             return "abcx"
         return self.controller
+
+    def gain_value(self, key: str) -> float:
+        """The profile's value of the law's gain `key` ("lambda", "kp", "trim_gamma", ...)."""
+        from .contract import TUNABLE_BY_LAW
+
+        g = next((g for gs in TUNABLE_BY_LAW.values() for g in gs if g.key == key), None)
+        if g is None:
+            raise KeyError(key)
+        if g.section == "gains":
+            return {"lambda": self.lam, "gamma": self.gamma, "kappa": self.kappa, "epsilon": self.epsilon}[key]
+        return float(self.pid[g.value_key] if g.section == "pid" else self.ext[g.value_key])
+
+    def gain_box(self, key: str) -> tuple[float, float]:
+        """[lo, hi] of gain `key`: its [tunable] box, or (value, value) for a gain that cannot change."""
+        t = next((t for t in self.tunable if t.key == key), None)
+        v = self.gain_value(key)
+        return (t.lo, t.hi) if t is not None else (v, v)
 
     @property
     def omega_limit(self) -> float:
@@ -353,10 +371,65 @@ def _check_extensions(ext: Any, src: str) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class Tunable:
+    """One gain that may change in flight: its [tunable] key, parameter id, box [lo, hi] and the
+    profile's value (the default). docs/model.md, "Tunable gains"."""
+
+    key: str
+    param: str
+    lo: float
+    hi: float
+    default: float
+
+
+def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
+    """The [tunable] table: every key a gain of a law (codegen/contract.py TUNABLE_BY_LAW), a box
+    [lo, hi] with lo <= hi that holds the profile's value and keeps the gain's sign.  The gains of the
+    profile's law are returned, in that law's index order; the others are checked and kept for the
+    other law (a profile carries [gains] and [pid] alike, and `controller` picks the law)."""
+    from .contract import TUNABLE_BY_LAW
+
+    if not isinstance(tun, dict):
+        raise ProfileError(f"{src}: [tunable] must be a table of gain = [lo, hi]")
+    gains = {g.key: g for gs in TUNABLE_BY_LAW.values() for g in gs}
+    for key in tun:
+        if key not in gains:
+            raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: {', '.join(gains)}")
+    out = {}
+    for key, g in gains.items():
+        if key not in tun:
+            continue
+        box = tun[key]
+        where = f"[tunable] {key}"
+        if not (isinstance(box, list) and len(box) == 2 and all(_is_num(x) for x in box)):
+            raise ProfileError(f"{src}: {where} must be a list of two finite numbers [lo, hi] (got {box!r})")
+        lo, hi = float(box[0]), float(box[1])
+        if lo > hi:
+            raise ProfileError(f"{src}: {where} = {box!r} has lo > hi; write it as [{hi:g}, {lo:g}]")
+        if g.positive and not lo > 0:
+            raise ProfileError(f"{src}: {where} low end must be > 0 (got {lo:g}): the law needs {key} positive; "
+                               "raise it")
+        if not g.positive and lo < 0:
+            raise ProfileError(f"{src}: {where} low end must be >= 0 (got {lo:g}); raise it")
+        if key == "leakage_per_s" and hi >= 1.0:
+            raise ProfileError(f"{src}: {where} high end must be below 1/s (got {hi:g}); lower it")
+        dflt = prof.gain_value(key)
+        if not lo <= dflt <= hi:
+            raise ProfileError(f"{src}: {where} = [{lo:g}, {hi:g}] does not hold the profile's value "
+                               f"[{g.section}] {g.value_key} = {dflt:g}; widen the range or change the value")
+        for x in (lo, hi):
+            if abs(x) > 3.0e38:
+                raise ProfileError(f"{src}: {where} end {x:g} is beyond float32; narrow it")
+        out[key] = Tunable(key, g.param, lo, hi, dflt)
+    return tuple(out[g.key] for g in TUNABLE_BY_LAW[prof.law] if g.key in out)
+
+
 def profile_from_dict(data: dict, src: str = "profile") -> Profile:
     """Validate a parsed profile and return a Profile; raise ProfileError on the first problem."""
     ext_raw = data.get("extensions", {})
-    check_schema({k: v for k, v in data.items() if k != "extensions"}, SCHEMA, src)
+    tun_raw = data.get("tunable", {})
+    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable")}, SCHEMA, src)
     ext = _check_extensions(ext_raw, src)
     th = data["thruster"]
     u_l, u_r = th["deadzone_us"]
@@ -481,7 +554,7 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
         raw=_deep_copy(data),
     )
     _check_limits(prof, data, src)
-    return prof
+    return replace(prof, tunable=_check_tunable(tun_raw, prof, src))
 
 
 def _with_defaults(section: str, table: dict) -> dict:

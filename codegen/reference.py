@@ -240,7 +240,52 @@ class StepOut:
     z_ref: float
 
 
-class ABC:
+class Tunable:
+    """The tunable gains of a float reference (the profile's [tunable]), as the generated C offers
+    them: tunable_set(idx, value) -> bool applies a finite value inside the box from the next step on,
+    tunable_get(idx) the value in force; init() puts every gain back at the profile's value.  The
+    reference keeps the value in float64 (the C rounds it to float32)."""
+
+    p: Profile
+    p0: Profile
+    law_keys: tuple[str, ...] = ()   # the gains of this controller's law ([tunable] keys)
+
+    @property
+    def tunables(self) -> tuple:
+        """The profile's [tunable] gains that belong to this controller's law."""
+        return tuple(t for t in self.p0.tunable if t.key in self.law_keys)
+
+    def tunable_set(self, idx: int, value: float) -> bool:
+        ts = self.tunables
+        if not 0 <= idx < len(ts):
+            return False
+        t = ts[idx]
+        v = float(value)
+        if not (math.isfinite(v) and t.lo <= v <= t.hi):
+            return False
+        self.p = with_gain(self.p, t.key, v)
+        return True
+
+    def tunable_get(self, idx: int) -> float:
+        ts = self.tunables
+        if not 0 <= idx < len(ts):
+            return float("nan")
+        return self.p.gain_value(ts[idx].key)
+
+
+def with_gain(p: Profile, key: str, value: float) -> Profile:
+    """The profile with the law's gain `key` at `value` (no re-validation: the caller checked the box)."""
+    from .contract import TUNABLE_BY_LAW
+
+    g = next(g for gs in TUNABLE_BY_LAW.values() for g in gs if g.key == key)
+    if g.section == "gains":
+        return replace(p, **{{"lambda": "lam"}.get(key, key): value})
+    if g.section == "pid":
+        return replace(p, pid={**p.pid, g.value_key: value})
+    return replace(p, ext={**p.ext, g.value_key: value})
+
+
+class ABC(Tunable):
     """The adaptive bounded controller of the seed paper (float64 reference).
 
     Parameters
@@ -251,9 +296,10 @@ class ABC:
     """
 
     name = "ABC"
+    law_keys = ("lambda", "gamma", "kappa", "epsilon", "trim_gamma", "leakage_per_s")
 
     def __init__(self, profile: Profile, compensation: bool | None = None):
-        self.p = profile
+        self.p = self.p0 = profile
         self.compensation = profile.deadzone_compensation if compensation is None else compensation
         self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
         L = profile.length_unit_m
@@ -261,7 +307,7 @@ class ABC:
         self.widths = tuple(w / L for w in profile.fuzzy_widths)
 
     def init(self) -> ABCState:
-        p = self.p
+        p = self.p = self.p0
         return ABCState(False, Estimate(), Reference(), (p.theta0_us,) * p.n_rules, p.d_m0_us)
 
     def step(self, st: ABCState, z_meas: float, z_d: float) -> tuple[ABCState, StepOut]:
@@ -329,17 +375,19 @@ class PIDState:
     integral: float  # µs (ki * integral of e)
 
 
-class PID:
+class PID(Tunable):
     """The paper's PID baseline: PID on e (m), dead-zone compensation, conditional-integration anti-windup."""
 
     name = "PID"
+    law_keys = ("kp", "ki", "kd")
 
     def __init__(self, profile: Profile, compensation: bool = True):
-        self.p = profile
+        self.p = self.p0 = profile
         self.compensation = compensation
         self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
 
     def init(self) -> PIDState:
+        self.p = self.p0
         return PIDState(False, Estimate(), Reference(), 0.0)
 
     def step(self, st: PIDState, z_meas: float, z_d: float) -> tuple[PIDState, StepOut]:

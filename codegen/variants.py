@@ -41,12 +41,40 @@ FIELD_DOC = {
     "xi": "basis Xi", "fz": "Theta-hat^T Xi", "u_c0": "u_c0", "u_c": "after dead-zone translation",
     "u": "after saturation", "pwm": "PWM pulse, µs", "norm": "||Theta-hat|| before projection",
     "projected": "1 if the projection acted this step",
+    "gains": "run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h)",
     # the PID's own fields
     "integral": "integral term I (ki times the integral of e, clamped)", "p_term": "kp e", "d_term": "kd e'",
     "held": "1 if the anti-windup held the integral this step",
 }
 # the PID's e and e' are the estimate minus the shaped set-point, in the formats of z and v
 PID_FIELD_DOC = {"e": "e = z-hat - r", "e1": "e' = v-hat - r'", "u_c": "after dead-zone translation"}
+
+
+def tunable_context(profile: Profile, slots: tuple[str, ...]) -> dict:
+    """The [tunable] table of every variant's templates (abc_tunables[], slots, the box's float32 bits)."""
+    from .f32_reference import c_float
+    from .fixedpoint import f32_bits_of
+
+    ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
+               dflt_lit=c_float(t.default)) for t in profile.tunable]
+    return dict(tunables=ts,
+                tunable_slots=", ".join(f"{slots.index(t.key)}u" for t in profile.tunable),
+                tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in profile.tunable),
+                tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in profile.tunable))
+
+
+def fixed_gain_context(profile: Profile, d) -> dict:
+    """The run-time gains of a fixed-point design (codegen/fixed_design.py RuntimeGain) for the templates."""
+    from .fixedpoint import f32_bits_of
+
+    slots = [dict(key=k, value=f"{profile.gain_value(k):g}", lo=f"{profile.gain_box(k)[0]:g}",
+                  hi=f"{profile.gain_box(k)[1]:g}") for k in d.slots]
+    rules = [dict(name=g.name, slot=d.slots.index(g.source), power=g.power, fc=g.fc, frac=g.frac, cq=g.cq,
+                  doc=g.doc, q_default=g.q_default, q_max=g.q_max) for g in d.gains.values()]
+    assert all(0 <= r["fc"] < 256 and 0 <= r["frac"] < 256 for r in rules)
+    return dict(gain_slots=slots, gain_rules=rules, box_bits=True,
+                gain_default_bits=", ".join(f"0x{f32_bits_of(profile.gain_value(k)):08X}u" for k in d.slots),
+                **tunable_context(profile, d.slots))
 
 
 def _load(path: str):
@@ -88,7 +116,7 @@ class Variant:
     def state_fields(self, profile: Profile, design) -> list[Field]:
         """The C struct's fields in contract order, with their C types and documented units."""
         n_memb = len(profile.fuzzy_inputs) * profile.fuzzy_sets
-        lengths = contract.state_lengths(profile.n_rules, n_memb, self.law)
+        lengths = contract.state_lengths(profile.n_rules, n_memb, self.law, design.n_gains)
         units = self.field_units(design)
         docs = {**FIELD_DOC, **self.field_docs()}
         out = []
@@ -172,6 +200,7 @@ class FixedABC(Variant):
             inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),
             input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
             state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
+            **fixed_gain_context(profile, d),
         )
 
     def extra_files(self, profile: Profile) -> dict[str, str]:
@@ -210,7 +239,8 @@ class FixedPID(FixedABC):
         scalar_ints = [(k, v) for k, v in sorted(d.ints.items()) if k != "COMP"]
         return dict(profile=profile, rate_hz=rate_literal(profile), ints=d.ints, signals=list(d.signals.values()),
                     consts=list(d.consts.values()), scalar_ints=scalar_ints,
-                    state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.")
+                    state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
+                    **fixed_gain_context(profile, d))
 
 
 class FixedABCX(FixedABC):
@@ -271,7 +301,12 @@ class F32ABC(Variant):
         from .generate import rate_literal
 
         pw = [c_float(x) + "," for x in d.pow2_neg]
+        slots = [dict(key=k, value=f"{profile.gain_value(k):g}", lo=f"{profile.gain_box(k)[0]:g}",
+                      hi=f"{profile.gain_box(k)[1]:g}") for k in d.slots]
         return dict(
+            gain_slots=slots, gain_derived=[(n, F32_CONST_DOC[n]) for n in d.DERIVED],
+            gain_defaults=", ".join(c_float(x) for x in d.defaults), box_bits=False,
+            **tunable_context(profile, d.slots),
             profile=profile, rate_hz=rate_literal(profile), ints=d.ints,
             f32_consts=[(n, c_float(v), F32_CONST_DOC[n]) for n, v in d.consts.items()],
             centres=[", ".join(c_float(x) for x in row) for row in d.centres],

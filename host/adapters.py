@@ -22,12 +22,37 @@ class _Adapter:
     def __init__(self, impl, name: str):
         self.impl, self.name = impl, name
         self.d = impl.d
+        self._st, self._swap = None, None
 
     def init(self):
-        return self.impl.init()
+        self._st, self._swap = self.impl.init(), None
+        return self._st
+
+    # ---- tunable gains (docs/model.md, "Tunable gains"): the C API's behaviour -----------------
+    @property
+    def tunables(self) -> tuple:
+        """The profile's [tunable] gains (codegen.profile.Tunable: key, param, lo, hi, default)."""
+        return self.impl.tunables
+
+    def tunable_set(self, idx: int, value: float) -> bool:
+        """abc_tunable_set on the state in force: True and the value applies from the next step on
+        (finite, inside the box); False and nothing changes otherwise."""
+        cur = self._swap[1] if self._swap is not None else self._st
+        ok, new = self.impl.tunable_set(cur, idx, value)
+        if ok:
+            self._swap = (self._st, new)   # the next step() of the state handed out uses `new`
+        return ok
+
+    def tunable_get(self, idx: int) -> float:
+        """abc_tunable_get: the value in force for the next step."""
+        return self.impl.tunable_get(self._swap[1] if self._swap is not None else self._st, idx)
 
     def step(self, st, z_meas: float, z_d: float):
+        if self._swap is not None and st is self._swap[0]:
+            st = self._swap[1]
+        self._swap = None
         st = self.impl.step(st, int(round(z_meas * 1e6)), int(round(z_d * 1e6)))
+        self._st = st
         s = st if isinstance(st, self.state_type) else self.impl.to_fstate(st)
         return st, self._out(s, self.d.ints["PWM_NEUTRAL"])
 

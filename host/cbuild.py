@@ -36,6 +36,10 @@ def cdef_text(fields_) -> str:
     for f in fields_:
         lines.append(f"    {f.ctype} {f.name}{f.dims};")
     lines += ["} abc_state_t;",
+              "typedef struct { char name[17]; float lo, hi; float dflt; } abc_tunable_t;",
+              "extern const abc_tunable_t abc_tunables[];",
+              "int abc_tunable_set(abc_state_t *st, uint32_t idx, float value);",
+              "float abc_tunable_get(const abc_state_t *st, uint32_t idx);",
               "void abc_init(abc_state_t *st);",
               "void abc_step(abc_state_t *st, int32_t depth_um, int32_t setpoint_um);",
               "void abc_step_batch(abc_state_t *st, const int32_t *depth_um, const int32_t *setpoint_um,"
@@ -144,6 +148,7 @@ class CController:
         self.lib_mod, self.d, self.key = build(profile, sanitize)
         self.ffi, self.lib = self.lib_mod.ffi, self.lib_mod.lib
         self.variant = variant_for(profile)
+        self.variant_profile = profile
         self._fields = self.variant.state_fields(profile, self.d)
         self._state_type = type(self.variant.twin(profile, self.d).init())
 
@@ -155,6 +160,21 @@ class CController:
     def step(self, st, z_um: int, zd_um: int):
         self.lib.abc_step(st, z_um, zd_um)
         return st
+
+    @property
+    def tunables(self) -> tuple:
+        """The profile's [tunable] gains (codegen.profile.Tunable), in abc_tunables[] order."""
+        return self.variant_profile.tunable
+
+    def tunable_set(self, st, idx: int, value: float):
+        """abc_tunable_set: (accepted, st) — st changed in place when accepted, as the twin's returns it."""
+        if not 0 <= idx < 2**32:
+            return False, st
+        return self.lib.abc_tunable_set(st, idx, value) == 0, st
+
+    def tunable_get(self, st, idx: int) -> float:
+        """abc_tunable_get: the value in force (a float32, as a Python float)."""
+        return float(self.lib.abc_tunable_get(st, idx))
 
     def to_fstate(self, st):
         """The C state as the twin's state type (FState, or F32State for the f32 variant)."""

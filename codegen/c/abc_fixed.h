@@ -6,7 +6,7 @@
  * two agree bit for bit (results and saturation counts).
  *
  * Self-contained C99 (only <stdint.h>), no floating point, no division
- * except in abcq_div_q, no reliance on implementation-defined right shifts
+ * except in abcq_div_q and abcq_gain, no reliance on implementation-defined right shifts
  * of negative values.  Values are int32_t, intermediates int64_t.
  *
  * Saturation counter: every function that can clamp takes `uint32_t *sat`;
@@ -161,6 +161,64 @@ ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x,
     d = (int64_t)table[i + 1] - (int64_t)table[i];
     /* result lies between table[i] and table[i+1], so the cast is exact */
     return (int32_t)((int64_t)table[i] + abcq_shr_round(d * (int64_t)f, k));
+}
+
+/* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
+
+/* The float32 with bits b as a signed integer that orders like the floats (-0 and +0 both 0). */
+ABCQ_INLINE int64_t abcq_f32_order(uint32_t b)
+{
+    return (b & 0x80000000u) != 0u ? -(int64_t)(b & 0x7FFFFFFFu) : (int64_t)b;
+}
+
+/* 1 when the float32 with bits b is finite and lo <= b <= hi (lo, hi: finite float32 bits), else 0. */
+ABCQ_INLINE int abcq_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi)
+{
+    if ((b & 0x7F800000u) == 0x7F800000u) {
+        return 0; /* inf or NaN */
+    }
+    return abcq_f32_order(lo) <= abcq_f32_order(b) && abcq_f32_order(b) <= abcq_f32_order(hi);
+}
+
+/* floor(a / 2^n + 1/2) for n > 0, a << -n for n <= 0 (the result fits: precondition); 0 for n > 62. */
+ABCQ_INLINE uint64_t abcq_rnd_u64(uint64_t a, int n)
+{
+    if (n > 62) {
+        return 0u;
+    }
+    if (n > 0) {
+        return (a + ((uint64_t)1 << (n - 1))) >> n;
+    }
+    return a << (-n);
+}
+
+/* round(c v^p 2^frac) for the float32 v = |bits| = m 2^x (m < 2^24), c = cq 2^-fc (cq < 2^31),
+ * p = 1, 2 or -1; integer only, the same steps as codegen/fixedpoint.py gain_q.  p = 2 rounds
+ * m^2 to 2^17 first (so that m^2 cq fits 64 bits); p = -1 needs 0 <= frac - fc - x <= 32 and
+ * v > 0 (else INT32_MAX).  A result above INT32_MAX is INT32_MAX (the design keeps every
+ * accepted gain below it). */
+static inline int32_t abcq_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac)
+{
+    uint32_t e = (bits >> 23) & 0xFFu;
+    uint64_t m = (uint64_t)(bits & 0x7FFFFFu);
+    uint64_t r;
+    int x = -149;
+    if (e != 0u) {
+        m |= 0x800000u;
+        x = (int)e - 150;
+    }
+    if (power == 1) {
+        r = abcq_rnd_u64(m * cq, fc - x - frac);
+    } else if (power == 2) {
+        r = abcq_rnd_u64(abcq_rnd_u64(m * m, 17) * cq, fc - 2 * x - 17 - frac);
+    } else {
+        int s = frac - fc - x;
+        if (m == 0u || s < 0 || s > 32) {
+            return INT32_MAX;
+        }
+        r = (((uint64_t)cq << s) + (m >> 1)) / m;
+    }
+    return r > (uint64_t)INT32_MAX ? INT32_MAX : (int32_t)r;
 }
 
 #endif /* ABC_FIXED_H */

@@ -12,6 +12,7 @@
  *   abc_step_batch(&pil_state, pil_depth_in, pil_setpoint_in, pil_pwm_out, n)
  *   ms5837_compensate(v, pil_prom, d1, d2, &pil_ms_result)        (+ _first_order)
  *   ms5837_crc4(pil_prom)   ms5837_depth_um(p_pa, surface_pa, rho)
+ *   pil_tunable_set_bits(idx, bits)   pil_tunable_get_bits(idx)      the tunable gains of pil_state
  *
  * pil_api keeps them (and the buffers) through --gc-sections and tells the host where
  * they are; pil_layout gives sizeof/offsetof so the host can check its struct layouts.
@@ -67,6 +68,33 @@ void (*const pil_vectors[2])(void) = {
     pil_reset,
 };
 
+/* ---- the tunable gains with the float as its bits (the host calls with core registers only;
+ * a float argument would travel in s0 under the hard-float ABI) ---------------------------------- */
+int32_t pil_tunable_set_bits(uint32_t idx, uint32_t bits);
+uint32_t pil_tunable_get_bits(uint32_t idx);
+
+/* abc_tunable_set(&pil_state, idx, the float32 with bit pattern bits): 0 accepted, -1 refused */
+int32_t pil_tunable_set_bits(uint32_t idx, uint32_t bits)
+{
+    union {
+        uint32_t u;
+        float f;
+    } x;
+    x.u = bits;
+    return (int32_t)abc_tunable_set(&pil_state, idx, x.f);
+}
+
+/* the bits of abc_tunable_get(&pil_state, idx) */
+uint32_t pil_tunable_get_bits(uint32_t idx)
+{
+    union {
+        float f;
+        uint32_t u;
+    } x;
+    x.f = abc_tunable_get(&pil_state, idx);
+    return x.u;
+}
+
 /* ---- what the host needs to find ----------------------------------------------------------- */
 typedef struct {
     uint32_t magic;
@@ -86,6 +114,8 @@ typedef struct {
     uint8_t (*ms_crc4)(const uint16_t *);
     int32_t (*ms_depth_um)(int32_t, int32_t, uint16_t);
     void (*reset)(void);
+    int32_t (*tunable_set_bits)(uint32_t, uint32_t);
+    uint32_t (*tunable_get_bits)(uint32_t);
 } pil_api_t;
 
 __attribute__((section(".pil_api"), used))
@@ -94,7 +124,7 @@ const pil_api_t pil_api = {
     &pil_state, pil_depth_in, pil_setpoint_in, pil_pwm_out, pil_prom, &pil_ms_result,
     abc_init, abc_step, abc_step_batch,
     ms5837_compensate, ms5837_compensate_first_order, ms5837_crc4, ms5837_depth_um,
-    pil_reset,
+    pil_reset, pil_tunable_set_bits, pil_tunable_get_bits,
 };
 
 /* sizeof/offsetof as this compiler lays the structs out, for the host's check. */

@@ -42,6 +42,7 @@ class ArmController:
         self.m = PilMachine(self.image.elf)
         self.api = self.m.api
         self.variant = variant_for(profile)
+        self.profile = profile
         self._fields = self.variant.state_fields(profile, self.d)
         self._state_type = type(self.variant.twin(profile, self.d).init())
         self._check_layout()
@@ -95,6 +96,27 @@ class ArmController:
         if self.m.last_cycles is not None:
             self.step_cycles.append((self.m.last_cycles, self.m.last_cycles_flash))
         return st
+
+    @property
+    def tunables(self) -> tuple:
+        return self.profile.tunable
+
+    def tunable_set(self, st: ArmState, idx: int, value: float):
+        """abc_tunable_set on the target (the float as its float32 bits): (accepted, st), st updated."""
+        from codegen.fixedpoint import f32_bits_of
+
+        if not 0 <= idx < 2**32:
+            return False, st
+        self._load(st)
+        r = _s32(self.m.call(self.api["tunable_set_bits"], idx, f32_bits_of(value)))
+        self._store(st)
+        return r == 0, st
+
+    def tunable_get(self, st: ArmState, idx: int) -> float:
+        from codegen.fixedpoint import f32_value
+
+        self._load(st)
+        return f32_value(self.m.call(self.api["tunable_get_bits"], idx))
 
     def to_fstate(self, st: ArmState):
         """The target's state as the twin's state type (FState, F32State, ...: float32 bits are exact)."""

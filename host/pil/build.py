@@ -96,6 +96,18 @@ def _run(cmd: list, cwd: Path) -> None:
         raise PilError(f"PIL build failed: {' '.join(cmd)}\n{p.stdout}{p.stderr}")
 
 
+#: the integer controller's functions whose float argument or result moves between s0 and a core
+#: register (vmov) under the hard-float ABI: abc_tunable_set/abc_tunable_get (no float arithmetic)
+FLOAT_API = ("abc_tunable_set", "abc_tunable_get")
+FLOAT_MOVES = ("vmov", "vstr", "vldr")
+
+
+def _functions(dis: str) -> list[tuple[str, str]]:
+    """(name, disassembly) of each function in an objdump -d listing."""
+    parts = re.split(r"^[0-9a-f]+ <([^>]+)>:\s*$", dis, flags=re.M)
+    return list(zip(parts[1::2], parts[2::2]))
+
+
 def _check_image(elf: ElfInfo, ctl_obj: Path, float_controller: bool = False) -> dict:
     """No soft-float helpers; an integer controller uses no FPU instruction, a float32 one no
     double-precision instruction (the M4F's FPU is single precision)."""
@@ -105,7 +117,13 @@ def _check_image(elf: ElfInfo, ctl_obj: Path, float_controller: bool = False) ->
     dis = subprocess.run([CROSS + "objdump", "-d", str(ctl_obj)], capture_output=True, text=True, check=True).stdout
     fpu = sorted(set(FPU_INSN.findall(dis)))
     if fpu and not float_controller:
-        raise PilError(f"the generated controller uses FPU instructions: {', '.join(fpu)}")
+        # an integer controller: no FPU instruction, except the moves of the float argument and result
+        # of the tunable-gain API between s0 and a core register or the stack (hard-float ABI), in
+        # those functions only: no floating-point arithmetic anywhere
+        bad = sorted({f"{fn}: {i}" for fn, body in _functions(dis) for i in FPU_INSN.findall(body)
+                      if not (fn in FLOAT_API and i in FLOAT_MOVES)})
+        if bad:
+            raise PilError(f"the generated controller uses FPU instructions: {', '.join(bad)}")
     double = sorted(i for i in fpu if i.endswith(".f64"))
     if double:
         raise PilError(f"the float32 controller uses double-precision instructions: {', '.join(double)}")

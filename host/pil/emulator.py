@@ -168,7 +168,7 @@ class PilMachine:
     def _read_api(self) -> dict:
         names = ["magic", "batch_max", "state", "depth_in", "setpoint_in", "pwm_out", "prom", "ms_result", "init",
                  "step", "step_batch", "ms_compensate", "ms_compensate_first_order", "ms_crc4", "ms_depth_um",
-                 "reset"]
+                 "reset", "tunable_set_bits", "tunable_get_bits"]
         addr, size = self.elf.symbols["pil_api"]
         if size != 4 * len(names):
             raise PilError(f"pil_api is {size} bytes, expected {4 * len(names)}: emulator.py and pil_main.c differ")

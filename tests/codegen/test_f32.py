@@ -77,7 +77,9 @@ def test_a_one_ulp_change_is_caught():
     d = f32_design(p)
     k = dict(d.consts)
     k["INV_L"] = np.nextafter(k["INV_L"], F(np.inf))  # e = (z - r) / L changes in its last bit
-    twin = F32ABC(p, fd=type(d)(k, d.centres, d.inv_sigma, d.pow2_neg, d.ints))
+    from dataclasses import replace
+
+    twin = F32ABC(p, fd=replace(d, consts=k))
     sc, sp = c.init(), twin.init()
     first = None
     for i in range(400):

@@ -208,15 +208,18 @@ def test_header_strict_compile(tmp_path):
         )
 
 
-def test_header_has_no_float_and_divides_only_in_div_q():
+def test_header_has_no_float_and_divides_only_in_div_q_and_gain():
     code = _strip_comments(HEADER.read_text())
     assert not re.search(r"\b(float|double)\b", code)
     assert re.findall(r"#include\s*<([^>]+)>", code) == ["stdint.h"]
     assert "#include \"" not in code
-    # body of abcq_div_q: from its definition to the next top-level function
-    m = re.search(r"abcq_div_q\s*\([^)]*\)\s*\{(.*?)\n\}", code, flags=re.S)
-    assert m, "abcq_div_q not found"
-    outside = code[: m.start()] + code[m.end():]
+    # bodies of abcq_div_q and abcq_gain (the run-time 1/epsilon): from the definition to the next
+    # top-level function
+    outside = code
+    for fn in ("abcq_div_q", "abcq_gain"):
+        m = re.search(fn + r"\s*\([^)]*\)\s*\{(.*?)\n\}", outside, flags=re.S)
+        assert m, f"{fn} not found"
+        outside = outside[: m.start()] + outside[m.end():]
     assert "/" not in outside
     assert "%" not in outside
     assert "keep them in step" in HEADER.read_text()

@@ -45,6 +45,12 @@ def test_no_float_no_heap_no_recursion():
     files = render(load_profile())
     # the controller's files; abc_law.h is the firmware's telemetry glue (MAVLink's arrays are float)
     code = "\n".join(re.sub(r"/\*.*?\*/", "", t, flags=re.S) for n, t in files.items() if n != "abc_law.h")
+    # the one place a float appears: the tunable-gain API (its argument, result and table; the
+    # setter works on the float's bits, and the PIL checks the object has no float arithmetic)
+    api = re.compile(r"typedef struct \{[^}]*\} abc_tunable_t;|"
+                     r"\b(?:int|float) abc_tunable_(?:set|get)\([^)]*\)\s*(?:;|\{.*?\n\})", re.S)
+    assert len(api.findall(code)) == 5
+    code = api.sub("", code)
     assert not re.search(r"\b(float|double)\b", code)
     assert not re.search(r"\b(malloc|calloc|realloc|free)\b", code)
     # call graph of the generated source: no function reaches itself

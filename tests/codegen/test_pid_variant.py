@@ -31,8 +31,10 @@ def pid():
 def test_bundled_pid_profile_is_the_paper_profile_with_the_pid_law(pid):
     paper = load_profile("paper")
     assert (pid.name, pid.controller, paper.controller) == ("pid", "pid", "abc")
-    same = {k: v for k, v in pid.raw.items() if k not in ("name", "controller")}
-    assert same == {k: v for k, v in paper.raw.items() if k != "name"}
+    # the same profile but for the law and the law's [tunable] gains
+    same = {k: v for k, v in pid.raw.items() if k not in ("name", "controller", "tunable")}
+    assert same == {k: v for k, v in paper.raw.items() if k not in ("name", "tunable")}
+    assert set(pid.raw["tunable"]) == {"kp", "ki", "kd"}
     assert paper.with_changes(controller="pid").controller == "pid"
     assert type(variant_for(pid)).__name__ == "FixedPID" and variant_for(pid).law == "pid"
 
@@ -77,7 +79,7 @@ def test_state_types_come_from_the_per_law_contract(pid):
     fields = v.state_fields(pid, v.design(pid))
     assert [f.name for f in fields] == names
     header = render(pid)["abc_controller.h"]
-    assert [ln.split()[1].rstrip(";") for ln in header.splitlines() if ln.startswith("    int32_t ")
+    assert [ln.split()[1].rstrip(";").split("[")[0] for ln in header.splitlines() if ln.startswith("    int32_t ")
             or ln.startswith("    uint32_t ")] == names
     assert "theta" not in names and {"integral", "held"} <= set(names)
 
@@ -86,12 +88,14 @@ def test_pid_design_ranges_hold_the_gains_and_limits(pid):
     d = variant_for(pid).design(pid)
     g = pid.pid
     dz = max(abs(d.signals["dz"].lo), abs(d.signals["dz"].hi))
-    assert d.signals["integ"].hi >= g["integral_limit_us"] + pid.dt * g["ki_us_per_m_s"] * dz * 1e-6
-    assert d.signals["u"].hi >= g["kp_us_per_m"] * dz * 1e-6 + g["integral_limit_us"]
-    # the gains are quantised to better than 1e-6 relative
+    box = {t.key: t for t in pid.tunable}
+    # the ranges hold the gains at the top of their [tunable] boxes
+    assert d.signals["integ"].hi >= g["integral_limit_us"] + pid.dt * box["ki"].hi * dz * 1e-6
+    assert d.signals["u"].hi >= box["kp"].hi * dz * 1e-6 + g["integral_limit_us"]
+    # the run-time gains at the profile's values are quantised to better than 1e-6 relative
     for name, value in (("KP", g["kp_us_per_m"] * 1e-6), ("KD", g["kd_us_s_per_m"] * 1e-6)):
-        c = d.consts[name]
-        assert abs(c.q * 2.0 ** -c.frac - value) <= 1e-6 * value
+        c = d.gains[name]
+        assert abs(c.q_default * 2.0 ** -c.frac - value) <= 1e-6 * value
     assert d.ints["LIM_Q"] * 2.0 ** -d.signals["integ"].frac == pytest.approx(g["integral_limit_us"], abs=1e-6)
 
 

@@ -36,7 +36,11 @@ def profiles(draw):
     lim = min(u_cr - u_r, u_l - u_cl)
     om1 = draw(st.floats(0.2, 0.9)) * lim
     d["bounds"] = {"omega1": om1, "omega2": draw(st.floats(0.01, 0.99)) * (lim - om1)}
-    d["gains"] = {k: v * draw(st.floats(0.25, 4.0)) for k, v in BASE["gains"].items()}
+    scale = {k: draw(st.floats(0.25, 4.0)) for k in BASE["gains"]}
+    d["gains"] = {k: v * scale[k] for k, v in BASE["gains"].items()}
+    # the [tunable] boxes around the drawn gains: the paper's relative box, its width drawn too
+    w = draw(st.floats(1.0, 3.0))
+    d["tunable"] = {k: [d["gains"][k] / w, d["gains"][k] * w] for k in BASE["tunable"]}
     hi = draw(st.floats(1.0, 300.0))
     d["sensor"].update(depth_range_m=[0.0, hi], fluid_density_kg_m3=draw(st.integers(900, 1300)),
                        surface_pressure_pa=draw(st.integers(30_000, 120_000)))
