@@ -79,6 +79,8 @@ class FixedFrontEnd:
         b = fx.f32_bits_of(value)
         if not fx.f32_in_box(b, fx.f32_bits_of(t.lo), fx.f32_bits_of(t.hi)):
             return False, st
+        if b == 0x80000000:
+            b = 0  # -0 -> +0
         n = len(self.d.slots)
         bits = [x & 0xFFFFFFFF for x in st.gains[:n]]
         bits[self.d.slots.index(t.key)] = b

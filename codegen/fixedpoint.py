@@ -735,15 +735,19 @@ def f32_in_box(b: int, lo: int, hi: int) -> bool:
 
 
 def rnd_u64(a: int, n: int) -> int:
-    """floor(a / 2^n + 1/2) for n > 0, a * 2^-n for n <= 0; 0 for n > 62 (a >= 0, uint64)."""
-    if not 0 <= a < 2**64:
-        raise OverflowError(f"rnd_u64: {a} outside uint64")
+    """floor(a / 2^n + 1/2) for 0 < n <= 62 (a < 2^63), 0 for n > 62; a 2^-n for n <= 0, UINT64_MAX
+    when that does not fit 64 bits (abcq_rnd_u64)."""
+    if not 0 <= a < (2**63 if n > 0 else 2**64):
+        raise OverflowError(f"rnd_u64: {a} outside its domain")
     if n > 62:
         return 0
-    r = (a + (1 << (n - 1))) >> n if n > 0 else a << -n
-    if r >= 2**64:
-        raise OverflowError(f"rnd_u64: {a} << {-n} overflows uint64")
-    return r
+    if n > 0:
+        return (a + (1 << (n - 1))) >> n
+    if a == 0:
+        return 0
+    if n < -62 or a > (UINT64_MAX >> -n):
+        return UINT64_MAX
+    return a << -n
 
 
 def gain_q(bits: int, power: int, cq: int, fc: int, frac: int) -> int:

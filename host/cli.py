@@ -22,9 +22,14 @@ def _common(p: argparse.ArgumentParser) -> None:
 def cmd_sim(a) -> int:
     from host.metrics import last_max_abs_error, window_metrics
     from host.plant import load_plant
-    from host.sim import parse_setpoint, simulate
+    from host.sim import parse_gain_change, parse_setpoint, simulate
 
     prof, plant = load_profile(a.profile), load_plant(a.plant)
+    if a.set_gain and (a.controller == "elf" or is_firmware(a.controller)):
+        raise ValueError(f"--set-gain needs a controller, not the whole firmware (got {a.controller}); "
+                         "use abc, pid, c, c-f32, fixed, ...")
+    for x in a.set_gain or ():
+        parse_gain_change(x)   # a bad one: one line before any work
     check_output(a.out, "--out")
     check_output(a.plot, "--plot")
     sched = parse_setpoint(a.setpoint)
@@ -52,7 +57,7 @@ def cmd_sim(a) -> int:
             run = simulate_firmware(fprof, plant, a.initial_depth, sched, a.duration, warmup=a.warmup)
     else:
         run = simulate(prof, plant, make_controller(a.controller, prof), a.initial_depth, sched, a.duration,
-                       warmup=a.warmup)
+                       warmup=a.warmup, gain_changes=[parse_gain_change(x) for x in a.set_gain or ()])
     if a.out:
         with atomic_path(a.out) as tmp:
             run.write_csv(tmp)
@@ -139,7 +144,8 @@ def _verify_arm(a) -> int:
     cycles = f", cycles (estimate) {cyc['min']}/{cyc['median']}/{cyc['max']}" if cyc else ""
     print(f"verify: {res['steps']} steps on the emulated Cortex-M4, 0 {v.unit} difference ({v.twin_label}, host C, "
           f"ARM C); instructions per step {ips['min']}/{ips['median']}/{ips['max']} (min/median/max){cycles}, "
-          f"stack {res['stack_bytes']} B", file=sys.stderr)
+          f"stack {res['stack_bytes']} B; {res['gain_changes']} gain changes inside the box, "
+          f"{res['gain_refusals']} outside it refused", file=sys.stderr)
     return 0
 
 
@@ -168,7 +174,8 @@ def cmd_verify(a) -> int:
         print(f"verify: {res.saturation_events} saturation events: the formats did not hold", file=sys.stderr)
         return 1
     print(f"verify: {res.steps} steps in {res.runs} runs, 0 {v.unit} difference on {len(res.signals)} signals, "
-          f"0 saturation events ({res.input_clamps} inputs clamped to the sensor range)", file=sys.stderr)
+          f"0 saturation events ({res.input_clamps} inputs clamped to the sensor range); {res.gain_changes} gain "
+          f"changes inside the box, {res.gain_refusals} outside it refused", file=sys.stderr)
     return 0
 
 
@@ -253,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inject a sensor fault (firmware only; repeatable): nack@T+D, nack-rate@P[:SEED], "
                         "outlier@T:DZ, bitflip@T:B[:D1|D2], stuck@T+D, zero@T+D, ones@T+D (T, D s from t = 0; "
                         "DZ m); docs/firmware.md")
+    s.add_argument("--set-gain", action="append", metavar="T:PARAM=VALUE",
+                   help="set a tunable gain ([tunable]) from run time T s on, e.g. 20:ABC_LAMBDA=0.9 (repeatable; "
+                        "refused outside its box); docs/model.md, \"Tunable gains\"")
     o = s.add_argument_group("output")
     o.add_argument("--out", help="CSV of the run")
     o.add_argument("--plot", help="PNG of the run")

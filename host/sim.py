@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from codegen.errors import AbcDepthError
 from codegen.profile import Profile, ProfileError
 from codegen.reference import make_controller
 
@@ -35,6 +36,19 @@ def parse_setpoint(text: str) -> Schedule:
     if pairs[0][0] > 0.0:
         pairs.insert(0, (0.0, pairs[0][1]))
     return pairs
+
+
+def parse_gain_change(text: str) -> tuple[float, str, float]:
+    """'10:ABC_LAMBDA=0.9' -> (10.0, "ABC_LAMBDA", 0.9): a tunable gain set from run time t on."""
+    try:
+        t, rest = text.split(":", 1)
+        name, value = rest.split("=", 1)
+        out = (float(t), name.strip(), float(value))
+    except ValueError:
+        raise AbcDepthError(f"--set-gain {text!r}: give TIME:PARAM=VALUE, e.g. 10:ABC_LAMBDA=0.9") from None
+    if not math.isfinite(out[0]) or out[0] < 0:
+        raise AbcDepthError(f"--set-gain {text!r}: the time must be finite and >= 0 s")
+    return out
 
 
 def setpoint_at(schedule: Schedule, t: float) -> float:
@@ -77,8 +91,22 @@ class Run:
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.6g")
 
 
+def _apply_gain(ctl, param, value: float) -> None:
+    """ctl.tunable_set of the gain named `param` (its parameter id) or at index `param`."""
+    names = [t.param for t in ctl.tunables]
+    idx = param if isinstance(param, int) else names.index(param) if param in names else None
+    if idx is None:
+        raise AbcDepthError(f"--set-gain {param}: not a tunable gain of this controller ([tunable]); use one of "
+                            f"{', '.join(names) or 'none (the profile has no [tunable] for this law)'}")
+    if not ctl.tunable_set(idx, value):
+        t = ctl.tunables[idx]
+        raise AbcDepthError(f"--set-gain {t.param}={value!r} refused: outside its box [{t.lo:g}, {t.hi:g}] "
+                            "([tunable]); give a value inside it")
+
+
 def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0: float,
-             schedule: Schedule, duration: float, progress=None, warmup: float = 0.0, scenario=None) -> Run:
+             schedule: Schedule, duration: float, progress=None, warmup: float = 0.0, scenario=None,
+             gain_changes=()) -> Run:
     """Run one closed loop for `duration` s; the controller runs at the profile's rate.
 
     `controller` is a CLI name (abc, abc-woc, pid, ardusub, c) or an object with
@@ -87,6 +115,9 @@ def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0:
     integrators from zero), and the recorded run starts after it: time 0 is the end of
     the warm-up, as a tank run starts from a vehicle already holding depth.  `scenario`
     (host.plant.Scenario, times in run time) makes the plant change under way (E4).
+    `gain_changes`: (t, param, value) tuples, a tunable gain (its parameter id, "ABC_LAMBDA", or
+    index) set to value from the first step at or after run time t (`tunable_set`; a value the
+    controller refuses is an error).
     """
     ctl = make_controller(controller, profile) if isinstance(controller, str) else controller
     pl = Plant(plant, z0=z0) if scenario is None else make_plant(plant, z0, scenario.shifted(warmup))
@@ -94,6 +125,10 @@ def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0:
     n = int(round(duration / dt))
     rec = {k: np.empty(n) for k in ("t", "z", "zm", "zd", "zr", "u", "pwm", "s", "se", "th", "dm")}
     st = ctl.init()
+    pending = sorted(gain_changes, key=lambda c: c[0])
+    if pending and not hasattr(ctl, "tunable_set"):
+        raise AbcDepthError(f"--set-gain: controller {getattr(ctl, 'name', controller)} has no tunable gains; "
+                            "use abc, pid, c, c-f32, fixed, ...")
     t_sensor, z_meas = 0.0, pl.measure()
     sensor_dt = 1.0 / plant.sensor_rate
     nw = int(round(warmup / dt))
@@ -112,6 +147,9 @@ def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0:
             z_meas = pl.measure()
             t_sensor += sensor_dt * max(1, int((t - t_sensor) / sensor_dt + 1e-9) + 1)
         z_d = setpoint_at(schedule, t)
+        while pending and pending[0][0] <= t + 1e-9:
+            _, param, value = pending.pop(0)
+            _apply_gain(ctl, param, value)
         st, out = ctl.step(st, z_meas, z_d)
         rec["t"][k], rec["z"][k], rec["zm"][k], rec["zd"][k], rec["zr"][k] = t, pl.z, z_meas, z_d, out.z_ref
         rec["u"][k], rec["pwm"][k], rec["s"][k], rec["se"][k] = out.u, out.pwm, out.s, out.s_eps

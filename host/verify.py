@@ -51,11 +51,14 @@ class VerifyResult:
     stack_bytes: int | None = None              # target "arm": stack high-water over the whole run
     cycles_per_step: dict | None = None         # target "arm": the cycle estimate (host/pil/cycles.py)
     cycles_per_step_flash: dict | None = None   # the same with 5 flash wait states on every taken branch
+    gain_changes: int = 0                       # tunable gains set inside the box (at run starts and under way)
+    gain_refusals: int = 0                      # values outside the box (or NaN, inf) that every column refused
 
     def as_json(self) -> dict:
         out = {"target": self.target, "steps": self.steps, "runs": self.runs, "max_lsb_diff": self.max_lsb_diff,
                "saturation_events": self.saturation_events, "signals": self.signals,
-               "input_clamps": self.input_clamps}
+               "input_clamps": self.input_clamps, "gain_changes": self.gain_changes,
+               "gain_refusals": self.gain_refusals}
         if self.mismatch:
             m = self.mismatch
             out["mismatch"] = {"run": m.run, "step": m.step, "signal": m.signal, "values": m.values,
@@ -149,6 +152,36 @@ def _arm_column(profile: Profile, design):
 
 
 TARGETS = ("host", "arm")
+#: a run changes a tunable gain at a step with this probability (plus once at its start)
+GAIN_CHANGE_P = 1 / 150
+
+
+def draw_gain(rng: random.Random, t) -> float:
+    """A value inside the box of tunable `t`: an end of the box one time in five, else uniform."""
+    r = rng.random()
+    if r < 0.1:
+        return t.lo
+    if r < 0.2:
+        return t.hi
+    return rng.uniform(t.lo, t.hi)
+
+
+def draw_outside(rng: random.Random, t) -> float:
+    """A value every implementation must refuse: NaN, +-inf, or at least 1 % (and 1e-6) outside the box."""
+    w = max(t.hi - t.lo, abs(t.hi), 1e-6)
+    return rng.choice([float("nan"), float("inf"), float("-inf"),
+                       t.lo - (0.01 + rng.random()) * w - 1e-6, t.hi + (0.01 + rng.random()) * w + 1e-6])
+
+
+def _set_gain(columns, twin, sts, sp, idx: int, value: float):
+    """abc_tunable_set on every column and the twin: (accepted by each, states)."""
+    oks, out = [], []
+    for (_, impl), st in zip(columns, sts):
+        ok, st = impl.tunable_set(st, idx, value)
+        oks.append(ok)
+        out.append(st)
+    ok, sp = twin.tunable_set(sp, idx, value)
+    return [ok] + oks, out, sp
 
 
 def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1, sanitize: str = "none",
@@ -165,10 +198,14 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
         raise ValueError(f"verify target {target!r}: use one of {', '.join(TARGETS)}")
     c = CController(profile, sanitize)
     twin = c.variant.twin(profile, c.d)
+    twin_label = c.variant.twin_label
     columns = [("c_host", c)]
     if target == "arm":
         columns.append(("c_arm", _arm_column(profile, c.d)))
     rng = random.Random(seed)
+    grng = random.Random(f"gains/{seed}")   # the gain draws: their own stream, so the inputs stay the same
+    tun = twin.tunables
+    changes = refusals = 0
     runs = min(runs or max(2, min(40, steps // 2000)), steps)   # never more runs than steps
     per = max(1, steps // runs)
     n_adv = max(1, runs // 4)
@@ -187,6 +224,21 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
         try:
             zin = next(gen)
             while True:
+                if tun and (k == 0 or grng.random() < GAIN_CHANGE_P):
+                    # a gain inside its box (every column and the twin accept it and stay in step), and
+                    # now and then one outside it first (every one refuses it and nothing changes)
+                    idx = grng.randrange(len(tun))
+                    probes = [(draw_outside(grng, tun[idx]), False)] if grng.random() < 0.25 else []
+                    for value, want in probes + [(draw_gain(grng, tun[idx]), True)]:
+                        oks, sts, sp = _set_gain(columns, twin, sts, sp, idx, value)
+                        if any(ok != want for ok in oks):
+                            labels = [twin_label] + [label for label, _ in columns]
+                            mismatch = Mismatch(name, k, f"tunable_set({tun[idx].param}, {value!r})",
+                                                dict(zip(labels, oks)), list(history))
+                            max_diff = 1
+                            raise StopIteration
+                        changes += want
+                        refusals += not want
                 history.append(zin)
                 history = history[-5:]
                 sts = [impl.step(st, *zin) for (_, impl), st in zip(columns, sts)]
@@ -214,11 +266,12 @@ def verify(profile: Profile, steps: int, runs: int | None = None, seed: int = 1,
         sys.stderr.write("\n")
     if mismatch:
         # as before: the saturation events of the run that failed, the clamps of the runs before it
-        res = VerifyResult(target, total, runs_done, max_diff, sp.sat_events, list(got[0].as_dict()), mismatch,
+        res = VerifyResult(target, total, runs_done, max_diff, sp.sat_events, list(sp.as_dict()), mismatch,
                            clamps, names)
     else:
         # no mismatch: every signal equal at every step, so the largest difference is 0 LSB
         res = VerifyResult(target, total, runs, 0, sat, list(type(sp).__dataclass_fields__), None, clamps, names)
+    res.gain_changes, res.gain_refusals = changes, refusals
     if target == "arm":
         arm = columns[1][1]
         counts = arm.step_instructions or [0]

@@ -180,7 +180,8 @@ ABCQ_INLINE int abcq_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi)
     return abcq_f32_order(lo) <= abcq_f32_order(b) && abcq_f32_order(b) <= abcq_f32_order(hi);
 }
 
-/* floor(a / 2^n + 1/2) for n > 0, a << -n for n <= 0 (the result fits: precondition); 0 for n > 62. */
+/* floor(a / 2^n + 1/2) for 0 < n <= 62 (a < 2^63), 0 for n > 62; a 2^-n for n <= 0, UINT64_MAX when
+ * that does not fit 64 bits. */
 ABCQ_INLINE uint64_t abcq_rnd_u64(uint64_t a, int n)
 {
     if (n > 62) {
@@ -188,6 +189,12 @@ ABCQ_INLINE uint64_t abcq_rnd_u64(uint64_t a, int n)
     }
     if (n > 0) {
         return (a + ((uint64_t)1 << (n - 1))) >> n;
+    }
+    if (a == 0u) {
+        return 0u;
+    }
+    if (n < -62 || a > (UINT64_MAX >> (-n))) {
+        return UINT64_MAX;
     }
     return a << (-n);
 }

@@ -116,7 +116,11 @@ def _check_image(elf: ElfInfo, ctl_obj: Path, float_controller: bool = False) ->
         raise PilError(f"PIL image links soft-float helpers: {', '.join(soft)}")
     dis = subprocess.run([CROSS + "objdump", "-d", str(ctl_obj)], capture_output=True, text=True, check=True).stdout
     fpu = sorted(set(FPU_INSN.findall(dis)))
-    if fpu and not float_controller:
+    api_moves = sorted({i for fn, body in _functions(dis) if fn in FLOAT_API for i in FPU_INSN.findall(body)})
+    if not float_controller:
+        # what the tunable-gain API moves (checked below) is not the controller's arithmetic
+        fpu = sorted({i for fn, body in _functions(dis) if fn not in FLOAT_API for i in FPU_INSN.findall(body)})
+    if not float_controller:
         # an integer controller: no FPU instruction, except the moves of the float argument and result
         # of the tunable-gain API between s0 and a core register or the stack (hard-float ABI), in
         # those functions only: no floating-point arithmetic anywhere
@@ -130,7 +134,7 @@ def _check_image(elf: ElfInfo, ctl_obj: Path, float_controller: bool = False) ->
     dis_all = subprocess.run([CROSS + "objdump", "-d", str(elf.path)], capture_output=True, text=True, check=True).stdout
     helpers = sorted(n for n in elf.symbols if n.startswith("__") and not n.startswith(("__stack", "__exidx"))
                      and elf.symbols[n][1] > 0)
-    return {"soft_float_helpers": soft, "fpu_insns_controller": fpu,
+    return {"soft_float_helpers": soft, "fpu_insns_controller": fpu, "fpu_moves_tunable_api": api_moves,
             "fpu_insns_image": sorted(set(FPU_INSN.findall(dis_all))), "libgcc_helpers": helpers}
 
 

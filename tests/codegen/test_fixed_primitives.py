@@ -54,6 +54,8 @@ int32_t  w_mul_q(int32_t a, int32_t b, int n, uint32_t *sat);
 int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
 uint32_t w_isqrt64(uint64_t x);
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
+int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac);
+int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi);
 """
 
 SOURCE = """
@@ -71,6 +73,8 @@ int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 uint32_t w_isqrt64(uint64_t x) { return abcq_isqrt64(x); }
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u(table, n_points, x, k); }
+int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac) { return abcq_gain(bits, power, cq, fc, frac); }
+int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi) { return abcq_f32_in_box(b, lo, hi); }
 
 /* UB in the header kills the interpreter (-fno-sanitize-recover).  Make it a
    SIGABRT so pytest's faulthandler prints the Python traceback of the
@@ -760,3 +764,45 @@ def test_qformat_methods():
         fx.QFormat(32, 0.0, 1.0)
     with pytest.raises(ValueError):
         fx.QFormat(8, 1.0, 0.0)
+
+
+# ---------------------------------------------------------------------------
+# run-time gains: gain_q / abcq_gain, f32_in_box / abcq_f32_in_box
+# ---------------------------------------------------------------------------
+FINITE_BITS = st.integers(0, 0x7F7FFFFF)            # every finite float32 >= 0
+
+
+@HYP
+@given(bits=FINITE_BITS, power=st.sampled_from([1, 2, -1]), cq=st.integers(2**30, 2**31 - 1),
+       fc=st.integers(0, 62), frac=st.integers(0, 62))
+def test_gain_q_matches_c(clib, bits, power, cq, fc, frac):
+    assert clib.lib.w_gain(bits, power, cq, fc, frac) == fx.gain_q(bits, power, cq, fc, frac)
+
+
+@HYP
+@given(x=st.floats(1e-6, 1e4), c=st.floats(1e-9, 1e3), power=st.sampled_from([1, 2, -1]))
+def test_gain_q_is_the_rounded_real_value(x, c, power):
+    """Where nothing saturates, gain_q is round(c v^p 2^frac) to within one LSB (p = 2 rounds m^2 once
+    to 2^17 first), for v the float32 of x and c its 31-bit rounding."""
+    bits = fx.f32_bits_of(x)
+    v = Fraction(fx.f32_value(bits))
+    cq, fc = fx.factor_q(c)
+    cc = Fraction(cq, 2**fc)
+    assert abs(cc - Fraction(c)) <= Fraction(c) * 2**-30
+    exact = cc * v**power
+    frac = max(0, min(62, 29 - math.ceil(math.log2(float(exact)))))
+    q = fx.gain_q(bits, power, cq, fc, frac)
+    if q == I32_MAX or (power == -1 and not 0 <= frac - fc - ((bits >> 23) - 150) <= 32):
+        return
+    assert abs(q - exact * 2**frac) <= 1
+
+
+@HYP
+@given(b=st.integers(0, U32_MAX), lo=st.floats(width=32, allow_nan=False, allow_infinity=False),
+       hi=st.floats(width=32, allow_nan=False, allow_infinity=False))
+def test_f32_in_box_is_the_float_comparison(clib, b, lo, hi):
+    lo_b, hi_b = fx.f32_bits_of(lo), fx.f32_bits_of(hi)
+    v = fx.f32_value(b)
+    want = math.isfinite(v) and lo <= v <= hi
+    assert fx.f32_in_box(b, lo_b, hi_b) == want
+    assert bool(clib.lib.w_f32_in_box(b, lo_b, hi_b)) == want

@@ -24,7 +24,7 @@ BUDGET_STACK = 512
 # what `abcdepth verify --target arm --json` has always given, and what the one lockstep adds to it
 LOCKSTEP_KEYS = {"target", "steps", "runs", "max_lsb_diff", "instructions_per_step", "stack_bytes", "cycles_per_step",
                  "cycles_per_step_flash"}
-LOCKSTEP_KEYS_HOST = {"saturation_events", "signals", "input_clamps"}
+LOCKSTEP_KEYS_HOST = {"saturation_events", "signals", "input_clamps", "gain_changes", "gain_refusals"}
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +107,28 @@ def test_lockstep_default_profile(default_lockstep):
     ips = r["instructions_per_step"]
     assert 0 < ips["min"] <= ips["median"] <= ips["max"]
     assert 0 < r["stack_bytes"] < 8192
+    assert r["gain_changes"] >= 2   # the gains drawn at each run's start and under way, on all three columns
+
+
+@needs_pil
+def test_tunable_gains_on_the_target_agree_with_the_host_build(arm, paper):
+    """abc_tunable_set/get on the Cortex-M4 (the float as its bits through pil_tunable_*_bits): the same
+    acceptances, the same st->gains and values as the host build, for values in, at and beyond the box."""
+    from host.cbuild import CController
+
+    c = CController(paper)
+    sa, sc = arm.init(), c.init()
+    assert arm.to_fstate(sa) == c.to_fstate(sc)
+    for i, t in enumerate(paper.tunable):
+        for v in (t.lo, t.hi, 0.5 * (t.lo + t.hi), t.default, float("nan"), float("inf"), t.hi * 1.5, -t.lo):
+            oa, sa = arm.tunable_set(sa, i, v)
+            oc, sc = c.tunable_set(sc, i, v)
+            assert oa == oc == (t.lo <= v <= t.hi), (t.param, v)
+            assert arm.to_fstate(sa) == c.to_fstate(sc)
+            assert arm.tunable_get(sa, i) == c.tunable_get(sc, i)
+    assert not arm.tunable_set(sa, len(paper.tunable), 0.6)[0]
+    assert arm.image.info["fpu_insns_controller"] == [] and set(arm.image.info["fpu_moves_tunable_api"]) <= \
+        {"vmov", "vstr", "vldr"}
 
 
 @needs_pil
