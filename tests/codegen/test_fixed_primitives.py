@@ -782,8 +782,8 @@ def test_gain_q_matches_c(clib, bits, power, cq, fc, frac):
 @HYP
 @given(x=st.floats(1e-6, 1e4), c=st.floats(1e-9, 1e3), power=st.sampled_from([1, 2, -1]))
 def test_gain_q_is_the_rounded_real_value(x, c, power):
-    """Where nothing saturates, gain_q is round(c v^p 2^frac) to within one LSB (p = 2 rounds m^2 once
-    to 2^17 first), for v the float32 of x and c its 31-bit rounding."""
+    """Where nothing saturates, gain_q is round(c v^p 2^frac) (half an LSB) for v the float32 of x and
+    c its 31-bit rounding; for p = 2 within 2 LSB (m^2 is rounded to 2^17 first: 2^-30 relative)."""
     bits = fx.f32_bits_of(x)
     v = Fraction(fx.f32_value(bits))
     cq, fc = fx.factor_q(c)
@@ -794,7 +794,7 @@ def test_gain_q_is_the_rounded_real_value(x, c, power):
     q = fx.gain_q(bits, power, cq, fc, frac)
     if q == I32_MAX or (power == -1 and not 0 <= frac - fc - ((bits >> 23) - 150) <= 32):
         return
-    assert abs(q - exact * 2**frac) <= 1
+    assert abs(q - exact * 2**frac) <= (2 if power == 2 else Fraction(1, 2))
 
 
 @HYP
