@@ -259,3 +259,21 @@ def test_verify_changes_gains_and_reports_how_many():
         j = res.as_json()
         assert res.mismatch is None and res.saturation_events == 0
         assert j["gain_changes"] >= 3 and j["gain_changes"] + j["gain_refusals"] >= 3
+
+
+def test_the_paper_profile_at_its_defaults_is_the_published_law():
+    """The paper's gains (section 4.1: lambda 0.6, gamma 0.01, kappa 0.1, epsilon 0.1) are the defaults,
+    and every constant the C derives from them at abc_init is the published value to float32 precision
+    (plus the format's half LSB)."""
+    p = load_profile("paper")
+    assert (p.lam, p.gamma, p.kappa, p.epsilon) == (0.6, 0.01, 0.1, 0.1)
+    d = variant_for(p).design(p)
+    c = CController(p)
+    gains = c.to_fstate(c.init()).gains
+    n = len(d.slots)
+    want = {"TWO_LAM": 2 * 0.6, "LAM2": 0.36, "EPS": 0.1, "INV_EPS": 10.0, "EPS_S": 0.1, "DT_GAMMA": p.dt * 0.01,
+            "DT_KAPPA": p.dt * 0.1}
+    assert set(want) == set(d.gains)
+    for i, (name, g) in enumerate(d.gains.items()):
+        got = gains[n + i] * 2.0 ** -g.frac
+        assert abs(got - want[name]) <= want[name] * 2**-23 + 2.0 ** -(g.frac + 1) * 1.0001, name
