@@ -9,6 +9,9 @@ buoyancy, slopes, lag, disturbance, sensor noise and seed drawn per run; random 
 sequences) and from adversarial sequences (depth at and beyond the sensor's range limits,
 jumps between them, long saturation, a sensor stuck at one value).  Every implementation
 receives identical integer inputs; after every step every field of the state is compared.
+The profile's tunable gains ([tunable]) are set inside their boxes at each run's start and at
+random steps, and values outside the boxes (NaN, inf, beyond an end) are offered too, on every
+column alike (a draw stream of its own from the seed; docs/model.md, "Tunable gains").
 
 With target="arm" the generated C built for the Cortex-M4 (host.pil, run on an emulated
 core) is a third column in the same loop, and the result carries its instructions per step
