@@ -54,6 +54,8 @@ int32_t  w_mul_q(int32_t a, int32_t b, int n, uint32_t *sat);
 int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
 uint32_t w_isqrt64(uint64_t x);
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
+int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac);
+int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi);
 """
 
 SOURCE = """
@@ -71,6 +73,8 @@ int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 uint32_t w_isqrt64(uint64_t x) { return abcq_isqrt64(x); }
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u(table, n_points, x, k); }
+int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac) { return abcq_gain(bits, power, cq, fc, frac); }
+int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi) { return abcq_f32_in_box(b, lo, hi); }
 
 /* UB in the header kills the interpreter (-fno-sanitize-recover).  Make it a
    SIGABRT so pytest's faulthandler prints the Python traceback of the
@@ -208,15 +212,18 @@ def test_header_strict_compile(tmp_path):
         )
 
 
-def test_header_has_no_float_and_divides_only_in_div_q():
+def test_header_has_no_float_and_divides_only_in_div_q_and_gain():
     code = _strip_comments(HEADER.read_text())
     assert not re.search(r"\b(float|double)\b", code)
     assert re.findall(r"#include\s*<([^>]+)>", code) == ["stdint.h"]
     assert "#include \"" not in code
-    # body of abcq_div_q: from its definition to the next top-level function
-    m = re.search(r"abcq_div_q\s*\([^)]*\)\s*\{(.*?)\n\}", code, flags=re.S)
-    assert m, "abcq_div_q not found"
-    outside = code[: m.start()] + code[m.end():]
+    # bodies of abcq_div_q and abcq_gain (the run-time 1/epsilon): from the definition to the next
+    # top-level function
+    outside = code
+    for fn in ("abcq_div_q", "abcq_gain"):
+        m = re.search(fn + r"\s*\([^)]*\)\s*\{(.*?)\n\}", outside, flags=re.S)
+        assert m, f"{fn} not found"
+        outside = outside[: m.start()] + outside[m.end():]
     assert "/" not in outside
     assert "%" not in outside
     assert "keep them in step" in HEADER.read_text()
@@ -757,3 +764,45 @@ def test_qformat_methods():
         fx.QFormat(32, 0.0, 1.0)
     with pytest.raises(ValueError):
         fx.QFormat(8, 1.0, 0.0)
+
+
+# ---------------------------------------------------------------------------
+# run-time gains: gain_q / abcq_gain, f32_in_box / abcq_f32_in_box
+# ---------------------------------------------------------------------------
+FINITE_BITS = st.integers(0, 0x7F7FFFFF)            # every finite float32 >= 0
+
+
+@HYP
+@given(bits=FINITE_BITS, power=st.sampled_from([1, 2, -1]), cq=st.integers(2**30, 2**31 - 1),
+       fc=st.integers(0, 62), frac=st.integers(0, 62))
+def test_gain_q_matches_c(clib, bits, power, cq, fc, frac):
+    assert clib.lib.w_gain(bits, power, cq, fc, frac) == fx.gain_q(bits, power, cq, fc, frac)
+
+
+@HYP
+@given(x=st.floats(1e-6, 1e4), c=st.floats(1e-9, 1e3), power=st.sampled_from([1, 2, -1]))
+def test_gain_q_is_the_rounded_real_value(x, c, power):
+    """Where nothing saturates, gain_q is round(c v^p 2^frac) (half an LSB) for v the float32 of x and
+    c its 31-bit rounding; for p = 2 within 2 LSB (m^2 is rounded to 2^17 first: 2^-30 relative)."""
+    bits = fx.f32_bits_of(x)
+    v = Fraction(fx.f32_value(bits))
+    cq, fc = fx.factor_q(c)
+    cc = Fraction(cq, 2**fc)
+    assert abs(cc - Fraction(c)) <= Fraction(c) * 2**-30
+    exact = cc * v**power
+    frac = max(0, min(62, 29 - math.ceil(math.log2(float(exact)))))
+    q = fx.gain_q(bits, power, cq, fc, frac)
+    if q == I32_MAX or (power == -1 and not 0 <= frac - fc - ((bits >> 23) - 150) <= 32):
+        return
+    assert abs(q - exact * 2**frac) <= (2 if power == 2 else Fraction(1, 2))
+
+
+@HYP
+@given(b=st.integers(0, U32_MAX), lo=st.floats(width=32, allow_nan=False, allow_infinity=False),
+       hi=st.floats(width=32, allow_nan=False, allow_infinity=False))
+def test_f32_in_box_is_the_float_comparison(clib, b, lo, hi):
+    lo_b, hi_b = fx.f32_bits_of(lo), fx.f32_bits_of(hi)
+    v = fx.f32_value(b)
+    want = math.isfinite(v) and lo <= v <= hi
+    assert fx.f32_in_box(b, lo_b, hi_b) == want
+    assert bool(clib.lib.w_f32_in_box(b, lo_b, hi_b)) == want
