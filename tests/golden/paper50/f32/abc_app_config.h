@@ -114,7 +114,7 @@
 #define APP_BUDGET_PER_HZ_BPS_SIGNED 140.5f
 /* signed (every frame 13 bytes longer), the telemetry rate that keeps both limits: TELEM_RATE_HZ's upper
  * bound, and its value when the profile's is higher, in a build with signing */
-#define APP_TELEM_RATE_MAX_SIGNED 0.61f
+#define APP_TELEM_RATE_MAX_SIGNED 0.57f
 #define APP_TEXT_PERIOD_US 4000000u
 #define APP_TEXT_BURST 4u
 #define APP_DETAIL_DIV 2u
