@@ -138,3 +138,14 @@ def test_qgroundcontrol_startup_sequence_signed(tmp_path):
         _, err = veh.stop()
     refused = re.search(r"uplink commands refused: (.*)", err)
     assert refused and sum(int(k) for k in re.findall(r"(\d+) (?:unsigned|MAVLink 1)", refused.group(1))) >= 2, err[-2000:]
+
+
+def test_param_file_refusals_are_one_line(tmp_path):
+    bad = tmp_path / "short.bin"
+    bad.write_bytes(b"\0" * 100)
+    for arg, what in ((str(tmp_path / "no" / "such" / "p.bin"), "does not exist"), (str(bad), "100 bytes"),
+                      (str(tmp_path), "is a directory")):
+        r = subprocess.run([sys.executable, "-m", "host.cli", "vehicle", "--pty", "--param-file", arg, "--duration", "1"],
+                           cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--param-file" in r.stderr and what in r.stderr, r.stderr
+    assert bad.read_bytes() == b"\0" * 100       # nothing written
