@@ -215,7 +215,9 @@ static uint8_t command(app_t *app, uint16_t cmd, const float *p, uint32_t *after
         }
         return MAV_RESULT_DENIED;
     case MAV_CMD_DO_SET_MODE:
-        if (((uint32_t)p[0] & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) == 0u || !(p[1] >= 0.0f && p[1] < 256.0f)) {
+        /* range checks first: a float out of range (or NaN) must not reach an integer conversion */
+        if (!(p[0] >= 0.0f && p[0] < 256.0f) || ((uint32_t)p[0] & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) == 0u ||
+            !(p[1] >= 0.0f && p[1] < 256.0f)) {
             return MAV_RESULT_UNSUPPORTED;   /* only custom modes (ArduSub's numbers) */
         }
         return gcs_set_mode(app, (uint32_t)p[1]);

@@ -46,7 +46,7 @@ def mavproxy(port, script, tmp_path, timeout=120):
     lines = []
     for delay, command in script:
         lines.append(f"sleep {delay}; echo '{command}'")
-    feeder = subprocess.Popen(["bash", "-c", "; ".join(lines) + "; sleep 2; echo 'exit'"], stdout=subprocess.PIPE)
+    feeder = subprocess.Popen(["bash", "-c", "; ".join(lines) + "; sleep 1; echo 'exit'"], stdout=subprocess.PIPE)
     r = subprocess.run([MAVPROXY, f"--master={port}", "--nowait", f"--state-basedir={tmp_path}", "--cmd=set moddebug 0"],
                        stdin=feeder.stdout, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=tmp_path)
     feeder.wait(timeout=10)
@@ -64,15 +64,16 @@ def test_mavproxy_params_modes_arming_missions(tmp_path):
     pfile = tmp_path / "params.bin"
     prof = load_profile()
     gain = next(iter(getattr(prof, "tunable", ()) or ()), None)   # the first tunable gain, if the law has one
-    gain_cmds = [] if gain is None else [(0.5, f"param set {gain.param} {(gain.default + gain.hi) / 2:.6g}"),
-                                         (2, f"param show {gain.param}"), (0.5, f"param set {gain.param} {gain.hi * 3:.6g}")]
+    gain_cmds = [] if gain is None else [(0.3, f"param set {gain.param} {(gain.default + gain.hi) / 2:.6g}"),
+                                         (1.5, f"param show {gain.param}"), (0.3, f"param set {gain.param} {gain.hi * 3:.6g}")]
     veh = Vehicle(tmp_path, "--param-file", str(pfile))
     try:
+        # waits in seconds of wall time: the download takes 6.5 s at the radio's pace, a command's answer < 1 s
         out = mavproxy(veh.name, [
-            (4, "param fetch"), (10, "param show GATE*"),
-            (0.5, "param set GATE_NOISE_M 0.003"), (2, "param show GATE_NOISE_M"),
-            (0.5, "param set GATE_NOISE_M 5"), *gain_cmds, (3, "mode MANUAL"), (3, "mode ALT_HOLD"), (3, "disarm"),
-            (2, "arm throttle"), (2, "wp list"), (3, "fence list"), (3, "rally list"), (3, "status")], tmp_path)
+            (3, "param fetch"), (8.5, "param show GATE*"),
+            (0.3, "param set GATE_NOISE_M 0.003"), (1.5, "param show GATE_NOISE_M"),
+            (0.3, "param set GATE_NOISE_M 5"), *gain_cmds, (2, "mode MANUAL"), (2, "mode ALT_HOLD"), (2, "disarm"),
+            (1.5, "arm throttle"), (1.5, "wp list"), (2, "fence list"), (2, "rally list"), (2, "status")], tmp_path)
     finally:
         _, err = veh.stop()
     n = n_params(prof)
