@@ -111,12 +111,12 @@ def qgc_startup(port, key=None):
 
 
 def test_qgroundcontrol_startup_sequence(tmp_path):
-    veh = Vehicle(tmp_path)
+    veh = Vehicle(tmp_path, "--speed", "2")   # vehicle time at twice the wall clock: the same steps, sooner
     try:
         t = qgc_startup(veh.name)
     finally:
         veh.stop()
-    assert t["params"] - t["protocol_version"] < 10.0   # every parameter in 10 s
+    assert t["params"] - t["protocol_version"] < 5.0    # every parameter in 10 s of vehicle time
 
 
 def test_qgroundcontrol_startup_sequence_signed(tmp_path):
@@ -125,7 +125,7 @@ def test_qgroundcontrol_startup_sequence_signed(tmp_path):
     fd = os.open(kf, os.O_WRONLY | os.O_CREAT, 0o600)
     os.write(fd, key)
     os.close(fd)
-    veh = Vehicle(tmp_path, "--key", str(kf))
+    veh = Vehicle(tmp_path, "--key", str(kf), "--speed", "2")
     try:
         qgc_startup(veh.name, key=key)
         # a ground station without the key gets nothing answered (this process's pymavlink speaks MAVLink 1 until
