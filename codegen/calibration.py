@@ -147,3 +147,58 @@ def firmware_constants(profile) -> dict[str, int]:
             "CAL_LINK_TIMEOUT_MS": ms(c["link_timeout_s"]), "CAL_RECOVERY_TIMEOUT_MS": ms(c["recovery_timeout_s"]),
             "CAL_MAX_DURATION_MS": ms(c["max_duration_s"]), "CAL_HOLD_US": HOLD_US,
             "CAL_N_ENTRIES": len(table(profile))}
+
+
+# ---------------------------------------------------------------------------------------------
+# The record the firmware sends down the link during a calibration (DEBUG_FLOAT_ARRAY "CALREC")
+# ---------------------------------------------------------------------------------------------
+#: the MAVLink command that starts (param1 = 1) or aborts (param1 = 0) the procedure
+COMMAND = 31010            # MAV_CMD_USER_1
+#: DEBUG_FLOAT_ARRAY name (char[10]) and array id (ABCSTATE is 1, PIDSTATE 2: codegen/contract.py)
+RECORD_NAME, RECORD_ARRAY_ID = "CALREC", 3
+#: data[0..4]: sequence number of the frame's first sample (samples since the start), samples in
+#: the frame, the depth before the first sample (RECORD_DEPTH_UM units), the state (the table entry
+#: playing + RECORD_STATE_FLAGS x RECORD_FLAG_*), the sample period (µs)
+RECORD_HEADER = ("seq", "n", "base_depth", "state", "period_us")
+RECORD_STATE_FLAGS = 64
+RECORD_FLAG_RECOVERY = 1  # a recovery is running
+RECORD_FLAG_ENDED = 2     # the last frame of a run
+#: at most this many samples per frame (data is float[58])
+RECORD_MAX_PER_FRAME = 58 - len(RECORD_HEADER)
+#: one sample is one 24-bit word (an integer float32 carries exactly): the depth change since the
+#: previous sample in RECORD_DEPTH_UM units (RECORD_DEPTH_BITS, offset by half its range), then the
+#: PWM in µs (RECORD_PWM_BITS, absolute); the depth is encoded against what the decoder has, so a
+#: change too large for the field is carried into the next samples, never lost
+RECORD_DEPTH_UM = 10
+RECORD_DEPTH_BITS, RECORD_PWM_BITS = 13, 11
+#: the longest control-period multiple a record sample may span before the budget refuses the profile
+RECORD_MAX_DECIM = 8
+
+
+def record_words_decode(base: int, words) -> tuple[list[int], list[int]]:
+    """(depths in RECORD_DEPTH_UM units, PWM in µs) of a frame's sample words."""
+    dh = 1 << (RECORD_DEPTH_BITS - 1)
+    q, depths, us = int(base), [], []
+    for w in words:
+        w = int(w)
+        q += (w >> RECORD_PWM_BITS) - dh
+        depths.append(q)
+        us.append(w & ((1 << RECORD_PWM_BITS) - 1))
+    return depths, us
+
+
+def record_words_encode(base: int, depths_um, pwm_us) -> tuple[list[int], int]:
+    """The firmware's encoding (calib.c), for tests: words and the decoder's depth after the last one."""
+    dh = 1 << (RECORD_DEPTH_BITS - 1)
+    q, out = int(base), []
+    for z, u in zip(depths_um, pwm_us):
+        target = _div_round(int(z), RECORD_DEPTH_UM)
+        d = max(-dh, min(dh - 1, target - q))
+        q += d
+        out.append(((d + dh) << RECORD_PWM_BITS) | max(0, min((1 << RECORD_PWM_BITS) - 1, int(u))))
+    return out, q
+
+
+def _div_round(a: int, b: int) -> int:
+    """a / b rounded half away from zero (what calib.c does)."""
+    return (a + b // 2) // b if a >= 0 else -((-a + b // 2) // b)

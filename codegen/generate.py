@@ -8,6 +8,7 @@ compiler and no include path of ours):
 - abc_controller.c  the step, the exp table and the fuzzy sets
 - abc_app_config.h  the firmware's settings and the law's telemetry array layout
 - abc_law.h         what the firmware needs of the law: its name, its telemetry values, host-port accessors
+- abc_calib.h       the calibration procedure's table, envelope and record layout (codegen/calibration.py)
 - abc_fixed.h       the integer primitives (a copy of codegen/c/abc_fixed.h; fixed point only)
 
 The profile's `controller` ("abc" or "pid") picks the law, its `numeric` the number format.
@@ -34,7 +35,10 @@ from .resources import codegen_dir
 from .variants import Field  # noqa: F401  (the struct field type, for callers)
 
 TEMPLATE_DIR = codegen_dir() / "templates"
-OUTPUTS = ("abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_config.h", "abc_law.h", "abc_fixed.h")
+OUTPUTS = ("abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_config.h", "abc_law.h", "abc_calib.h",
+           "abc_fixed.h")
+#: rendered for every variant (the firmware's, not the law's)
+COMMON_TEMPLATES = {"abc_calib.h": "abc_calib.h.j2"}
 
 
 def state_fields(d: FixedDesign) -> list[Field]:
@@ -88,6 +92,21 @@ def app_context(profile: Profile, law: str = "abc") -> dict:
                 app_fields=contract.TELEMETRY_APP_FIELDS)
 
 
+def calib_context(profile: Profile) -> dict:
+    """Values of abc_calib.h: the calibration table and numbers, and the record's layout."""
+    from . import calibration as cal
+    from .telemetry import calibration_record
+
+    consts = cal.firmware_constants(profile)
+    if consts["CAL_MAX_DEPTH_UM"] // cal.RECORD_DEPTH_UM >= 2**24:   # the record's base depth is an exact float32
+        raise ProfileError(f"profile '{profile.name}': [calibration] max_depth_m must be below "
+                           f"{2**24 * cal.RECORD_DEPTH_UM * 1e-6:.1f} m (the record's depth field)")
+    return dict(constants=sorted(consts.items()), table=cal.table(profile), rec=calibration_record(profile),
+                command=cal.COMMAND, rec_name=cal.RECORD_NAME, rec_id=cal.RECORD_ARRAY_ID,
+                rec_header=len(cal.RECORD_HEADER), depth_um=cal.RECORD_DEPTH_UM, depth_bits=cal.RECORD_DEPTH_BITS,
+                pwm_bits=cal.RECORD_PWM_BITS, state_flags=cal.RECORD_STATE_FLAGS, max_entries=cal.MAX_ENTRIES)
+
+
 def render(profile: Profile, fd=None) -> dict[str, str]:
     """All output files of the profile's variant as {name: text}; raises ProfileError before anything
     exists on disk.  The variant object (codegen/variants.py) says which templates render and builds
@@ -101,8 +120,9 @@ def render(profile: Profile, fd=None) -> dict[str, str]:
     env = _env()
     ctx = v.context(profile, d)
     ctx.update(app_context(profile, v.law))
+    ctx.update(calib_context(profile))
     out = {}
-    for name, tname in v.templates_to_render().items():
+    for name, tname in {**v.templates_to_render(), **COMMON_TEMPLATES}.items():
         ctx["preamble"] = preamble(f"codegen/templates/{tname}", profile)
         out[name] = env.get_template(tname).render(**ctx)
     for name, text in v.extra_files(profile).items():

@@ -93,12 +93,53 @@ def frame_sizes_pymavlink() -> dict[str, int]:
     return {k: len(v.pack(mav)) for k, v in msgs.items()}
 
 
-def budget(profile: Profile, signed: bool = False) -> dict:
-    """Bytes per second of the telemetry set against the link's allowance (`signed`: every frame signed)."""
+def record_frame_bytes(per_frame: int, signed: bool = False) -> int:
+    """Worst-case size of one CALREC frame with `per_frame` samples (codegen/calibration.py's layout)."""
+    from .calibration import RECORD_HEADER
+
+    return MAVLINK2_OVERHEAD + (MAVLINK2_SIGNATURE if signed else 0) + 20 + 4 * (len(RECORD_HEADER) + per_frame)
+
+
+def _record_layout(profile: Profile, decim: int) -> dict:
+    """The calibration record with one sample per `decim` control periods: samples per frame (one frame
+    per telemetry period, at most RECORD_MAX_PER_FRAME samples) and frames per second."""
+    from .calibration import RECORD_MAX_PER_FRAME
+
+    rate = profile.rate_hz / decim
+    per_frame = max(1, min(RECORD_MAX_PER_FRAME, int(round(rate / profile.telemetry["rate_hz"]))))
+    return {"decim": decim, "sample_rate_hz": rate, "per_frame": per_frame, "frames_per_s": rate / per_frame}
+
+
+def calibration_record(profile: Profile) -> dict:
+    """The record's layout: the smallest decimation (1 = one sample per control period) whose
+    calibrating telemetry set fits the UART's share and the radio; ProfileError if none up to
+    RECORD_MAX_DECIM does."""
+    from .calibration import RECORD_MAX_DECIM
+
+    for decim in range(1, RECORD_MAX_DECIM + 1):
+        lay = _record_layout(profile, decim)
+        b = budget(profile, calibrating=lay)
+        if b["total_bytes_per_s"] <= min(b["allowed_bytes_per_s"], b["radio_bytes_per_s"]):
+            return lay
+    raise ProfileError(
+        f"{profile.source}: the calibration record does not fit the link even at one sample per {RECORD_MAX_DECIM} "
+        f"control periods; raise [telemetry] radio_bytes_per_s (a faster radio) or lower [telemetry] rate_hz")
+
+
+def budget(profile: Profile, signed: bool = False, calibrating: dict | bool = False) -> dict:
+    """Bytes per second of the telemetry set against the link's allowance (`signed`: every frame signed).
+
+    `calibrating` (True, or a layout from calibration_record): the set during a calibration, where
+    the calibration record (DEBUG_FLOAT_ARRAY "CALREC") replaces the controller's state array."""
     t = profile.telemetry
     sizes = frame_sizes(signed)
     per_s = {"HEARTBEAT": 1.0, "SCALED_PRESSURE": t["rate_hz"], "SERVO_OUTPUT_RAW": t["rate_hz"],
              "DEBUG_FLOAT_ARRAY": t["rate_hz"], "STATUSTEXT": STATUSTEXT_PER_S}
+    if calibrating:
+        lay = calibrating if isinstance(calibrating, dict) else calibration_record(profile)
+        del sizes["DEBUG_FLOAT_ARRAY"], per_s["DEBUG_FLOAT_ARRAY"]
+        sizes["CALREC"] = record_frame_bytes(lay["per_frame"], signed)
+        per_s["CALREC"] = lay["frames_per_s"]
     rows = {k: {"bytes": sizes[k], "per_s": per_s[k], "bytes_per_s": sizes[k] * per_s[k]} for k in sizes}
     total = sum(r["bytes_per_s"] for r in rows.values())
     link = t["baud"] / 10.0
@@ -121,4 +162,5 @@ def check_budget(profile: Profile) -> dict:
             f"{profile.source}: [telemetry] rate_hz = {t['rate_hz']:g} needs {b['total_bytes_per_s']:.0f} B/s but the radio "
             f"carries {b['radio_bytes_per_s']:g} B/s over the air ([telemetry] radio_bytes_per_s); lower rate_hz or use a "
             f"faster radio")
+    b["calibrating"] = budget(profile, calibrating=calibration_record(profile))
     return b

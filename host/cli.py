@@ -180,6 +180,13 @@ def cmd_vehicle(a) -> int:
     prof, plant = load_profile(a.profile), load_plant(a.plant)
     if (a.port is None) == (not a.pty):
         raise ProfileError("give exactly one of --port URL or --pty")
+    faults = None
+    if a.fault:
+        from host.faults import parse_faults
+
+        faults = parse_faults(a.fault)   # a bad SPEC: one line before any work
+        if a.board == "elf":
+            raise ProfileError("--fault with --board elf: fault injection is for the host build (--board host)")
     import signal
 
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C even when started in the background
@@ -209,7 +216,7 @@ def cmd_vehicle(a) -> int:
                                   elf=require_elf(a.elf), out_csv=a.out)
         else:
             res = run_vehicle(prof, plant, port, a.initial_depth, parse_setpoint(a.setpoint), a.duration, a.speed,
-                              a.out, key=key)
+                              a.out, key=key, faults=faults)
     except KeyboardInterrupt:   # while the firmware was still building
         print("vehicle: stopped", file=sys.stderr)
         return 0
@@ -307,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--elf", default=None, help="firmware image for --board elf (default: build/firmware/abc-depth.elf)")
     w.add_argument("--key", metavar="FILE", help="MAVLink signing key (abcdepth keygen), built into the host build "
                                                 "as make firmware SIGNING_KEY=FILE does")
+    w.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a sensor fault (host build; repeatable; T from the vehicle's boot): the forms of "
+                        "abcdepth sim --fault (host/faults.py)")
     w.set_defaults(func=cmd_vehicle)
     from host.sweep.cli import add_sweep_parser
 

@@ -24,8 +24,8 @@ from .plant import Plant, PlantParams
 from .sim import Run, Schedule, setpoint_at
 
 FW = firmware_dir()
-APP_SOURCES = ["app/app.c", "app/ms5837.c", "app/telemetry.c", "host/hal_host.c"]
-HEADERS = ["app/app.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "hal/abc_hal.h", "host/hal_host.h"]
+APP_SOURCES = ["app/app.c", "app/calib.c", "app/ms5837.c", "app/telemetry.c", "host/hal_host.c"]
+HEADERS = ["app/app.h", "app/calib.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "hal/abc_hal.h", "host/hal_host.h"]
 G = 9.80665
 CDEF = """
 extern "Python+C" {

@@ -85,12 +85,18 @@ class SerialPort:
 
 
 def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule: Schedule, duration: float | None,
-                speed: float = 1.0, out_csv: str | None = None, status=sys.stderr, key: bytes | None = None) -> dict:
+                speed: float = 1.0, out_csv: str | None = None, status=sys.stderr, key: bytes | None = None,
+                faults=None) -> dict:
     """Run until `duration` s of vehicle time (or forever); return counters.
 
     `key` builds MAVLink signing into the host build (the same generated header as `make firmware
-    SIGNING_KEY=...`): the vehicle signs its frames and takes only signed commands."""
+    SIGNING_KEY=...`): the vehicle signs its frames and takes only signed commands.  `faults`: sensor
+    faults (host/faults.py FaultSpec list) with their times from the vehicle's boot."""
     fw = FirmwareSim(profile, plant, z0, key=key)
+    if faults:
+        from .faults import Injector
+
+        Injector(list(faults), t0_us=0).attach(fw)
     buf = fw.ffi.new("uint8_t[]", 4096)
     csv = open(out_csv, "w", buffering=1) if out_csv else None
     if csv:

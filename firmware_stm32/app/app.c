@@ -77,6 +77,7 @@ static void fail(app_t *app, uint32_t bits)
     app->gate.run = 0u;
     app->bus_fail_run = 0u;
     output(app, pwm_neutral());
+    calib_stop(&app->cal, CALIB_END_SENSOR);   /* a calibration ends: neutral and the failsafe */
 }
 
 void app_init(app_t *app)
@@ -93,6 +94,7 @@ void app_init(app_t *app)
     app->t_next_ctl_us = app->t_boot_us;
     app->setpoint_um = APP_SETPOINT_UM;
     abc_init(&app->ctl);
+    calib_init(&app->cal);
     (void)ms5837_init(&app->sensor, abc_hal_i2c_bus(), (ms5837_variant_t)APP_SENSOR_VARIANT,
                       (ms5837_osr_t)APP_SENSOR_OSR);
     app->sensor.retry_limit = (uint8_t)APP_BUS_RETRIES;
@@ -236,6 +238,30 @@ static void poll_sensor(app_t *app, uint32_t now)
     }
 }
 
+/* One control period of the calibration (calib.h): its stair, or the controller holding its
+ * set-point; at its end neutral for this period, then the normal depth hold at the depth it gives. */
+static void calibrate(app_t *app, uint32_t now)
+{
+    calib_out_t o = calib_step(&app->cal, app->depth_um, now, APP_PERIOD_US);
+    if (o.kind == CALIB_OUT_PWM) {
+        app->ctl.started = 0;               /* the law is not in charge: its filters restart at the next hold */
+        output(app, o.pwm_us);
+    } else if (o.kind == CALIB_OUT_HOLD) {
+        if (o.restart) {
+            app->ctl.started = 0;
+        }
+        abc_step(&app->ctl, app->depth_um, o.setpoint_um);
+        app->control_steps += 1u;
+        output(app, (uint16_t)app->ctl.pwm);
+    } else {
+        app_set_setpoint(app, o.setpoint_um);
+        app->ctl.started = 0;
+        output(app, pwm_neutral());
+        return;
+    }
+    calib_record(&app->cal, app->depth_um, app->pwm_us);
+}
+
 void app_step(app_t *app)
 {
     uint32_t now = abc_hal_micros();
@@ -282,11 +308,14 @@ void app_step(app_t *app)
                 app->t_next_ctl_us = now + APP_PERIOD_US;  /* overrun: do not try to catch up */
             }
             app->have_sample = false;
-            if (app->armed) {
+            if (app->armed && calib_active(&app->cal)) {
+                calibrate(app, now);
+            } else if (app->armed) {
                 abc_step(&app->ctl, app->depth_um, app->setpoint_um);
                 app->control_steps += 1u;
                 output(app, (uint16_t)app->ctl.pwm);
             } else {
+                calib_stop(&app->cal, CALIB_END_DISARMED);
                 app->ctl.started = 0;
                 output(app, pwm_neutral());
             }

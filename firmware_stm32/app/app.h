@@ -14,6 +14,7 @@
 
 #include "abc_app_config.h"
 #include "abc_controller.h"
+#include "calib.h"
 #include "ms5837.h"
 
 typedef enum {
@@ -79,6 +80,7 @@ struct app {
     uint16_t bus_giveup_run;   /* driver faults on the bus in a row without a sample in between */
     uint32_t bus_failed_periods; /* such periods since boot */
     uint32_t bus_giveups;      /* driver bus faults (retries exhausted) since boot */
+    calib_t cal;               /* the calibration procedure (calib.h); started by the telemetry */
     app_hook_t hook;
     void *hook_ctx;
 };

@@ -193,8 +193,8 @@ static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t 
     }
     param[0] = c.param1; param[1] = c.param2; param[2] = c.param3; param[3] = c.param4;
     param[4] = c.param5; param[5] = c.param6; param[6] = c.param7;
-    tag = (c.command == MAV_CMD_COMPONENT_ARM_DISARM && (c.param1 == 1.0f || c.param1 == 0.0f)) ?
-          1 + (int32_t)c.param1 : 0;
+    tag = ((c.command == MAV_CMD_COMPONENT_ARM_DISARM || c.command == CAL_MAV_CMD) &&
+           (c.param1 == 1.0f || c.param1 == 0.0f)) ? 1 + (int32_t)c.param1 : 0;
     /* a retransmission (confirmation > 0) of the command acted on last: the same answer, no action */
     if (c.confirmation > 0u && g_last_cmd.valid && g_last_cmd.sysid == msg->sysid && g_last_cmd.compid == msg->compid &&
         g_last_cmd.command == c.command && same_floats(g_last_cmd.param, param, 7u)) {
@@ -205,9 +205,20 @@ static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t 
     if (c.command == MAV_CMD_COMPONENT_ARM_DISARM && (c.param1 == 1.0f || c.param1 == 0.0f)) {
         app->armed = c.param1 == 1.0f;
         result = MAV_RESULT_ACCEPTED;
+    } else if (c.command == CAL_MAV_CMD && (c.param1 == 1.0f || c.param1 == 0.0f)) {
+        /* ---- calibration (calib.h): param1 1 start, 0 abort; a refusal's reason follows as STATUSTEXT ---- */
+        if (c.param1 == 0.0f) {
+            calib_request_abort(&app->cal);
+            result = MAV_RESULT_ACCEPTED;
+        } else {
+            result = calib_request_start(&app->cal, app->armed, app->mode == APP_MODE_CONTROL, app->depth_um,
+                                         abc_hal_micros()) == CALIB_START_OK ? MAV_RESULT_ACCEPTED : MAV_RESULT_DENIED;
+        }
+        /* ---- end calibration ---- */
     } else {
         t->rx_refused += 1u;
-        result = c.command == MAV_CMD_COMPONENT_ARM_DISARM ? MAV_RESULT_DENIED : MAV_RESULT_UNSUPPORTED;
+        result = (c.command == MAV_CMD_COMPONENT_ARM_DISARM || c.command == CAL_MAV_CMD) ? MAV_RESULT_DENIED :
+                 MAV_RESULT_UNSUPPORTED;
     }
     t->cmds_applied += 1u;
     g_last_cmd.valid = 1u;
@@ -271,6 +282,18 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t
     if (framing == MAVLINK_FRAMING_OK) {
         t->rx_frames += 1u;
     }
+    /* ---- calibration (calib.h): the ground station's HEARTBEAT is its dead-man's switch; it counts
+     * only as MAVLink 2 from a ground-station id, with a key only signed with it, without one unsigned ---- */
+    if (msg->msgid == MAVLINK_MSG_ID_HEARTBEAT && framing == MAVLINK_FRAMING_OK && msg->magic == MAVLINK_STX &&
+        from_gcs(msg->sysid)) {
+#ifndef ABC_SIGNING
+        if (!signed_frame)
+#endif
+        {
+            calib_gcs_heartbeat(&app->cal, abc_hal_micros());
+        }
+    }
+    /* ---- end calibration ---- */
     if (!is_command(msg->msgid)) {
         return;
     }
@@ -306,6 +329,28 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t
         handle_setpoint(t, app, msg);
     }
 }
+
+/* ---- calibration (calib.h): its record frames as they fill, and its texts (start, refusal, end)
+ * ahead of the others, within the one-per-second STATUSTEXT budget ---- */
+static void calib_send(telem_t *t, app_t *app, uint32_t now)
+{
+    float data[58];
+    char text[CALIB_TEXT_LEN];
+    uint8_t severity;
+    static const char name[10] = CAL_REC_NAME;
+    if (calib_take_frame(&app->cal, data)) {
+        mavlink_message_t m;
+        mavlink_msg_debug_float_array_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, (uint64_t)now, name,
+                                                (uint16_t)CAL_REC_ARRAY_ID, data);
+        send(t, &m);
+    }
+    if (app->cal.text_pending && (int32_t)(now - t->t_next_text_us) >= 0 &&
+        calib_take_text(&app->cal, text, &severity)) {
+        send_text(t, severity, text);
+        t->t_next_text_us = now + TELEM_TEXT_MIN_US;
+    }
+}
+/* ---- end calibration ---- */
 
 uint32_t telem_count(int what)
 {
@@ -412,6 +457,7 @@ void telem_poll(telem_t *t, app_t *app)
         t->t_next_hb_us = now + TELEM_HB_PERIOD_US;
         send_heartbeat(t, app);
     }
+    calib_send(t, app, now);
     if ((app->fault_flags != t->last_faults || (uint32_t)app->mode != t->last_mode) &&
         (int32_t)(now - t->t_next_text_us) >= 0) {
         uint32_t new_faults = app->fault_flags & ~t->last_faults;
@@ -467,6 +513,9 @@ void telem_poll(telem_t *t, app_t *app)
         mavlink_msg_servo_output_raw_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, &m, now, 0u, servo, 0u,
                                                0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u, 0u);
         send(t, &m);
+        if (calib_active(&app->cal)) {
+            return;   /* calibrating: the record (calib_send) takes the state array's place in the budget */
+        }
         for (k = 0u; k < 58u; ++k) {
             v[k] = 0.0f;
         }

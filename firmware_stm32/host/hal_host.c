@@ -218,6 +218,13 @@ int32_t host_get(int what)
     case HOST_BUS_GIVEUPS: return (int32_t)g_app.bus_giveups;
     case HOST_BUS_FAILED_PERIODS: return (int32_t)g_app.bus_failed_periods;
     case HOST_PROM_CHECK: return (int32_t)g_app.sensor.prom_check;
+    case HOST_CAL_ACTIVE: return calib_active(&g_app.cal) ? 1 : 0;
+    case HOST_CAL_ENTRY: return (int32_t)g_app.cal.entry;
+    case HOST_CAL_RECOVERING: return g_app.cal.recovering ? 1 : 0;
+    case HOST_CAL_REASON: return (int32_t)g_app.cal.reason;
+    case HOST_CAL_RUNS: return (int32_t)g_app.cal.runs;
+    case HOST_CAL_GCS_HB_US: return g_app.cal.have_gcs_hb ? (int32_t)g_app.cal.t_gcs_hb_us : -1;
+    case HOST_CAL_RECOVERIES: return (int32_t)g_app.cal.recoveries;
     default: return 0;
     }
 }

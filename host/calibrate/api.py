@@ -96,6 +96,11 @@ def calibrate_log(path, profile: Profile, base: PlantParams) -> Result:
     return _result(rec, profile, base, f"the plant file {base.name}: mass_kg + added_mass_kg")
 
 
+def calibrate_record(rec: Record, profile: Profile, base: PlantParams, mass_source: str) -> Result:
+    """Fit a record taken live (`abcdepth calibrate --port`); the mass etc. from the base plant file."""
+    return _result(rec, profile, base, mass_source)
+
+
 def _result(rec: Record, profile: Profile, base: PlantParams, mass_source: str) -> Result:
     fit = _fit(rec, profile, base)
     pd = fitted_plant_dict(base, fit)
@@ -201,5 +206,5 @@ def e1_ratio(profile: Profile, plant: PlantParams, fitted: Profile) -> dict:
     return out
 
 
-__all__ = ["Result", "calibrate_plant", "calibrate_log", "read_log", "fitted_plant_dict", "fitted_profile",
+__all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "fitted_plant_dict", "fitted_profile",
            "stopping_distance", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]

@@ -16,7 +16,17 @@ def add_calibrate_parser(sub) -> None:
     src.add_argument("--plant", default=None, help="simulate the procedure on this plant file (path or bundled name); "
                                                    "with --from-log: the vehicle's mass and the sensor")
     src.add_argument("--from-log", default=None, help="fit a recorded run: CSV with columns time_s, depth_m, pwm_us")
-    src.add_argument("--port", default=None, help="a real vehicle's serial port (not yet built)")
+    src.add_argument("--port", default=None, metavar="URL",
+                     help="run the firmware's procedure on a vehicle: serial device, a pty of abcdepth vehicle --pty, "
+                          "socket://host:port (with --plant: the vehicle's mass)")
+    live = c.add_argument_group("with --port")
+    live.add_argument("--baud", type=number(1, 10_000_000, integer=True), default=None,
+                      help="serial speed (default: the profile's [telemetry] baud)")
+    live.add_argument("--key", default=None, metavar="FILE",
+                      help="MAVLink signing key (abcdepth keygen): sign the uplink, check the downlink")
+    live.add_argument("--speed", type=number(0.01, 1000.0), default=1.0,
+                      help="the vehicle runs this many times faster than real time (a simulated one: abcdepth "
+                           "vehicle --speed); heartbeats and waits scale with it")
     c.add_argument("--profile", default="paper", help="controller profile: band, envelope ([calibration]), depth hold")
     c.add_argument("--out", required=True, help="output directory (plant.toml, profile.toml, report.md, record.csv)")
     c.add_argument("--seed", type=number(0, 2**63 - 1, integer=True), default=None,
@@ -28,17 +38,41 @@ def add_calibrate_parser(sub) -> None:
 def cmd_calibrate(a) -> int:
     from host.plant import load_plant
 
-    from .api import calibrate_log, calibrate_plant
+    from .api import CalibrationAbort, calibrate_log, calibrate_plant, calibrate_record
     from .report import write_outputs
 
-    if a.port is not None:
-        raise ProfileError("--port: not yet: the firmware procedure is not built; use --plant (simulation) or "
-                           "--from-log (a recorded run)")
+    if a.port is not None and a.from_log is not None:
+        raise ProfileError("--port and --from-log: give one source (a live run or a recorded one)")
+    if a.port is None:
+        for flag, given in (("--baud", a.baud is not None), ("--key", a.key is not None), ("--speed", a.speed != 1.0)):
+            if given:
+                raise ProfileError(f"{flag} is for a live run (--port URL)")
     if a.from_log is None and a.plant is None:
         raise ProfileError("give --plant FILE (simulate the procedure) or --from-log CSV (fit a recorded run)")
     check_output(a.out, "--out", is_dir=True)
     prof = load_profile(a.profile)
-    if a.from_log is not None:
+    if a.port is not None:
+        if a.seed is not None:
+            raise ProfileError("--seed is for a simulated run (--plant without --port)")
+        from host.telemetry.signing import read_key
+
+        from .live import run_live
+
+        key = read_key(Path(a.key)) if a.key is not None else None
+        base = load_plant(a.plant or "paper_vehicle")
+        if a.plant is None:
+            print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
+                  file=sys.stderr)
+        live = run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed, progress=sys.stderr)
+        out = Path(a.out)
+        if not live.complete:
+            out.mkdir(parents=True, exist_ok=True)
+            live.record.write_csv(out / "record.csv")
+            raise CalibrationAbort(f"calibration aborted by the vehicle: {live.reason}; nothing fitted, the record "
+                                   f"so far ({live.record.duration_s:.0f} s) is in {out / 'record.csv'}")
+        res = calibrate_record(live.record, prof, base, f"the plant file {base.name}: mass_kg + added_mass_kg")
+        source = f"live run on {a.port}" + (f" ({live.lost} record samples lost on the link, filled)" if live.lost else "")
+    elif a.from_log is not None:
         if a.seed is not None:
             raise ProfileError("--seed is for a simulated run (--plant without --from-log)")
         base = load_plant(a.plant or "paper_vehicle")

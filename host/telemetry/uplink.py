@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from .protocol import CMD_ARM_DISARM, MSG_ID_SETPOINT, SETPOINT_TYPE_MASK, mavlink2
+from .protocol import CMD_ARM_DISARM, CMD_CALIBRATION, MSG_ID_SETPOINT, SETPOINT_TYPE_MASK, mavlink2
 
 ACK_TRIES = 8
 ACK_TIMEOUTS_S = tuple(min(0.3 * 1.25 ** k, 1.5) for k in range(ACK_TRIES))   # wait after each send
@@ -22,7 +22,7 @@ ACK_TIMEOUT_S = ACK_TIMEOUTS_S[0]
 
 @dataclass
 class Command:
-    kind: str                    # "setpoint", "arm" or "disarm"
+    kind: str                    # "setpoint", "arm", "disarm", "cal-start" or "cal-abort"
     value: float | None = None   # the depth for "setpoint", m (down positive)
     result: str = "not sent"     # accepted, or MAV_RESULT name without the prefix, "no ack", "not sent"
     tries: int = 0
@@ -32,17 +32,21 @@ class Command:
 
     @property
     def ack_command(self) -> int:
+        if self.kind.startswith("cal-"):
+            return CMD_CALIBRATION
         return MSG_ID_SETPOINT if self.kind == "setpoint" else CMD_ARM_DISARM
 
     @property
     def ack_tag(self) -> int:
-        """What the firmware puts in COMMAND_ACK.result_param2 for this command (0 before it is sent)."""
+        """What the firmware puts in COMMAND_ACK.result_param2 for this command (0 before it is sent):
+        1 + param1 for arm/disarm and the calibration's start/abort."""
         if self.kind == "setpoint":
             return self.time_boot_ms or 0
-        return 2 if self.kind == "arm" else 1
+        return 2 if self.kind in ("arm", "cal-start") else 1
 
     def describe(self) -> str:
-        return f"set-point {self.value:g} m" if self.kind == "setpoint" else self.kind
+        names = {"cal-start": "calibration start", "cal-abort": "calibration abort"}
+        return f"set-point {self.value:g} m" if self.kind == "setpoint" else names.get(self.kind, self.kind)
 
     def as_dict(self) -> dict:
         return {"command": self.kind, "value": self.value, "result": self.result, "tries": self.tries}
@@ -58,8 +62,8 @@ def encode_command(mav, cmd: Command, time_boot_ms: int, target: tuple[int, int]
             cmd.time_boot_ms, ts, tc, mavlink2.MAV_FRAME_LOCAL_NED, SETPOINT_TYPE_MASK,
             0.0, 0.0, float(cmd.value), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     else:
-        msg = mavlink2.MAVLink_command_long_message(ts, tc, CMD_ARM_DISARM, min(cmd.tries, 255),
-                                                    1.0 if cmd.kind == "arm" else 0.0, 0, 0, 0, 0, 0, 0)
+        msg = mavlink2.MAVLink_command_long_message(ts, tc, cmd.ack_command, min(cmd.tries, 255),
+                                                    1.0 if cmd.kind in ("arm", "cal-start") else 0.0, 0, 0, 0, 0, 0, 0)
     raw = msg.pack(mav)
     mav.seq = (mav.seq + 1) % 256
     return raw

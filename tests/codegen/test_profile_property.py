@@ -60,7 +60,7 @@ def cross_compile(gen, tmp):
 
     flags = firmware_flags()["cflags"] + ["-DABC_APP_SETTINGS", "-I", str(gen), "-I", str(fw / "board"),
                                           "-I", str(fw / "hal"), "-I", str(fw / "app"), "-isystem", str(mav)]
-    srcs = [gen / "abc_controller.c"] + [fw / "app" / n for n in ("app.c", "telemetry.c", "ms5837.c")] + \
+    srcs = [gen / "abc_controller.c"] + [fw / "app" / n for n in ("app.c", "calib.c", "telemetry.c", "ms5837.c")] + \
            [fw / "board" / n for n in ("hal_stm32.c", "pwm.c", "uart.c")]
     for s in srcs:
         r = subprocess.run(["arm-none-eabi-gcc", *flags, "-c", str(s), "-o", str(tmp / (s.stem + ".o"))],
