@@ -100,7 +100,7 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
     buf = fw.ffi.new("uint8_t[]", 4096)
     csv = open(out_csv, "w", buffering=1) if out_csv else None
     if csv:
-        csv.write("time_s,depth_true_m,depth_meas_m,setpoint_m,pwm_us,mode\n")
+        csv.write("time_s,depth_true_m,depth_meas_m,setpoint_m,pwm_us,mode,cal\n")
     last_sched = None
     sent = received = 0
     interrupted = False
@@ -127,7 +127,7 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
                 depth, pwm, tus, spl = fw.log
                 for i in range(logged, len(depth)):
                     csv.write(f"{tus[i] * 1e-6:.6f},{fw.plant.z:.6f},{depth[i] * 1e-6:.6f},{spl[i] * 1e-6:.6f},{pwm[i]},"
-                              f"{fw.get('MODE')}\n")
+                              f"{fw.get('MODE')},{fw.get('CAL_ACTIVE')}\n")
                 logged = len(depth)
             lag = fw.t_us * 1e-6 / speed - (time.monotonic() - t_wall0)
             if lag > 0:

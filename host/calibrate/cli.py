@@ -47,8 +47,9 @@ def cmd_calibrate(a) -> int:
         for flag, given in (("--baud", a.baud is not None), ("--key", a.key is not None), ("--speed", a.speed != 1.0)):
             if given:
                 raise ProfileError(f"{flag} is for a live run (--port URL)")
-    if a.from_log is None and a.plant is None:
-        raise ProfileError("give --plant FILE (simulate the procedure) or --from-log CSV (fit a recorded run)")
+    if a.from_log is None and a.plant is None and a.port is None:
+        raise ProfileError("give --plant FILE (simulate the procedure), --from-log CSV (fit a recorded run) or "
+                           "--port URL (run it on a vehicle)")
     check_output(a.out, "--out", is_dir=True)
     prof = load_profile(a.profile)
     if a.port is not None:
@@ -71,6 +72,7 @@ def cmd_calibrate(a) -> int:
             raise CalibrationAbort(f"calibration aborted by the vehicle: {live.reason}; nothing fitted, the record "
                                    f"so far ({live.record.duration_s:.0f} s) is in {out / 'record.csv'}")
         res = calibrate_record(live.record, prof, base, f"the plant file {base.name}: mass_kg + added_mass_kg")
+        res.recoveries = live.recoveries
         source = f"live run on {a.port}" + (f" ({live.lost} record samples lost on the link, filled)" if live.lost else "")
     elif a.from_log is not None:
         if a.seed is not None:

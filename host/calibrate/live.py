@@ -42,6 +42,7 @@ class LiveResult:
     lost: int = 0                  # record samples lost on the link (filled in)
     frames: int = 0
     wall_s: float = 0.0
+    recoveries: int = 0            # as the vehicle counted them (its end text)
 
     @property
     def complete(self) -> bool:
@@ -218,7 +219,8 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
                                 if tx.startswith("CAL: refused: ")), None)
                     raise LiveError(f"{bad.describe()}: refused by the vehicle ({bad.result})"
                                     + (f": {why}" if why else ""))
-            elapsed = (now - phase_t) * speed         # vehicle seconds in this phase
+            wall = now - phase_t                      # in this phase: wall seconds, and vehicle seconds
+            elapsed = wall * speed
             if phase == "connect":
                 if "mode" in state:
                     armed, mode = state["armed"] >= 0.5, int(state["mode"])
@@ -226,7 +228,7 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
                         prog.message("calibrate: arming the vehicle")
                         queue = start_queue(Command("arm"))
                     phase, phase_t = "control", now
-                elif elapsed > connect_timeout_s:
+                elif wall > connect_timeout_s:
                     raise LiveError(f"--port {port_url}: no telemetry from vehicle {sysid} in {connect_timeout_s:g} s "
                                     f"(check the port, --baud {baud} and --key)")
             elif phase == "control":
@@ -234,8 +236,8 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
                     prog.message(f"calibrate: depth control; set-point {env['centre_m']:g} m (the envelope's centre)")
                     queue = start_queue(Command("setpoint", float(env["centre_m"])))
                     phase, phase_t = "approach", now
-                elif elapsed > connect_timeout_s + profile.firmware["arming_s"]:
-                    raise LiveError(f"the vehicle is not in armed depth control after {elapsed:.0f} s (mode "
+                elif wall > connect_timeout_s + profile.firmware["arming_s"]:
+                    raise LiveError(f"the vehicle is not in armed depth control after {wall:.0f} s (mode "
                                     f"{int(state.get('mode', -1))}); check its sensor and arming")
             elif phase == "approach":
                 z = state.get("depth_m", math.nan)
@@ -245,7 +247,7 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
                                  f"[{env['trigger_low_m']:g}, {env['trigger_high_m']:g}] m; starting")
                     queue = start_queue(Command("cal-start"))
                     phase, phase_t = "starting", now
-                elif elapsed > approach_timeout_s:
+                elif elapsed > approach_timeout_s and wall > 10.0:
                     raise LiveError(f"the vehicle did not reach the envelope's centre {env['centre_m']:g} m in "
                                     f"{approach_timeout_s:g} s (at {z:.2f} m)")
                 prog.show(elapsed, f"calibrate: approaching {env['centre_m']:g} m, depth {z:5.2f} m")
@@ -265,9 +267,9 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
                     prog.show(t_run, f"calibrate: {_stage(table, rec.entry, rec.recovering):<14s} entry "
                                      f"{rec.entry + 1:2d}/{len(table)}  depth {z:5.2f} m  PWM {pwm:6.1f} µs  "
                                      f"time left {left:5.1f} s  lost {rec.lost}")
-                if end_seen_t is not None and (reason is not None or (now - end_seen_t) * speed > 3.0):
+                if end_seen_t is not None and (reason is not None or now - end_seen_t > max(1.0, 3.0 / speed)):
                     break
-                if last_rec_t is not None and (now - last_rec_t) * speed > max(5.0, 3 * c["link_timeout_s"]):
+                if last_rec_t is not None and now - last_rec_t > max(3.0, max(5.0, 3 * c["link_timeout_s"]) / speed):
                     raise LiveError(f"no calibration record for {(now - last_rec_t) * speed:.0f} s; the link or the "
                                     "vehicle stopped (the vehicle aborts by itself without our heartbeat)")
             if not data:
@@ -298,11 +300,9 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
     if interrupted and phase != "running":
         raise LiveError("interrupted before the calibration started; the abort command was sent")
     events = [(tt, tx) for tt, tx in texts]
-    for tt, tx in texts:   # the vehicle counts its recoveries in its end text
-        m = re.search(r"(\d+) recoveries", tx)
-        events += [(tt, "recovery (counted by the vehicle)")] * (int(m.group(1)) if m else 0)
+    recoveries = max([int(m.group(1)) for _, tx in texts if (m := re.search(r"(\d+) recoveries", tx))], default=0)
     record = Record(np.array(t), np.array(z), np.array(p), profile.neutral_us,
                     events=events, aborted=None if reason in ("done", "time cap") else reason)
     prog.show(0, f"calibrate: {reason}: {rec.n} samples ({rec.lost} lost on the link, filled), "
                  f"{rec.frames} frames", final=True)
-    return LiveResult(record, reason or "record ended", texts, rec.lost, rec.frames, time.monotonic() - t0)
+    return LiveResult(record, reason or "record ended", texts, rec.lost, rec.frames, time.monotonic() - t0, recoveries)

@@ -46,7 +46,7 @@ class Record:
 
     def write_csv(self, path) -> None:
         data = np.column_stack([self.t, self.depth, self.pwm])
-        np.savetxt(path, data, delimiter=",", header="time_s,depth_m,pwm_us", comments="", fmt=["%.3f", "%.4f", "%.2f"])
+        np.savetxt(path, data, delimiter=",", header="time_s,depth_m,pwm_us", comments="", fmt=["%.3f", "%.5f", "%.2f"])
 
 
 @dataclass
