@@ -98,3 +98,17 @@ class CalRecord:
         for t, z, p, f in zip(*self.rows()):
             out.append(f"{t:.3f},{z:.5f},{p:.0f},{f}")
         return "\n".join(out) + "\n"
+
+
+def write_record_csv(rec: CalRecord, path) -> None:
+    """The record's CSV at `path`, whole or not at all (a temporary name, then renamed)."""
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        tmp.write_text(rec.csv_text())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -37,6 +37,9 @@ def add_log_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--baud", type=int, default=9600, help="serial speed (ignored by socket:// and loop://)")
     p.add_argument("--out", required=True, metavar="FILE.csv", help="CSV, one row per ABCSTATE frame (overwritten)")
     p.add_argument("--tlog", metavar="FILE.tlog", help="also write every frame as a MAVProxy .tlog (overwritten)")
+    p.add_argument("--cal-out", metavar="FILE.csv",
+                   help="also write the calibration record (DEBUG_FLOAT_ARRAY CALREC) as the CSV abcdepth calibrate "
+                        "--from-log reads (time_s, depth_m, pwm_us; lost samples filled and marked), at the end")
     u = p.add_argument_group("uplink (sent right after connecting, each waits for its COMMAND_ACK)")
     u.add_argument("--setpoint", type=float, metavar="D", help="new depth set-point, m (down positive)")
     a = u.add_mutually_exclusive_group()
@@ -165,7 +168,8 @@ def cmd_log(a) -> int:
 
     _validate_log(a)
     if a.replay is not None:
-        summary = replay_tlog(Path(a.replay), Path(a.out), sysid=a.sysid)
+        summary = replay_tlog(Path(a.replay), Path(a.out), sysid=a.sysid,
+                              cal_out=Path(a.cal_out) if a.cal_out else None)
     else:
         key = None
         if a.key is not None:
@@ -174,7 +178,8 @@ def cmd_log(a) -> int:
             key = read_key(Path(a.key))
         opts = LogOptions(port=a.port, out=Path(a.out), baud=a.baud, tlog=Path(a.tlog) if a.tlog else None,
                           commands=_commands(a), duration=a.duration, quiet=a.quiet, fsync=a.fsync,
-                          target=(a.sysid, a.compid), accept_v1=a.mavlink1, key=key)
+                          target=(a.sysid, a.compid), accept_v1=a.mavlink1, key=key,
+                          cal_out=Path(a.cal_out) if a.cal_out else None)
         logger = TelemetryLogger(opts)
         with _SigTerm():
             logger.open()

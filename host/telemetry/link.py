@@ -67,6 +67,8 @@ class LogSummary:
     stats: ParserStats = field(default_factory=ParserStats)
     commands: list[Command] = field(default_factory=list)
     signing: dict | None = None   # with --key: downlink frames by verdict (ok, unsigned, bad_signature, ...)
+    cal_samples: int | None = None  # with --cal-out: calibration record samples (and those lost on the link)
+    cal_lost: int = 0
 
     @property
     def commands_ok(self) -> bool:
@@ -86,6 +88,8 @@ class LogSummary:
                 ("".join(f", {v} {k.replace('_', ' ')} refused" for k, v in refused.items()))
         if self.bad_records:
             txt += f", {self.bad_records} unreadable records"
+        if self.cal_samples is not None:
+            txt += f", calibration record {self.cal_samples} samples ({self.cal_lost} lost)"
         return txt + f" -> {self.out}"
 
     def as_json(self) -> dict:
@@ -94,6 +98,8 @@ class LogSummary:
         d.update(self.stats.as_dict())
         d["commands"] = [c.as_dict() for c in self.commands]
         d["signing"] = dict(self.signing) if self.signing is not None else None
+        d["calibration_record"] = None if self.cal_samples is None else {"samples": self.cal_samples,
+                                                                          "lost": self.cal_lost}
         return d
 
 
@@ -114,6 +120,7 @@ class LogOptions:
     target: tuple[int, int] = (VEHICLE_SYSID, VEHICLE_COMPID)
     accept_v1: bool = False
     key: bytes | None = None   # MAVLink signing key: sign the uplink, check the downlink
+    cal_out: Path | None = None   # the calibration record's CSV (time_s, depth_m, pwm_us), written at the end
 
 
 def open_port(url: str, baud: int):
@@ -161,6 +168,11 @@ class TelemetryLogger:
             self._check = SignatureCheck(opts.key)
             self.summary.signing = self._check.counts
         self._warned: set[str] = set()
+        self.cal = None
+        if opts.cal_out is not None:
+            from .calrec import CalRecord
+
+            self.cal = CalRecord(opts.target[0])
         self._next_hb = 0.0
         self._bytes_since_frame_t = None    # when bytes started arriving without a good frame since
         self._csv = self._tlog = None
@@ -178,6 +190,10 @@ class TelemetryLogger:
     def open(self) -> None:
         o = self.opts
         check_output_path(o.out, "--out")
+        if o.cal_out is not None:
+            check_output_path(o.cal_out, "--cal-out")
+            if same_file(o.out, o.cal_out):
+                raise TelemetryError(f"--cal-out {o.cal_out}: same file as --out; give it another name")
         if o.tlog is not None:
             check_output_path(o.tlog, "--tlog")
             if same_file(o.out, o.tlog):
@@ -335,6 +351,8 @@ class TelemetryLogger:
                 sev = mavlink2.enums["MAV_SEVERITY"].get(msg.severity)
                 level = sev.name.removeprefix("MAV_SEVERITY_") if sev else msg.severity
                 self.status.message(f"vehicle {msg.get_srcSystem()}: [{level}] {text_of(msg.text)}")
+            if self.cal is not None:
+                self.cal.update(msg)
             line = self.rows.update(msg, host_us)
             if line is not None:
                 self._csv.write(line.encode())
@@ -406,4 +424,10 @@ class TelemetryLogger:
                     f.close()
             self.status.end()
             self.summary.stats = self.parser.stats
+            if self.cal is not None:
+                from .calrec import write_record_csv
+
+                self.summary.cal_samples, self.summary.cal_lost = self.cal.n, self.cal.lost
+                if self.cal.n:
+                    write_record_csv(self.cal, self.opts.cal_out)
             self.summary.duration_s = time.monotonic() - self._t0

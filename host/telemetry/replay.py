@@ -12,7 +12,7 @@ from .scanner import SeqTracker
 from .writers import CSV_HEADER, RecordFile, StateRows, check_output_path, same_file
 
 
-def replay_tlog(tlog: Path, out: Path, sysid: int = VEHICLE_SYSID) -> LogSummary:
+def replay_tlog(tlog: Path, out: Path, sysid: int = VEHICLE_SYSID, cal_out: Path | None = None) -> LogSummary:
     """A .tlog (MAVProxy format) back into the CSV, read with pymavlink.mavutil.mavlink_connection.
 
     The output appears only when the replay succeeded (written to a temporary name, then renamed)."""
@@ -29,6 +29,12 @@ def replay_tlog(tlog: Path, out: Path, sysid: int = VEHICLE_SYSID) -> LogSummary
     t0 = time.monotonic()
     summary = LogSummary(source=str(tlog), out=str(out))
     rows, seq, stats = StateRows(sysid), SeqTracker(), summary.stats
+    cal = None
+    if cal_out is not None:
+        from .calrec import CalRecord
+
+        check_output_path(Path(cal_out), "--cal-out")
+        cal = CalRecord(sysid)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.part")
     conn, f = None, None
     try:
@@ -55,6 +61,8 @@ def replay_tlog(tlog: Path, out: Path, sysid: int = VEHICLE_SYSID) -> LogSummary
             stats.frames += 1
             stats.per_type[t] = stats.per_type.get(t, 0) + 1
             seq.update(msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+            if cal is not None:
+                cal.update(msg)
             line = rows.update(msg, int(round(msg._timestamp * 1e6)))
             if line is not None:
                 f.write(line.encode())
@@ -69,6 +77,12 @@ def replay_tlog(tlog: Path, out: Path, sysid: int = VEHICLE_SYSID) -> LogSummary
         f.close()
         f = None
         os.replace(tmp, out)
+        if cal is not None:
+            from .calrec import write_record_csv
+
+            summary.cal_samples, summary.cal_lost = cal.n, cal.lost
+            if cal.n:
+                write_record_csv(cal, cal_out)
     finally:
         if f is not None:
             f.close()

@@ -109,7 +109,8 @@ def test_generated_f32_is_float_only_and_deterministic(tmp_path):
     p = PROFILES["paper"]
     a, b = render(p), render(p)
     assert a == b
-    assert set(a) == {"abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_config.h", "abc_law.h"}
+    assert set(a) == {"abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_config.h", "abc_law.h",
+                      "abc_calib.h"}
     assert not re.search(r"\bdouble\s+\w", a["abc_controller.c"]) and "ABC_NUMERIC_F32 1" in a["abc_config.h"]
     assert "float theta[9];" in a["abc_controller.h"]
     write(a, tmp_path)

@@ -73,7 +73,7 @@ class Ground:
         self.port.timeout = 0.002
         self.parser = FrameParser()
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=190)
-        self.frames, self.heartbeats, self.t_vehicle_ms = [], True, 0
+        self.frames, self.raw, self.heartbeats, self.t_vehicle_ms = [], [], True, 0
         self._next_hb = 0.0
 
     def _send(self, msg):
@@ -90,6 +90,7 @@ class Ground:
                 self._next_hb = now + 0.5 / SPEED
             for fr in self.parser.feed(self.port.read(4096)):
                 self.frames.append(fr.msg)
+                self.raw.append(fr.raw)
                 if fr.msg.get_type() == "SCALED_PRESSURE":
                     self.t_vehicle_ms = fr.msg.time_boot_ms
 
@@ -211,6 +212,22 @@ def test_abort_command_ends_in_neutral_then_depth_hold(tmp_path):
     assert any(t.startswith("CAL: abort: abort command") for t in g.texts()), g.texts()
     end = after_end(rows)
     assert abs(end["setpoint_m"] - min(max(end["depth_meas_m"], 1.0), 2.5)) < 2e-3   # the depth, inside the lines
+    # the logger decodes the same record from a capture: abcdepth log --replay --cal-out
+    from host.cli import main
+    from host.telemetry.writers import tlog_record
+
+    (tmp_path / "run.tlog").write_bytes(b"".join(tlog_record(1_700_000_000_000_000 + 1000 * i, r)
+                                                 for i, r in enumerate(g.raw)))
+    assert main(["log", "--replay", str(tmp_path / "run.tlog"), "--out", str(tmp_path / "state.csv"),
+                 "--cal-out", str(tmp_path / "rec.csv")]) == 0
+    with open(tmp_path / "rec.csv") as f:
+        rec = list(csv.DictReader(f))
+    cal_rows = [r for r in rows if r["cal"] == 1]
+    assert 350 <= len(rec) <= len(cal_rows) and all(r["filled"] == "0" for r in rec)   # 20 s at 20 Hz, none lost
+    off = next(o for o in range(3) if abs(float(rec[0]["depth_m"]) - cal_rows[o]["depth_meas_m"]) < 1e-5)
+    assert all(abs(float(a["depth_m"]) - b["depth_meas_m"]) <= 1e-5 + 1e-9 and float(a["pwm_us"]) == b["pwm_us"]
+               for a, b in zip(rec, cal_rows[off:]))
+    assert [float(a["time_s"]) for a in rec[:3]] == [0.0, 0.05, 0.1]
 
 
 def test_ctrl_c_of_calibrate_sends_the_abort(tmp_path):
