@@ -166,9 +166,9 @@ def test_full_calibration_through_the_firmware_fits_the_plant(tmp_path):
     assert abs(l - plant.u_l) <= 2 and abs(rr - plant.u_r) <= 2
     gl, gr = fit["gain_n_per_us"]
     # the bounds, except the reverse slope and the quadratic damping: through the firmware (the
-    # ABC as the hold, a sample ~1.5 sensor cycles old) g_l came out -4 % .. +14 % and d_q -18 % .. +26 %
-    # over 12 runs on this plant (docs/calibration.md, "Through the firmware"); the run's timing on the
-    # pty is not repeatable, so those two are held to the spread measured, not to 10 % / 25 %
+    # ABC as the hold) g_l came out up to +14 % and d_q -18 % .. +24 % over the runs on this plant
+    # during development (docs/calibration.md, "Through the firmware (measured)"); the run's timing on
+    # the pty is not repeatable, so those two are held to that spread, not to 10 % / 25 %
     assert abs(gr / plant.g_r - 1) <= 0.10 and abs(gl / plant.g_l - 1) <= 0.16
     assert abs(fit["net_buoyancy_n"] - plant.buoyancy) <= 0.1
     assert abs(fit["linear_damping_n_s_per_m"] / plant.d_lin - 1) <= 0.25
