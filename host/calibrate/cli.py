@@ -61,10 +61,10 @@ def cmd_calibrate(a) -> int:
 
         key = read_key(Path(a.key)) if a.key is not None else None
         base = load_plant(a.plant or "paper_vehicle")
+        live = run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed, progress=sys.stderr)
         if a.plant is None:
             print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
                   file=sys.stderr)
-        live = run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed, progress=sys.stderr)
         out = Path(a.out)
         if not live.complete:
             out.mkdir(parents=True, exist_ok=True)

@@ -139,7 +139,13 @@ def test_cli_json_files_and_log_round_trip(tmp_path, capsys, paper_run):
 def test_cli_refusals_are_one_line(tmp_path, capsys):
     assert main(["calibrate", "--port", "/dev/null", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not yet: the firmware procedure is not built" in err[0]
+    assert len(err) == 1 and "--port /dev/null: cannot open it" in err[0]
+    for argv, word in ((["--port", "x", "--from-log", "y.csv"], "one source"), (["--plant", "paper_vehicle",
+                        "--speed", "5"], "--speed is for a live run"), (["--port", "x", "--seed", "3"], "--seed")):
+        assert main(["calibrate", *argv, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0], err
+    assert not (tmp_path / "o").exists()
     # a record that never drove the thruster past the forward edge
     rec = run_procedure(load_profile("paper"), load_plant("paper_vehicle"))
     keep = rec.u <= 3.0
