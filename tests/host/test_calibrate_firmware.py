@@ -129,9 +129,9 @@ def run_ground(tmp, script, *extra, **vehicle):
     return g, v.rows()
 
 
-def check_band_and_end(rows):
-    """Every logged PWM inside the profile's band; the period a run ends is neutral, then the depth hold."""
-    prof = load_profile("paper")
+def check_band_and_end(rows, profile="paper"):
+    """Every logged PWM inside the profile's band; the index of the period the run ended."""
+    prof = load_profile(profile)
     lo, hi = cal.band(prof)
     assert all(NEUTRAL + lo <= r["pwm_us"] <= NEUTRAL + hi for r in rows)
     k = next(i for i in range(1, len(rows)) if rows[i - 1]["cal"] == 1 and rows[i]["cal"] == 0)
@@ -148,38 +148,45 @@ def start(g):
 
 
 # ---- the full run and the fit --------------------------------------------------------------------------
-def test_full_calibration_through_the_firmware_fits_the_plant(tmp_path):
-    plant = load_plant("paper_vehicle")
-    v = Vehicle(tmp_path)
+# the issue's bounds (edges µs, slopes and damping as fractions, B N); with the ABC as the hold the reverse
+# slope and the quadratic damping are held to the spread measured through the firmware instead (g_l up to
+# +14 %, d_q -18 % .. +24 % on paper_vehicle during development: docs/calibration.md, "Through the
+# firmware (measured)"); the run's timing on the pty is not repeatable
+ISSUE = {"edge": 2.0, "g_l": 0.10, "g_r": 0.10, "B": 0.1, "d_l": 0.25, "d_q": 0.25}
+ABC_HOLD = dict(ISSUE, g_l=0.16, d_q=0.30)
+
+
+@pytest.mark.parametrize("profile,plant_name,bounds", [("pid", "weak_thruster", ISSUE),
+                                                        ("paper", "paper_vehicle", ABC_HOLD)])
+def test_full_calibration_through_the_firmware_fits_the_plant(tmp_path, profile, plant_name, bounds):
+    plant = load_plant(plant_name)
+    v = Vehicle(tmp_path, profile=profile, plant=plant_name)
     try:
         t0 = time.monotonic()
         r = subprocess.run([sys.executable, "-m", "host.cli", "calibrate", "--port", v.name, "--speed", str(SPEED),
-                            "--plant", "paper_vehicle", "--out", str(tmp_path / "cal"), "--json"],
+                            "--profile", profile, "--plant", plant_name, "--out", str(tmp_path / "cal"), "--json"],
                            cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
         wall = time.monotonic() - t0
     finally:
         v.stop()
     assert r.returncode == 0, r.stderr[-3000:]
     fit = json.loads(r.stdout)
-    print(f"firmware calibration: {fit['duration_s']:.0f} s of vehicle time in {wall:.1f} s; {fit}")
+    print(f"firmware calibration ({profile}, {plant_name}): {fit['duration_s']:.0f} s of vehicle time in {wall:.1f} s; "
+          f"{fit}")
     l, rr = fit["deadzone_us"]
-    assert abs(l - plant.u_l) <= 2 and abs(rr - plant.u_r) <= 2
+    assert abs(l - plant.u_l) <= bounds["edge"] and abs(rr - plant.u_r) <= bounds["edge"]
     gl, gr = fit["gain_n_per_us"]
-    # the issue's bounds, except the reverse slope and the quadratic damping: through the firmware (the
-    # ABC as the hold) g_l came out up to +14 % and d_q -18 % .. +24 % over the runs on this plant
-    # during development (docs/calibration.md, "Through the firmware (measured)"); the run's timing on
-    # the pty is not repeatable, so those two are held to that spread, not to 10 % / 25 %
-    assert abs(gr / plant.g_r - 1) <= 0.10 and abs(gl / plant.g_l - 1) <= 0.16
-    assert abs(fit["net_buoyancy_n"] - plant.buoyancy) <= 0.1
-    assert abs(fit["linear_damping_n_s_per_m"] / plant.d_lin - 1) <= 0.25
-    assert abs(fit["quadratic_damping_n_s2_per_m2"] / plant.d_quad - 1) <= 0.30
+    assert abs(gl / plant.g_l - 1) <= bounds["g_l"] and abs(gr / plant.g_r - 1) <= bounds["g_r"]
+    assert abs(fit["net_buoyancy_n"] - plant.buoyancy) <= bounds["B"]
+    assert abs(fit["linear_damping_n_s_per_m"] / plant.d_lin - 1) <= bounds["d_l"]
+    assert abs(fit["quadratic_damping_n_s2_per_m2"] / plant.d_quad - 1) <= bounds["d_q"]
     assert fit["duration_s"] <= 180.0
     assert "CAL: done" in r.stderr and "entry" in r.stderr and "time left" in r.stderr   # progress and its end
     for f in ("plant.toml", "profile.toml", "report.md", "record.csv"):
         assert (tmp_path / "cal" / f).stat().st_size > 0
     # the record went down the link whole and as the firmware logged it, sample by sample
     rows = v.rows()
-    check_band_and_end(rows)
+    check_band_and_end(rows, profile)
     cal_rows = [r for r in rows if r["cal"] == 1]
     with open(tmp_path / "cal" / "record.csv") as f:
         rec = [{k: float(x) for k, x in row.items()} for row in csv.DictReader(f)]
