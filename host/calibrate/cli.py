@@ -35,6 +35,27 @@ def add_calibrate_parser(sub) -> None:
     c.set_defaults(func=cmd_calibrate)
 
 
+def _with_abort_signals(fn):
+    """Run fn with Ctrl-C (SIGINT) and SIGTERM both raising KeyboardInterrupt, which run_live turns into
+    the abort command; SIGINT explicitly, since a process started in the background inherits it
+    ignored and Python leaves it so."""
+    import signal
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = {sig: signal.signal(sig, h) for sig, h in ((signal.SIGINT, signal.default_int_handler),
+                                                        (signal.SIGTERM, _raise))}
+    except ValueError:          # not the main thread
+        return fn()
+    try:
+        return fn()
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
 def cmd_calibrate(a) -> int:
     from host.plant import load_plant
 
@@ -61,7 +82,8 @@ def cmd_calibrate(a) -> int:
 
         key = read_key(Path(a.key)) if a.key is not None else None
         base = load_plant(a.plant or "paper_vehicle")
-        live = run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed, progress=sys.stderr)
+        live = _with_abort_signals(lambda: run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed,
+                                                    progress=sys.stderr))
         if a.plant is None:
             print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
                   file=sys.stderr)
