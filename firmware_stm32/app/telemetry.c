@@ -213,6 +213,9 @@ static void handle_command_long(telem_t *t, app_t *app, const mavlink_message_t 
         } else {
             result = calib_request_start(&app->cal, app->armed, app->mode == APP_MODE_CONTROL, app->depth_um,
                                          abc_hal_micros()) == CALIB_START_OK ? MAV_RESULT_ACCEPTED : MAV_RESULT_DENIED;
+            if (result != MAV_RESULT_ACCEPTED) {
+                t->rx_refused += 1u;   /* refused on its content, like a bad arm */
+            }
         }
         /* ---- end calibration ---- */
     } else {

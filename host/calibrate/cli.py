@@ -84,15 +84,15 @@ def cmd_calibrate(a) -> int:
         base = load_plant(a.plant or "paper_vehicle")
         live = _with_abort_signals(lambda: run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed,
                                                     progress=sys.stderr))
-        if a.plant is None:
-            print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
-                  file=sys.stderr)
         out = Path(a.out)
         if not live.complete:
             out.mkdir(parents=True, exist_ok=True)
             live.record.write_csv(out / "record.csv")
             raise CalibrationAbort(f"calibration aborted by the vehicle: {live.reason}; nothing fitted, the record "
                                    f"so far ({live.record.duration_s:.0f} s) is in {out / 'record.csv'}")
+        if a.plant is None:
+            print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
+                  file=sys.stderr)
         res = calibrate_record(live.record, prof, base, f"the plant file {base.name}: mass_kg + added_mass_kg")
         res.recoveries = live.recoveries
         source = f"live run on {a.port}" + (f" ({live.lost} record samples lost on the link, filled)" if live.lost else "")

@@ -281,7 +281,9 @@ def run_live(profile: Profile, port_url: str, baud: int | None = None, key: byte
         abort_sent = True
         queue = start_queue(Command("cal-abort"))
         t_end = time.monotonic() + 10.0
-        while time.monotonic() < t_end and not (queue.done and (end_seen_t is not None or phase != "running")):
+        while time.monotonic() < t_end and not (queue.done and (
+                phase != "running" or reason is not None     # the vehicle's end text
+                or (end_seen_t is not None and time.monotonic() - end_seen_t > max(1.0, 3.0 / speed)))):
             now = time.monotonic()
             if now >= next_hb:
                 heartbeat()
