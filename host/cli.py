@@ -205,6 +205,13 @@ def cmd_vehicle(a) -> int:
     prof, plant = load_profile(a.profile), load_plant(a.plant)
     if (a.port is None) == (not a.pty):
         raise ProfileError("give exactly one of --port URL or --pty")
+    faults = None
+    if a.fault:
+        from host.faults import parse_faults
+
+        faults = parse_faults(a.fault)   # a bad SPEC: one line before any work
+        if a.board == "elf":
+            raise ProfileError("--fault with --board elf: fault injection is for the host build (--board host)")
     import signal
 
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C even when started in the background
@@ -235,7 +242,7 @@ def cmd_vehicle(a) -> int:
                                   elf=require_elf(a.elf), out_csv=a.out, param_file=param_file)
         else:
             res = run_vehicle(prof, plant, port, a.initial_depth, parse_setpoint(a.setpoint), a.duration, a.speed,
-                              a.out, key=key, param_file=param_file)
+                              a.out, key=key, param_file=param_file, faults=faults)
     except KeyboardInterrupt:   # while the firmware was still building
         print("vehicle: stopped", file=sys.stderr)
         return 0
@@ -338,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "as make firmware SIGNING_KEY=FILE does")
     w.add_argument("--param-file", metavar="FILE", help="the parameter flash as a file: parameters set by a ground "
                    "station are kept there across runs (created when missing; default: an erased flash, forgotten)")
+    w.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a sensor fault (host build; repeatable; T from the vehicle's boot): the forms of "
+                        "abcdepth sim --fault (host/faults.py)")
     w.set_defaults(func=cmd_vehicle)
     from host.sweep.cli import add_sweep_parser
 

@@ -103,17 +103,22 @@ class SerialPort:
 
 def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule: Schedule, duration: float | None,
                 speed: float = 1.0, out_csv: str | None = None, status=sys.stderr, key: bytes | None = None,
-                param_file: str | None = None) -> dict:
+                param_file: str | None = None, faults=None) -> dict:
     """Run until `duration` s of vehicle time (or forever); return counters.
 
     `key` builds MAVLink signing into the host build (the same generated header as `make firmware
     SIGNING_KEY=...`): the vehicle signs its frames and takes only signed commands. `param_file`: the
-    parameter flash (the host port keeps it in that file)."""
+    parameter flash (the host port keeps it in that file). `faults`: sensor faults (host/faults.py
+    FaultSpec list) with their times from the vehicle's boot."""
     fw = FirmwareSim(profile, plant, z0, key=key, param_file=param_file)
+    if faults:
+        from .faults import Injector
+
+        Injector(list(faults), t0_us=0).attach(fw)
     buf = fw.ffi.new("uint8_t[]", 4096)
     csv = open(out_csv, "w", buffering=1) if out_csv else None
     if csv:
-        csv.write("time_s,depth_true_m,depth_meas_m,setpoint_m,pwm_us,mode\n")
+        csv.write("time_s,depth_true_m,depth_meas_m,setpoint_m,pwm_us,mode,cal\n")
     last_sched = None
     sent = received = 0
     interrupted = False
@@ -140,7 +145,7 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
                 depth, pwm, tus, spl = fw.log
                 for i in range(logged, len(depth)):
                     csv.write(f"{tus[i] * 1e-6:.6f},{fw.plant.z:.6f},{depth[i] * 1e-6:.6f},{spl[i] * 1e-6:.6f},{pwm[i]},"
-                              f"{fw.get('MODE')}\n")
+                              f"{fw.get('MODE')},{fw.get('CAL_ACTIVE')}\n")
                 logged = len(depth)
             lag = fw.t_us * 1e-6 / speed - (time.monotonic() - t_wall0)
             if lag > 0:

@@ -36,7 +36,9 @@ void gcs_init(void)
 
 uint32_t gcs_custom_mode(const app_t *app)
 {
-    /* calib (another line of work): `if (calib_active()) return GCS_MODE_AUTO;` goes here */
+    if (calib_active(&app->cal)) {
+        return GCS_MODE_AUTO;      /* the thruster calibration (calib.h): an automatic procedure */
+    }
     if (app->mode == APP_MODE_FAULT) {
         return GCS_MODE_SURFACE;
     }
@@ -51,11 +53,12 @@ uint8_t gcs_set_mode(app_t *app, uint32_t custom_mode)
         return MAV_RESULT_ACCEPTED;
     case GCS_MODE_MANUAL:
         app->depth_hold = false;
+        calib_request_abort(&app->cal);   /* leaving depth hold ends a calibration (neutral) */
         return MAV_RESULT_ACCEPTED;
     case GCS_MODE_SURFACE:
         return MAV_RESULT_DENIED;  /* the failsafe's: entered on a sensor fault, left when it clears */
     default:
-        return MAV_RESULT_UNSUPPORTED;  /* AUTO is reserved for the calibration procedure */
+        return MAV_RESULT_UNSUPPORTED;  /* AUTO: entered only by the calibration's own command */
     }
 }
 
@@ -214,6 +217,18 @@ static uint8_t command(app_t *app, uint16_t cmd, const float *p, uint32_t *after
             return MAV_RESULT_ACCEPTED;
         }
         return MAV_RESULT_DENIED;
+    case CAL_MAV_CMD:
+        /* ---- calibration (calib.h): param1 1 start, 0 abort; a refusal's reason follows as STATUSTEXT ---- */
+        if (p[0] == 0.0f) {
+            calib_request_abort(&app->cal);
+            return MAV_RESULT_ACCEPTED;
+        }
+        if (p[0] != 1.0f) {
+            return MAV_RESULT_DENIED;
+        }
+        return calib_request_start(&app->cal, app->armed, app->mode == APP_MODE_CONTROL && app->depth_hold,
+                                   app->depth_um, abc_hal_micros()) == CALIB_START_OK ? MAV_RESULT_ACCEPTED
+                                                                                     : MAV_RESULT_DENIED;
     case MAV_CMD_DO_SET_MODE:
         /* range checks first: a float out of range (or NaN) must not reach an integer conversion */
         if (!(p[0] >= 0.0f && p[0] < 256.0f) || ((uint32_t)p[0] & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) == 0u ||
@@ -250,7 +265,8 @@ static int same_floats(const float *a, const float *b, uint32_t n)
 
 static int32_t arm_tag(uint16_t cmd, float p1)
 {
-    return (cmd == MAV_CMD_COMPONENT_ARM_DISARM && (p1 == 1.0f || p1 == 0.0f)) ? 1 + (int32_t)p1 : 0;
+    return ((cmd == MAV_CMD_COMPONENT_ARM_DISARM || cmd == CAL_MAV_CMD) && (p1 == 1.0f || p1 == 0.0f)) ?
+           1 + (int32_t)p1 : 0;
 }
 
 static void finish(telem_t *t, app_t *app, const mavlink_message_t *msg, uint16_t cmd, uint8_t result, int32_t tag,

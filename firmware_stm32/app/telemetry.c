@@ -233,6 +233,18 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t
     if (framing == MAVLINK_FRAMING_OK) {
         t->rx_frames += 1u;
     }
+    /* ---- calibration (calib.h): the ground station's HEARTBEAT is its dead-man's switch; it counts
+     * only as MAVLink 2 from a ground-station id, with a key only signed with it, without one unsigned ---- */
+    if (msg->msgid == MAVLINK_MSG_ID_HEARTBEAT && framing == MAVLINK_FRAMING_OK && msg->magic == MAVLINK_STX &&
+        from_gcs(msg->sysid)) {
+#ifndef ABC_SIGNING
+        if (!signed_frame)
+#endif
+        {
+            calib_gcs_heartbeat(&app->cal, abc_hal_micros());
+        }
+    }
+    /* ---- end calibration ---- */
     if (!is_command(msg->msgid)) {
         return;
     }
@@ -268,6 +280,7 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t
         (void)param_proto_handle(t, app, msg);
     }
 }
+
 
 uint32_t telem_count(int what)
 {
@@ -361,6 +374,27 @@ static void text_used(telem_t *t, uint32_t now)
     t->t_next_text_us = now + TELEM_TEXT_MIN_US;
 }
 
+/* ---- calibration (calib.h): its record frames as they fill, and its texts (start, refusal, end)
+ * ahead of the others, within the one-per-second STATUSTEXT budget ---- */
+static __attribute__((noinline)) void calib_send(telem_t *t, app_t *app, uint32_t now)
+{
+    float data[58];
+    char text[CALIB_TEXT_LEN];
+    uint8_t severity;
+    static const char name[10] = CAL_REC_NAME;
+    if (calib_take_frame(&app->cal, data)) {
+        mavlink_message_t *m = telem_tx();
+        mavlink_msg_debug_float_array_pack_chan(APP_MAV_SYSID, TELEM_COMPID, MAVLINK_COMM_0, m, (uint64_t)now, name,
+                                                (uint16_t)CAL_REC_ARRAY_ID, data);
+        telem_send(t, m);
+    }
+    if (app->cal.text_pending && text_ready(t, now) && calib_take_text(&app->cal, text, &severity)) {
+        send_text(t, severity, text);
+        text_used(t, now);
+    }
+}
+/* ---- end calibration ---- */
+
 /* The telemetry period's frames (its own function: its buffers are not on the stack while a request is
  * handled) */
 static __attribute__((noinline)) void send_state(telem_t *t, const app_t *app, uint32_t now)
@@ -383,6 +417,9 @@ static __attribute__((noinline)) void send_state(telem_t *t, const app_t *app, u
         telem_send(t, m);
     }
     t->detail_n += 1u;
+    if (calib_active(&app->cal)) {
+        return;   /* calibrating: the record (calib_send) takes the state array's place in the budget */
+    }
     for (k = 0u; k < 58u; ++k) {
         v[k] = 0.0f;
     }
@@ -462,6 +499,7 @@ void telem_poll(telem_t *t, app_t *app)
         gcs_send_sys_status(t, app, now);
         gcs_send_vfr_hud(t, app);
     }
+    calib_send(t, app, now);
     if ((app->fault_flags != t->last_faults || (uint32_t)app->mode != t->last_mode) && text_ready(t, now)) {
         uint32_t new_faults = app->fault_flags & ~t->last_faults;
         if (new_faults != 0u) {

@@ -353,6 +353,13 @@ int32_t host_get(int what)
     case HOST_TELEM_PERIOD_US: return (int32_t)APP_RT(telem_period_us);
     case HOST_GATE_NOISE_UM: return (int32_t)APP_RT(gate_noise_um);
     case HOST_ARMING_US: return (int32_t)APP_RT(arming_us);
+    case HOST_CAL_ACTIVE: return calib_active(&g_app.cal) ? 1 : 0;
+    case HOST_CAL_ENTRY: return (int32_t)g_app.cal.entry;
+    case HOST_CAL_RECOVERING: return g_app.cal.recovering ? 1 : 0;
+    case HOST_CAL_REASON: return (int32_t)g_app.cal.reason;
+    case HOST_CAL_RUNS: return (int32_t)g_app.cal.runs;
+    case HOST_CAL_GCS_HB_US: return g_app.cal.have_gcs_hb ? (int32_t)g_app.cal.t_gcs_hb_us : -1;
+    case HOST_CAL_RECOVERIES: return (int32_t)g_app.cal.recoveries;
     default: return 0;
     }
 }
