@@ -35,7 +35,8 @@ def test_paper_records_every_period_paper50_every_second():
     assert calibration_record(load_profile("paper"))["decim"] == 1
     assert calibration_record(load_profile("paper"))["per_frame"] == 20
     assert calibration_record(load_profile("paper50"))["decim"] == 2
-    assert budget(load_profile("paper"), calibrating=True)["total_bytes_per_s"] == 277.0
+    # 1 Hz: the steady set 226.25 B/s less the 84 B/s state array plus the record's 132-byte frame per second
+    assert budget(load_profile("paper"), calibrating=True)["total_bytes_per_s"] == 274.25
 
 
 def test_a_record_frame_is_the_size_pymavlink_packs():
@@ -56,9 +57,13 @@ def test_a_record_that_cannot_fit_is_refused_naming_the_radio():
     worst = budget(p, calibrating=_record_layout(p, cal.RECORD_MAX_DECIM))["total_bytes_per_s"]
     assert worst > normal                     # the tightest record still costs more than the state array
     q = p.with_changes(telemetry={"radio_bytes_per_s": (normal + worst) / 2})
+    # (a profile like q is refused first by the steady rule, 80 % of the link, which leaves the record room:
+    # with the bundled numbers the record's own refusal is reached only through calibration_record)
     with pytest.raises(ProfileError, match=r"radio_bytes_per_s") as e:
-        render(q)
+        calibration_record(q)
     assert "calibration record" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ProfileError, match=r"80%"):
+        render(q)
 
 
 def test_words_round_trip_and_carry_a_jump():
