@@ -6,8 +6,10 @@
  * two agree bit for bit (results and saturation counts).
  *
  * Self-contained C99 (only <stdint.h>), no floating point, no division
- * except in abcq_div_q and abcq_gain, no reliance on implementation-defined right shifts
- * of negative values.  Values are int32_t, intermediates int64_t.
+ * except in abcq_div_q and abcq_gain.  The portable form does not rely on
+ * implementation-defined right shifts of negative values; the fast form (GCC, clang; see
+ * ABCQ_FAST below) relies on GCC's documented arithmetic shift.  Values are int32_t,
+ * intermediates int64_t.
  *
  * Saturation counter: every function that can clamp takes `uint32_t *sat`;
  * it is incremented by 1 per clamp and sticks at UINT32_MAX (never wraps).
@@ -28,6 +30,25 @@
 #define ABCQ_INLINE static inline
 #endif
 
+/* Two forms of the same primitives, equal bit for bit and in their saturation counts
+ * (tests/codegen/test_fixed_primitives.py compiles and checks both):
+ *  - the fast form under GCC-compatible compilers (GCC >= 5, clang), the default:
+ *    `>>` of a negative int64 (GCC documents it as arithmetic, i.e. floor), the overflow
+ *    builtins (`adds`/`subs` + one branch on the Cortex-M4's V flag), a one-compare range
+ *    test before any clamp, the clamp itself out of line (cold: it never runs in a
+ *    verified design, docs/fixed-point.md), and a square root started at the highest set bit;
+ *  - the portable form (any C99 compiler, or -DABCQ_PORTABLE): no shift of a negative value,
+ *    no builtins. */
+#if defined(__GNUC__) && (__GNUC__ >= 5 || defined(__clang__)) && !defined(ABCQ_PORTABLE)
+#define ABCQ_FAST 1
+#define ABCQ_LIKELY(c) __builtin_expect(!!(c), 1)
+#define ABCQ_COLD static __attribute__((noinline, cold, unused))
+#else
+#define ABCQ_FAST 0
+#define ABCQ_LIKELY(c) (c)
+#define ABCQ_COLD static inline
+#endif
+
 /* Record one saturation event in *sat (null: ignored); sticky at UINT32_MAX. */
 ABCQ_INLINE void abcq_sat_event(uint32_t *sat)
 {
@@ -36,10 +57,14 @@ ABCQ_INLINE void abcq_sat_event(uint32_t *sat)
     }
 }
 
-/* floor(x / 2^n) for any int64 x, 0 <= n <= 62; portable (no shift of negatives). */
+/* floor(x / 2^n) for any int64 x, 0 <= n <= 62. */
 ABCQ_INLINE int64_t abcq_shr_floor(int64_t x, int n)
 {
-    return (x >= 0) ? (x >> n) : ~((~x) >> n);
+#if ABCQ_FAST
+    return x >> n; /* GCC: ">> acts on negative numbers by sign extension" (floor) */
+#else
+    return (x >= 0) ? (x >> n) : ~((~x) >> n); /* portable: no shift of negatives */
+#endif
 }
 
 /* floor(x / 2^n + 1/2) (round half up) for any int64 x, 0 <= n <= 62; never overflows. */
@@ -55,18 +80,29 @@ ABCQ_INLINE int64_t abcq_shr_round(int64_t x, int n)
     return abcq_shr_floor(t, 1) + (t & 1);
 }
 
+/* The clamp of a value outside int32 (out of line in the fast form): one event, and
+   INT32_MIN when the value is negative, else INT32_MAX. */
+ABCQ_COLD int32_t abcq_clamp_event(int negative, uint32_t *sat)
+{
+    abcq_sat_event(sat);
+    return negative ? INT32_MIN : INT32_MAX;
+}
+
 /* Clamp x to [INT32_MIN, INT32_MAX], counting a clamp in *sat. */
 ABCQ_INLINE int32_t abcq_sat32(int64_t x, uint32_t *sat)
 {
-    if (x > (int64_t)INT32_MAX) {
-        abcq_sat_event(sat);
-        return INT32_MAX;
+#if ABCQ_FAST
+    /* one compare: the high word equals the sign of the low word */
+    if (ABCQ_LIKELY(x == (int64_t)(int32_t)x)) {
+        return (int32_t)x;
     }
-    if (x < (int64_t)INT32_MIN) {
-        abcq_sat_event(sat);
-        return INT32_MIN;
+    return abcq_clamp_event(x < 0, sat);
+#else
+    if (x > (int64_t)INT32_MAX || x < (int64_t)INT32_MIN) {
+        return abcq_clamp_event(x < 0, sat);
     }
     return (int32_t)x;
+#endif
 }
 
 /* Clamp x to [lo, hi] (precondition lo <= hi), counting a clamp in *sat. */
@@ -86,19 +122,49 @@ ABCQ_INLINE int32_t abcq_sat_range(int64_t x, int32_t lo, int32_t hi, uint32_t *
 /* sat32(a + b) with the sum formed in int64. */
 ABCQ_INLINE int32_t abcq_add_sat(int32_t a, int32_t b, uint32_t *sat)
 {
+#if ABCQ_FAST
+    int32_t r;
+    if (ABCQ_LIKELY(!__builtin_add_overflow(a, b, &r))) {
+        return r;
+    }
+    return abcq_clamp_event(a < 0, sat); /* both operands share the sign */
+#else
     return abcq_sat32((int64_t)a + (int64_t)b, sat);
+#endif
 }
 
 /* sat32(a - b) with the difference formed in int64. */
 ABCQ_INLINE int32_t abcq_sub_sat(int32_t a, int32_t b, uint32_t *sat)
 {
+#if ABCQ_FAST
+    int32_t r;
+    if (ABCQ_LIKELY(!__builtin_sub_overflow(a, b, &r))) {
+        return r;
+    }
+    return abcq_clamp_event(a < 0, sat); /* b has the other sign */
+#else
     return abcq_sat32((int64_t)a - (int64_t)b, sat);
+#endif
+}
+
+/* shr_round(p, n) for |p| <= 2^62 (a product of two int32), 0 <= n <= 62: the add of 2^(n-1)
+   cannot overflow there (2^62 + 2^61 < 2^63), so it is one add and one shift. */
+ABCQ_INLINE int64_t abcq_shr_round62(int64_t p, int n)
+{
+#if ABCQ_FAST
+    if (n == 0) {
+        return p;
+    }
+    return (p + ((int64_t)1 << (n - 1))) >> n;
+#else
+    return abcq_shr_round(p, n);
+#endif
 }
 
 /* sat32(shr_round(a * b, n)); Q(p) * Q(q) >> n -> Q(p + q - n); 0 <= n <= 62. */
 ABCQ_INLINE int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
 {
-    return abcq_sat32(abcq_shr_round((int64_t)a * (int64_t)b, n), sat);
+    return abcq_sat32(abcq_shr_round62((int64_t)a * (int64_t)b, n), sat);
 }
 
 /* sat32(round_half_away(num * 2^n / den)) for den > 0 and |num| * 2^n < 2^63
@@ -120,9 +186,56 @@ ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
     return abcq_sat32((num < 0) ? -sq : sq, sat);
 }
 
-/* floor(sqrt(x)) exactly for every uint64 x; bitwise, 32 fixed iterations. */
+#if ABCQ_FAST
+/* floor(sqrt(y)) for a uint32 y: Newton's iteration r <- (r + y / r) / 2 from 2^ceil(bits / 2)
+   (above the root) while it decreases (then r is the floor of the root; Hacker's Delight
+   11-1).  32-bit hardware division (UDIV on the Cortex-M4). */
+ABCQ_INLINE uint32_t abcq_isqrt32(uint32_t y)
+{
+    uint32_t r;
+    uint32_t t;
+    if (y == 0u) {
+        return 0u;
+    }
+    r = (uint32_t)1 << ((33 - __builtin_clz(y)) >> 1);
+    for (;;) {
+        t = (r + y / r) >> 1;
+        if (t >= r) {
+            return r;
+        }
+        r = t;
+    }
+}
+#endif
+
+/* floor(sqrt(x)) exactly for every uint64 x.  Portable form: bitwise, 32 fixed iterations.
+   Fast form: for x >= 2^32, q = isqrt32(x >> 2m) with y = x >> 2m in [2^30, 2^32), r0 = q 2^m,
+   one Newton step r1 = r0 + floor((x - r0^2) / (2 r0)) (= floor((r0 + x / r0) / 2) >= the
+   root, and at most 2 above it since r0 is within 2^m of it), computed as
+   floor(floor((x - r0^2) / 2^(m+1)) / q) in 32 bits, then down while r1^2 > x. */
 ABCQ_INLINE uint32_t abcq_isqrt64(uint64_t x)
 {
+#if ABCQ_FAST
+    int m;
+    uint32_t q;
+    uint64_t r0;
+    uint64_t r1;
+    if ((x >> 32) == 0u) {
+        return abcq_isqrt32((uint32_t)x);
+    }
+    m = (33 - __builtin_clzll(x)) >> 1;               /* 1..16 */
+    q = abcq_isqrt32((uint32_t)(x >> (2 * m)));      /* 2^15 <= q < 2^16 */
+    r0 = (uint64_t)q << m;
+    /* x - r0^2 < (2q + 2) 2^(2m), so the shifted remainder is < 2^32 */
+    r1 = r0 + (uint64_t)((uint32_t)((x - r0 * r0) >> (m + 1)) / q);
+    if (r1 > (uint64_t)UINT32_MAX) {
+        r1 = UINT32_MAX;                             /* the root of any uint64 is below 2^32 */
+    }
+    while (r1 * r1 > x) {
+        --r1;
+    }
+    return (uint32_t)r1;
+#else
     uint64_t rem = x;
     uint64_t root = 0u;
     uint64_t bit = (uint64_t)1 << 62;
@@ -138,6 +251,7 @@ ABCQ_INLINE uint32_t abcq_isqrt64(uint64_t x)
         bit >>= 2;
     }
     return (uint32_t)root;
+#endif
 }
 
 /* Linear interpolation in table[0..n_points-1] sampled at x = i * 2^k (0 <= k <= 30):
@@ -159,8 +273,9 @@ ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x,
     }
     f = x & (int32_t)(((int32_t)1 << k) - 1);
     d = (int64_t)table[i + 1] - (int64_t)table[i];
-    /* result lies between table[i] and table[i+1], so the cast is exact */
-    return (int32_t)((int64_t)table[i] + abcq_shr_round(d * (int64_t)f, k));
+    /* |d f| < 2^32 2^30 = 2^62; the result lies between table[i] and table[i+1], so the cast
+       is exact */
+    return (int32_t)((int64_t)table[i] + abcq_shr_round62(d * (int64_t)f, k));
 }
 
 /* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
