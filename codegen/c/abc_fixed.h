@@ -161,10 +161,39 @@ ABCQ_INLINE int64_t abcq_shr_round62(int64_t p, int n)
 #endif
 }
 
-/* sat32(shr_round(a * b, n)); Q(p) * Q(q) >> n -> Q(p + q - n); 0 <= n <= 62. */
+/* sat32(shr_round(a * b, n)); Q(p) * Q(q) >> n -> Q(p + q - n); 0 <= n <= 62.  For n >= 32 the
+   result cannot clamp (|a b| <= 2^62, so |result| <= 2^30): the fast form skips the test. */
 ABCQ_INLINE int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
 {
+#if ABCQ_FAST
+    if (n >= 32) {
+        return (int32_t)abcq_shr_round62((int64_t)a * (int64_t)b, n);
+    }
+#endif
     return abcq_sat32(abcq_shr_round62((int64_t)a * (int64_t)b, n), sat);
+}
+
+/* shr_round(a * b, n) where the caller has proved that the result fits int32 (the range analysis,
+   codegen/fixed_design.py: the twin computes mul_q and counts a clamp, so a wrong proof shows as
+   a lockstep difference in sat_events and the value).  0 <= n <= 62. */
+ABCQ_INLINE int32_t abcq_mul_q_fit(int32_t a, int32_t b, int n)
+{
+    return (int32_t)abcq_shr_round62((int64_t)a * (int64_t)b, n);
+}
+
+/* floor(x / 2^n + 1/2) for an int32 x, 0 <= n <= 31: shr_round in 32 bits. */
+ABCQ_INLINE int32_t abcq_shr_round32(int32_t x, int n)
+{
+#if ABCQ_FAST
+    int32_t t;
+    if (n == 0) {
+        return x;
+    }
+    t = x >> (n - 1);
+    return (t >> 1) + (t & 1);
+#else
+    return (int32_t)abcq_shr_round(x, n);
+#endif
 }
 
 /* sat32(round_half_away(num * 2^n / den)) for den > 0 and |num| * 2^n < 2^63
@@ -276,6 +305,26 @@ ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x,
     /* |d f| < 2^32 2^30 = 2^62; the result lies between table[i] and table[i+1], so the cast
        is exact */
     return (int32_t)((int64_t)table[i] + abcq_shr_round62(d * (int64_t)f, k));
+}
+
+/* abcq_interp_u for a table whose neighbours differ by less than 2^31 (precondition; the exp
+   table lies in [0, 2^30]): the difference in int32 and a 32 x 32 -> 64-bit product. */
+ABCQ_INLINE int32_t abcq_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
+{
+    int32_t i;
+    int32_t f;
+    if (n_points < 1) {
+        return 0;
+    }
+    if (x < 0) {
+        return table[0];
+    }
+    i = x >> k;
+    if (i >= n_points - 1) {
+        return table[n_points - 1];
+    }
+    f = x & (int32_t)(((int32_t)1 << k) - 1);
+    return table[i] + (int32_t)abcq_shr_round62((int64_t)(table[i + 1] - table[i]) * (int64_t)f, k);
 }
 
 /* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
