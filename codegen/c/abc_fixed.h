@@ -49,6 +49,14 @@
 #define ABCQ_COLD static inline
 #endif
 
+/* Unroll the loop that follows (GCC >= 8, any optimisation level; elsewhere nothing): the rule
+   loops of the step are short and fixed. */
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 8
+#define ABCQ_UNROLL _Pragma("GCC unroll 32")
+#else
+#define ABCQ_UNROLL
+#endif
+
 /* Record one saturation event in *sat (null: ignored); sticky at UINT32_MAX. */
 ABCQ_INLINE void abcq_sat_event(uint32_t *sat)
 {
@@ -166,11 +174,22 @@ ABCQ_INLINE int64_t abcq_shr_round62(int64_t p, int n)
 ABCQ_INLINE int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
 {
 #if ABCQ_FAST
+    int64_t p;
+    int64_t r;
     if (n >= 32) {
         return (int32_t)abcq_shr_round62((int64_t)a * (int64_t)b, n);
     }
-#endif
+    /* p + 2^(n-1) and its shift have the same sign: the clamp's side is read from the
+       multiply-accumulate's high word, nothing of the slow path is computed before the test */
+    p = (int64_t)a * (int64_t)b + (n > 0 ? (int64_t)1 << (n - 1) : 0);
+    r = p >> n;
+    if (ABCQ_LIKELY(r == (int64_t)(int32_t)r)) {
+        return (int32_t)r;
+    }
+    return abcq_clamp_event(p < 0, sat);
+#else
     return abcq_sat32(abcq_shr_round62((int64_t)a * (int64_t)b, n), sat);
+#endif
 }
 
 /* shr_round(a * b, n) where the caller has proved that the result fits int32 (the range analysis,
