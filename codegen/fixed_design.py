@@ -124,6 +124,8 @@ class FixedDesign:
     exp_table: tuple[int, ...] = ()
     slots: tuple[str, ...] = ()                                 # the law's gains: st->gains[0 ...] (float32 bits)
     gains: dict[str, "RuntimeGain"] = field(default_factory=dict)  # derived at run time: st->gains[len(slots) ...]
+    plain: dict[str, bool] = field(default_factory=dict)       # operations proved not to clamp (plain_ops)
+    bounds: dict[str, int] = field(default_factory=dict)       # the integer bounds of those proofs
 
     def f(self, name: str) -> int:
         return self.signals[name].frac
@@ -467,7 +469,50 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     # the normalisation's sum fits int32 and every rule has weight > 0 somewhere
     if n_rules * 2**f_mu > INT32_MAX:
         raise ProfileError(f"fixed point: {n_rules} rules overflow the weight sum")
+    plain_ops(d)
     return d
+
+
+def plain_ops(d: FixedDesign) -> None:
+    """Which saturating operations of the step provably never clamp; the C emits them plain.
+
+    The bounds are integers, computed with the twin's own primitives on the extreme operands
+    (shr_round is monotone and |shr_round(-p, n)| <= shr_round(p, n)), so `True` is a proof, not
+    an estimate, given the premises named here.  The twin keeps the saturating operation and
+    counts a clamp, so a wrong premise would show in lockstep (sat_events and the value).
+
+    MEMB (memberships): the input is clamped to [c_0, c_last], so |x - c_j| <= W = c_last - c_0;
+    |d| <= D = shr_round(W inv_sigma, SH_X_D); q <= shr_round(D^2, SH_D_Q).  Structural.
+    THETA (the Theta-hat step): at the start of a step |theta_k| <= T = (OM1_R + 3) 2^PROJ_SH
+    (the ball: |tr_k| <= norm <= OM1_R, or the rounding of a projection by scale <= 2^30) or
+    OM1_Q + 1 (the box); |ga| <= the analysed range of ga (its format's margin, the premise of
+    every format here); xi <= X = 2^30 + 2^(30 - SH_REC) + 1; the step |ga xi| 2^-SH_GA_XI <= S;
+    with leakage t - t dt_sigma first, |t dt_sigma| 2^-SH_TH_SIG <= L (dt_sigma at the top of its
+    [tunable] box); plain when T + L + S <= INT32_MAX.
+    """
+    I = d.ints
+    widths = []
+    for i, row in enumerate(I["CENTRES"]):
+        w = row[-1] - row[0]
+        dd = fx.shr_round(w * d.c(f"INV_SIG{i}"), I[f"SH_X_D{i}"])
+        widths.append((w, dd))
+    dmax = max(dd for _, dd in widths)
+    qmax = fx.shr_round(dmax * dmax, I["SH_D_Q"])
+    d.bounds.update(MEMB_W=max(w for w, _ in widths), MEMB_D=dmax, MEMB_Q=qmax)
+    d.plain["MEMB"] = all(w <= INT32_MAX and dd <= INT32_MAX for w, dd in widths) and qmax <= INT32_MAX
+    ga = d.signals["ga"]
+    ga_b = min(INT32_MAX + 1, math.ceil(max(abs(ga.lo), abs(ga.hi)) * MARGIN * 2**ga.frac))
+    x_b = 2**30 + (2**30 >> I["SH_REC"]) + 1
+    step = fx.shr_round(ga_b * x_b, I["SH_GA_XI"])
+    if I.get("BOX", 0):
+        t_b = I["OM1_Q"] + 1
+    else:
+        t_b = (I["OM1_R"] + 3) * 2 ** I["PROJ_SH"]
+    leak = 0
+    if I.get("LEAK", 0):  # t - t dt_sigma: |t dt_sigma| 2^-SH_TH_SIG <= L
+        leak = fx.shr_round(t_b * d.gains["DT_SIGMA"].q_max, I["SH_TH_SIG"])
+    d.bounds.update(THETA_T=t_b, THETA_LEAK=leak, THETA_STEP=step)
+    d.plain["THETA"] = t_b + leak + step <= INT32_MAX
 
 
 def _design_ext(p: Profile, d: FixedDesign, om0: float) -> None:

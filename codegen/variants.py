@@ -200,6 +200,7 @@ class FixedABC(Variant):
             inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),
             input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
             state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
+            plain={"MEMB": False, "THETA": False, **d.plain},
             **fixed_gain_context(profile, d),
         )
 

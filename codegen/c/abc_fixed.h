@@ -43,6 +43,7 @@
 #define ABCQ_FAST 1
 #define ABCQ_LIKELY(c) __builtin_expect(!!(c), 1)
 #define ABCQ_COLD static __attribute__((noinline, cold, unused))
+#define ABCQ_OUTLINE static __attribute__((noinline, unused))
 #else
 #define ABCQ_FAST 0
 #define ABCQ_LIKELY(c) (c)
@@ -215,6 +216,46 @@ ABCQ_INLINE int32_t abcq_shr_round32(int32_t x, int n)
 #endif
 }
 
+#if ABCQ_FAST
+/* floor((u1 2^32 + u0) / v) for u1 < v (so the quotient fits 32 bits): long division in two
+   16-bit digits with 32-bit divisions (UDIV on the Cortex-M4), each digit estimated from the
+   normalised divisor's top half and corrected at most twice (Knuth's algorithm D, in the form
+   of Hacker's Delight 9-4, divlu).  Out of line: it serves several call sites. */
+ABCQ_OUTLINE uint32_t abcq_divlu(uint32_t u1, uint32_t u0, uint32_t v)
+{
+    const uint32_t b = 65536u;
+    uint32_t vn1, vn0, un32, un21, un10, un1, un0, q1, q0, rhat;
+    int s = __builtin_clz(v);                    /* v > u1 >= 0, so v != 0 */
+    v <<= s;
+    vn1 = v >> 16;
+    vn0 = v & 0xFFFFu;
+    un32 = s == 0 ? u1 : (u1 << s) | (u0 >> (32 - s));
+    un10 = u0 << s;
+    un1 = un10 >> 16;
+    un0 = un10 & 0xFFFFu;
+    q1 = un32 / vn1;
+    rhat = un32 - q1 * vn1;
+    while (q1 >= b || q1 * vn0 > b * rhat + un1) {
+        --q1;
+        rhat += vn1;
+        if (rhat >= b) {
+            break;
+        }
+    }
+    un21 = un32 * b + un1 - q1 * v;              /* modulo 2^32: the true value is < v */
+    q0 = un21 / vn1;
+    rhat = un21 - q0 * vn1;
+    while (q0 >= b || q0 * vn0 > b * rhat + un0) {
+        --q0;
+        rhat += vn1;
+        if (rhat >= b) {
+            break;
+        }
+    }
+    return q1 * b + q0;
+}
+#endif
+
 /* sat32(round_half_away(num * 2^n / den)) for den > 0 and |num| * 2^n < 2^63
    (precondition); den <= 0 returns 0 and counts one sat event. */
 ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
@@ -229,7 +270,17 @@ ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
     /* |num| without negating INT64_MIN (which is outside the domain anyway). */
     mag = (num < 0) ? (uint64_t)(-(num + 1)) + 1u : (uint64_t)num;
     mag <<= n;                                   /* < 2^63 by precondition */
-    q = (mag + ((uint64_t)den >> 1)) / (uint64_t)den; /* no wrap: < 2^63 + 2^30 */
+    mag += (uint64_t)den >> 1;                   /* no wrap: < 2^63 + 2^30 */
+#if ABCQ_FAST
+    if ((mag >> 32) < (uint64_t)(uint32_t)den) {
+        /* the quotient fits 32 bits: two 32-bit hardware divisions, not libgcc's 64-bit one */
+        q = abcq_divlu((uint32_t)(mag >> 32), (uint32_t)mag, (uint32_t)den);
+    } else {
+        q = mag / (uint64_t)den;
+    }
+#else
+    q = mag / (uint64_t)den;
+#endif
     sq = (int64_t)q;                             /* q <= mag < 2^63 */
     return abcq_sat32((num < 0) ? -sq : sq, sat);
 }
