@@ -286,17 +286,21 @@ ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 }
 
 #if ABCQ_FAST
-/* floor(sqrt(y)) for a uint32 y: Newton's iteration r <- (r + y / r) / 2 from 2^ceil(bits / 2)
-   (above the root) while it decreases (then r is the floor of the root; Hacker's Delight
+/* floor(sqrt(y)) for a uint32 y: Newton's iteration r <- (r + y / r) / 2 from above the root
+   while it decreases (then r is the floor of the root; Hacker's Delight
    11-1).  32-bit hardware division (UDIV on the Cortex-M4). */
 ABCQ_INLINE uint32_t abcq_isqrt32(uint32_t y)
 {
+    int k;
     uint32_t r;
     uint32_t t;
     if (y == 0u) {
         return 0u;
     }
-    r = (uint32_t)1 << ((33 - __builtin_clz(y)) >> 1);
+    /* 2^(2k) <= y < 2^(2k+2): the tangent of sqrt at 2^(2k), y 2^-(k+1) + 2^(k-1), lies above the
+       root (sqrt is concave) and within 25 % of it; rounded up by one, it is >= floor(sqrt(y)) */
+    k = (31 - __builtin_clz(y)) >> 1;
+    r = (y >> (k + 1)) + (((uint32_t)1 << k) >> 1) + 1u;
     for (;;) {
         t = (r + y / r) >> 1;
         if (t >= r) {
@@ -377,17 +381,15 @@ ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x,
     return (int32_t)((int64_t)table[i] + abcq_shr_round62(d * (int64_t)f, k));
 }
 
-/* abcq_interp_u for a table whose neighbours differ by less than 2^31 (precondition; the exp
-   table lies in [0, 2^30]): the difference in int32 and a 32 x 32 -> 64-bit product. */
+/* abcq_interp_u for x >= 0 and a table whose neighbours differ by less than 2^31 (preconditions;
+   the step's q = d^2 / 2 is >= 0 and the exp table lies in [0, 2^30]): no test of the sign, the
+   difference in int32 and a 32 x 32 -> 64-bit product. */
 ABCQ_INLINE int32_t abcq_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
 {
     int32_t i;
     int32_t f;
     if (n_points < 1) {
         return 0;
-    }
-    if (x < 0) {
-        return table[0];
     }
     i = x >> k;
     if (i >= n_points - 1) {
