@@ -201,13 +201,17 @@ ABCQ_INLINE int32_t abcq_mul_q_fit(int32_t a, int32_t b, int n)
     return (int32_t)abcq_shr_round62((int64_t)a * (int64_t)b, n);
 }
 
-/* floor(x / 2^n + 1/2) for an int32 x, 0 <= n <= 31: shr_round in 32 bits. */
+/* floor(x / 2^n + 1/2) for an int32 x, 0 <= n <= 62: shr_round in 32 bits (the result always
+   fits int32; for n >= 32 it is 0). */
 ABCQ_INLINE int32_t abcq_shr_round32(int32_t x, int n)
 {
 #if ABCQ_FAST
     int32_t t;
     if (n == 0) {
         return x;
+    }
+    if (n >= 32) {
+        return 0; /* |x| 2^-n < 1/2 (x = -2^31, n = 32: exactly -1/2, rounded up to 0) */
     }
     t = x >> (n - 1);
     return (t >> 1) + (t & 1);
