@@ -473,6 +473,57 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     return d
 
 
+def _sig_bound(d: FixedDesign, name: str) -> int:
+    """The integer bound the analysis claims for a signal: max(|lo|, |hi|) * MARGIN in its format."""
+    g = d.signals[name]
+    return min(INT32_MAX + 1, math.ceil(max(abs(g.lo), abs(g.hi)) * MARGIN * 2**g.frac))
+
+
+def front_plain(d: FixedDesign) -> bool:
+    """FRONT: the estimator and the set-point shaping (codegen/templates/_fixed_front_stages.c.j2)
+    without clamp tests.  Premises (the analysis, front_end): at the start of a step z-hat and r
+    lie in the range of z, v-hat and r' in that of v, a-hat and r'' in that of a, and so do the
+    predicted depth and the residual (z), the predicted rate (v) and the new r'' (a): a sum whose
+    result is one of those has that signal's bound.  Every product is bounded from its operands'
+    bounds (exact integers), as is z_d - r.  True when every bound fits int32.  The depth and
+    set-point lifts keep their saturating form."""
+    I = d.ints
+    bz, bv, ba = _sig_bound(d, "z"), _sig_bound(d, "v"), _sig_bound(d, "a")
+    m = lambda b, c, sh: fx.shr_round(b * abs(d.c(c)), I[sh])  # noqa: E731
+    zl = max(abs(I["Z_LO"]), abs(I["Z_HI"])) * 2 ** d.f("z")
+    dr = zl + bz                                                   # z_d - r
+    vals = [
+        m(bv, "DT", "SH_V_DT_Z"), m(ba, "DT2H", "SH_A_DT2H_Z"),
+        m(bv, "DT", "SH_V_DT_Z") + m(ba, "DT2H", "SH_A_DT2H_Z"),    # v dt + a dt^2/2
+        bz, bv, ba,                                                # zp, res, z; vp, v; a, r''; r', r
+        m(ba, "DT", "SH_A_DT_V"),
+        m(bz, "EST_G", "SH_Z_G_Z"), m(bz, "EST_H", "SH_Z_H_V"), m(bz, "EST_K", "SH_Z_K_A"),
+        dr, m(dr, "WN2", "SH_Z_WN2_A"), m(bv, "TWO_WN", "SH_V_2WN_A"),
+        m(ba, "DT", "SH_A_DT_V2"), m(bv, "DT", "SH_V_DT_Z2"),
+    ]
+    d.bounds["FRONT_MAX"] = max(vals)
+    return max(vals) <= INT32_MAX
+
+
+def surface_plain(d: FixedDesign) -> bool:
+    """SURF: e, e', e'' and s (eq. 20) without clamp tests.  Premises: z - r, v - r', a - r'' within
+    the analysed ranges dz, dv, da; s within the range of s.  e = (z - r) / L etc. and the two
+    gain products are bounded from those (the gains at the top of their [tunable] box); the
+    partial sum e''-term + 2 lambda e' from its terms.  sat(s/epsilon) and s_eps keep theirs."""
+    I, G = d.ints, d.gains
+    m = lambda b, q, sh: fx.shr_round(b * q, I[sh])  # noqa: E731
+    e = m(_sig_bound(d, "dz"), d.c("INV_L"), "SH_DZ_E")
+    e1 = m(_sig_bound(d, "dv"), d.c("INV_L"), "SH_DV_E1")
+    e2 = m(_sig_bound(d, "da"), d.c("INV_L"), "SH_DA_E2")
+    t1 = m(e1, G["TWO_LAM"].q_max, "SH_E1_S")
+    t0 = m(e, G["LAM2"].q_max, "SH_E_S")
+    t = fx.shr_round(e2, I["SH_E2_S"]) + t1
+    vals = [_sig_bound(d, "dz"), _sig_bound(d, "dv"), _sig_bound(d, "da"), e, e1, e2, t1, t0, t,
+            _sig_bound(d, "s")]
+    d.bounds["SURF_MAX"] = max(vals)
+    return max(vals) <= INT32_MAX
+
+
 def plain_ops(d: FixedDesign) -> None:
     """Which saturating operations of the step provably never clamp; the C emits them plain.
 
@@ -513,6 +564,8 @@ def plain_ops(d: FixedDesign) -> None:
         leak = fx.shr_round(t_b * d.gains["DT_SIGMA"].q_max, I["SH_TH_SIG"])
     d.bounds.update(THETA_T=t_b, THETA_LEAK=leak, THETA_STEP=step)
     d.plain["THETA"] = t_b + leak + step <= INT32_MAX
+    d.plain["FRONT"] = front_plain(d)
+    d.plain["SURF"] = surface_plain(d)
 
 
 def _design_ext(p: Profile, d: FixedDesign, om0: float) -> None:
@@ -599,6 +652,7 @@ def design_pid(profile: Profile, compensation: bool | None = None) -> FixedDesig
                   SH_I_U=S["integ"].frac - S["u"].frac, SH_U_PWM=S["u"].frac)
     if not 0 <= d.ints["SH_I_U"] <= 62:  # pragma: no cover - the u range holds the integral's
         raise ProfileError(f"fixed point: SH_I_U = {d.ints['SH_I_U']} out of 0..62; adjust [pid] integral_limit_us")
+    d.plain["FRONT"] = front_plain(d)
     return d
 
 

@@ -241,7 +241,7 @@ class FixedPID(FixedABC):
         return dict(profile=profile, rate_hz=rate_literal(profile), ints=d.ints, signals=list(d.signals.values()),
                     consts=list(d.consts.values()), scalar_ints=scalar_ints,
                     state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
-                    **fixed_gain_context(profile, d))
+                    plain={"FRONT": False, **d.plain}, **fixed_gain_context(profile, d))
 
 
 class FixedABCX(FixedABC):
