@@ -113,13 +113,14 @@ void abc_init(abc_state_t *st)
 /* Alpha-beta-gamma predict-correct (Remark 2). */
 static void estimator(abc_state_t *st, int32_t zm, uint32_t *sat)
 {
-    int32_t zp = abcq_add_sat(st->z, abcq_add_sat(abcq_mul_q(st->v, ABC_C_DT, ABC_SH_V_DT_Z, sat),
-                                                  abcq_mul_q(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z, sat), sat), sat);
-    int32_t vp = abcq_add_sat(st->v, abcq_mul_q(st->a, ABC_C_DT, ABC_SH_A_DT_V, sat), sat);
-    int32_t res = abcq_sub_sat(lift(zm, ABC_F_Z, sat), zp, sat);
-    st->z = abcq_add_sat(zp, abcq_mul_q(res, ABC_C_EST_G, ABC_SH_Z_G_Z, sat), sat);
-    st->v = abcq_add_sat(vp, abcq_mul_q(res, ABC_C_EST_H, ABC_SH_Z_H_V, sat), sat);
-    st->a = abcq_add_sat(st->a, abcq_mul_q(res, ABC_C_EST_K, ABC_SH_Z_K_A, sat), sat);
+    /* plain: every sum and product bounded by the analysis (fixed_design.py front_plain) */
+    int32_t zp = st->z + (abcq_mul_q_fit(st->v, ABC_C_DT, ABC_SH_V_DT_Z) +
+                          abcq_mul_q_fit(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z));
+    int32_t vp = st->v + abcq_mul_q_fit(st->a, ABC_C_DT, ABC_SH_A_DT_V);
+    int32_t res = lift(zm, ABC_F_Z, sat) - zp;
+    st->z = zp + abcq_mul_q_fit(res, ABC_C_EST_G, ABC_SH_Z_G_Z);
+    st->v = vp + abcq_mul_q_fit(res, ABC_C_EST_H, ABC_SH_Z_H_V);
+    st->a = st->a + abcq_mul_q_fit(res, ABC_C_EST_K, ABC_SH_Z_K_A);
 }
 
 /* Critically damped shaping filter (semi-implicit Euler), or the raw set-point. */
@@ -131,10 +132,11 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
     st->r1 = 0;
     st->r2 = 0;
 #else
-    int32_t r2 = abcq_sub_sat(abcq_mul_q(abcq_sub_sat(zdq, st->r, sat), ABC_C_WN2, ABC_SH_Z_WN2_A, sat),
-                              abcq_mul_q(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A, sat), sat);
-    int32_t r1 = abcq_add_sat(st->r1, abcq_mul_q(r2, ABC_C_DT, ABC_SH_A_DT_V2, sat), sat);
-    st->r = abcq_add_sat(st->r, abcq_mul_q(r1, ABC_C_DT, ABC_SH_V_DT_Z2, sat), sat);
+    /* plain: bounded by the analysis (fixed_design.py front_plain) */
+    int32_t r2 = abcq_mul_q_fit(zdq - st->r, ABC_C_WN2, ABC_SH_Z_WN2_A) -
+                 abcq_mul_q_fit(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A);
+    int32_t r1 = st->r1 + abcq_mul_q_fit(r2, ABC_C_DT, ABC_SH_A_DT_V2);
+    st->r = st->r + abcq_mul_q_fit(r1, ABC_C_DT, ABC_SH_V_DT_Z2);
     st->r1 = r1;
     st->r2 = r2;
 #endif
@@ -143,7 +145,7 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
 /* u_c0 = -(kp e + I + kd e'), eq. (31) translation, eq. (17) saturation, PWM in µs. */
 static void control(abc_state_t *st, uint32_t *sat)
 {
-    int32_t iu = abcq_sat32(abcq_shr_round(st->integral, ABC_SH_I_U), sat);
+    int32_t iu = abcq_shr_round32(st->integral, ABC_SH_I_U);
     st->p_term = abcq_mul_q(st->e, GK(KP), ABC_SH_E_KP, sat);
     st->d_term = abcq_mul_q(st->e1, GK(KD), ABC_SH_E1_KD, sat);
     st->u_c0 = abcq_sub_sat(abcq_sub_sat(abcq_sub_sat(0, st->p_term, sat), iu, sat), st->d_term, sat);
@@ -153,7 +155,7 @@ static void control(abc_state_t *st, uint32_t *sat)
     st->u_c = st->u_c0;
 #endif
     st->u = clamp32(st->u_c, ABC_U_CL, ABC_U_CR);
-    st->pwm = ABC_PWM_NEUTRAL + clamp32((int32_t)abcq_shr_round(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
+    st->pwm = ABC_PWM_NEUTRAL + clamp32(abcq_shr_round32(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
 }
 
 /* Anti-windup: hold the integral while u is saturated in the direction e pushes it (the integral's

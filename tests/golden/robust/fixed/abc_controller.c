@@ -212,13 +212,14 @@ void abc_init(abc_state_t *st)
 /* Alpha-beta-gamma predict-correct (Remark 2). */
 static void estimator(abc_state_t *st, int32_t zm, uint32_t *sat)
 {
-    int32_t zp = abcq_add_sat(st->z, abcq_add_sat(abcq_mul_q(st->v, ABC_C_DT, ABC_SH_V_DT_Z, sat),
-                                                  abcq_mul_q(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z, sat), sat), sat);
-    int32_t vp = abcq_add_sat(st->v, abcq_mul_q(st->a, ABC_C_DT, ABC_SH_A_DT_V, sat), sat);
-    int32_t res = abcq_sub_sat(lift(zm, ABC_F_Z, sat), zp, sat);
-    st->z = abcq_add_sat(zp, abcq_mul_q(res, ABC_C_EST_G, ABC_SH_Z_G_Z, sat), sat);
-    st->v = abcq_add_sat(vp, abcq_mul_q(res, ABC_C_EST_H, ABC_SH_Z_H_V, sat), sat);
-    st->a = abcq_add_sat(st->a, abcq_mul_q(res, ABC_C_EST_K, ABC_SH_Z_K_A, sat), sat);
+    /* plain: every sum and product bounded by the analysis (fixed_design.py front_plain) */
+    int32_t zp = st->z + (abcq_mul_q_fit(st->v, ABC_C_DT, ABC_SH_V_DT_Z) +
+                          abcq_mul_q_fit(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z));
+    int32_t vp = st->v + abcq_mul_q_fit(st->a, ABC_C_DT, ABC_SH_A_DT_V);
+    int32_t res = lift(zm, ABC_F_Z, sat) - zp;
+    st->z = zp + abcq_mul_q_fit(res, ABC_C_EST_G, ABC_SH_Z_G_Z);
+    st->v = vp + abcq_mul_q_fit(res, ABC_C_EST_H, ABC_SH_Z_H_V);
+    st->a = st->a + abcq_mul_q_fit(res, ABC_C_EST_K, ABC_SH_Z_K_A);
 }
 
 /* Critically damped shaping filter (semi-implicit Euler), or the raw set-point. */
@@ -230,10 +231,11 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
     st->r1 = 0;
     st->r2 = 0;
 #else
-    int32_t r2 = abcq_sub_sat(abcq_mul_q(abcq_sub_sat(zdq, st->r, sat), ABC_C_WN2, ABC_SH_Z_WN2_A, sat),
-                              abcq_mul_q(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A, sat), sat);
-    int32_t r1 = abcq_add_sat(st->r1, abcq_mul_q(r2, ABC_C_DT, ABC_SH_A_DT_V2, sat), sat);
-    st->r = abcq_add_sat(st->r, abcq_mul_q(r1, ABC_C_DT, ABC_SH_V_DT_Z2, sat), sat);
+    /* plain: bounded by the analysis (fixed_design.py front_plain) */
+    int32_t r2 = abcq_mul_q_fit(zdq - st->r, ABC_C_WN2, ABC_SH_Z_WN2_A) -
+                 abcq_mul_q_fit(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A);
+    int32_t r1 = st->r1 + abcq_mul_q_fit(r2, ABC_C_DT, ABC_SH_A_DT_V2);
+    st->r = st->r + abcq_mul_q_fit(r1, ABC_C_DT, ABC_SH_V_DT_Z2);
     st->r1 = r1;
     st->r2 = r2;
 #endif
@@ -243,12 +245,12 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
 static void surface(abc_state_t *st, uint32_t *sat)
 {
     int32_t t;
-    st->e = abcq_mul_q(abcq_sub_sat(st->z, st->r, sat), ABC_C_INV_L, ABC_SH_DZ_E, sat);
-    st->e1 = abcq_mul_q(abcq_sub_sat(st->v, st->r1, sat), ABC_C_INV_L, ABC_SH_DV_E1, sat);
-    st->e2 = abcq_mul_q(abcq_sub_sat(st->a, st->r2, sat), ABC_C_INV_L, ABC_SH_DA_E2, sat);
-    t = abcq_add_sat(abcq_sat32(abcq_shr_round(st->e2, ABC_SH_E2_S), sat),
-                     abcq_mul_q(st->e1, GK(TWO_LAM), ABC_SH_E1_S, sat), sat);
-    st->s = abcq_add_sat(t, abcq_mul_q(st->e, GK(LAM2), ABC_SH_E_S, sat), sat);
+    /* plain: bounded by the analysis (fixed_design.py surface_plain) */
+    st->e = abcq_mul_q_fit(st->z - st->r, ABC_C_INV_L, ABC_SH_DZ_E);
+    st->e1 = abcq_mul_q_fit(st->v - st->r1, ABC_C_INV_L, ABC_SH_DV_E1);
+    st->e2 = abcq_mul_q_fit(st->a - st->r2, ABC_C_INV_L, ABC_SH_DA_E2);
+    t = abcq_shr_round32(st->e2, ABC_SH_E2_S) + abcq_mul_q_fit(st->e1, GK(TWO_LAM), ABC_SH_E1_S);
+    st->s = t + abcq_mul_q_fit(st->e, GK(LAM2), ABC_SH_E_S);
     if (st->s >= GK(EPS_S)) {
         st->satv = (int32_t)1 << 30;
     } else if (st->s <= -GK(EPS_S)) {
@@ -259,46 +261,54 @@ static void surface(abc_state_t *st, uint32_t *sat)
     st->s_eps = abcq_sub_sat(st->s, abcq_mul_q(st->satv, GK(EPS), ABC_SH_SAT_S, sat), sat);
 }
 
-/* Gaussian memberships (inputs clamped to the outer centres); eqs. (22)-(23) basis. */
+/* Gaussian memberships of one input's sets (x clamped to the outer centres): d = (x - c)/sigma,
+ * q = d^2 / 2, mu = exp(-q) from the table.  Inlined once per input, so that its shift is a
+ * constant. */
+ABCQ_INLINE void memberships(int32_t *mu, int32_t x, const int32_t *c, int32_t inv_sigma, int sh, uint32_t *sat)
+{
+    uint32_t j;
+    int32_t xc = clamp32(x, c[0], c[ABC_N_SETS - 1]);
+    (void)sat;
+    ABCQ_UNROLL
+    for (j = 0u; j < ABC_N_SETS; ++j) {
+        /* plain: |xc - c_j| <= c_last - c_0, |d| and q bounded (fixed_design.py plain_ops, MEMB) */
+        int32_t dd = abcq_mul_q_fit(xc - c[j], inv_sigma, sh);
+        mu[j] = abcq_interp_u31(abc_exp_table, ABC_EXP_N, abcq_mul_q_fit(dd, dd, ABC_SH_D_Q), ABC_EXP_K) /* q >= 0 */;
+    }
+}
+
+/* Memberships, then eqs. (22)-(23): the rule weights (cartesian product, first input outermost)
+ * and the basis.  A membership lies in [0, 1] (table values in [0, 2^f_mu]), so a product of two
+ * cannot exceed 1 and the weight sum not N_RULES (fixed_design.py refuses a design where that
+ * overflows int32): those are plain operations (abcq_mul_q_fit, an int32 sum); so is
+ * xi = w rec <= 1 (w <= the sum). */
 static void fuzzy(abc_state_t *st, uint32_t *sat)
 {
     int32_t w[ABC_N_RULES];
-    int64_t total = 0;
+    int32_t total = 0;
     int32_t rec;
-    uint32_t i, j, n, k;
-    for (i = 0u; i < ABC_N_IN; ++i) {
-        int32_t x = abc_input_src[i] == 0u ? st->e : st->e1;
-        int32_t xc = clamp32(x, abc_centres[i][0], abc_centres[i][ABC_N_SETS - 1]);
-        for (j = 0u; j < ABC_N_SETS; ++j) {
-            int32_t dd = abcq_mul_q(abcq_sub_sat(xc, abc_centres[i][j], sat), abc_inv_sigma[i],
-                                    (int)abc_inv_sigma_shift[i], sat);
-            int32_t q = abcq_sat32(abcq_shr_round((int64_t)dd * dd, ABC_SH_D_Q), sat);
-            st->mu[i * ABC_N_SETS + j] = abcq_interp_u(abc_exp_table, ABC_EXP_N, q, ABC_EXP_K);
-        }
-    }
-    /* rule weights: cartesian product, first input outermost */
-    for (j = 0u; j < ABC_N_SETS; ++j) {
-        w[j] = st->mu[j];
-    }
-    n = ABC_N_SETS;
-    for (i = 1u; i < ABC_N_IN; ++i) {
-        /* expand in place from the back: w[a * N_SETS + b] = w[a] * mu_i[b] */
-        k = n;
-        while (k > 0u) {
-            --k;
-            for (j = ABC_N_SETS; j > 0u; --j) {
-                w[k * ABC_N_SETS + (j - 1u)] = abcq_mul_q(w[k], st->mu[i * ABC_N_SETS + (j - 1u)], ABC_SH_MU_MU, sat);
+    uint32_t k;
+    memberships(st->mu + 0u * ABC_N_SETS, st->e, abc_centres[0],
+                ABC_C_INV_SIG0, ABC_SH_X_D0, sat);
+    memberships(st->mu + 1u * ABC_N_SETS, st->e1, abc_centres[1],
+                ABC_C_INV_SIG1, ABC_SH_X_D1, sat);
+    {
+        uint32_t a, b;
+        ABCQ_UNROLL
+        for (a = 0u; a < ABC_N_SETS; ++a) {
+            ABCQ_UNROLL
+            for (b = 0u; b < ABC_N_SETS; ++b) {
+                int32_t v = abcq_mul_q_fit(st->mu[a], st->mu[ABC_N_SETS + b], ABC_SH_MU_MU);
+                w[a * ABC_N_SETS + b] = v;
+                total += v;
             }
         }
-        n *= ABC_N_SETS;
     }
-    for (k = 0u; k < ABC_N_RULES; ++k) {
-        total += w[k];
-    }
-    st->w_sum = abcq_sat32(total, sat);
+    st->w_sum = total;
     rec = abcq_div_q((int64_t)1 << 30, st->w_sum, ABC_SH_REC, sat); /* one division: 2^(30 + SH_REC) / sum */
+    ABCQ_UNROLL
     for (k = 0u; k < ABC_N_RULES; ++k) {
-        st->xi[k] = abcq_mul_q(w[k], rec, ABC_SH_REC, sat);
+        st->xi[k] = abcq_mul_q_fit(w[k], rec, ABC_SH_REC);
     }
 }
 
@@ -308,13 +318,14 @@ static void control(abc_state_t *st, uint32_t *sat)
 {
     int64_t acc = 0;
     uint32_t k;
+    ABCQ_UNROLL
     for (k = 0u; k < ABC_N_RULES; ++k) {
         acc += (int64_t)st->theta[k] * st->xi[k];
     }
     st->fz = abcq_sat32(abcq_shr_round(acc, ABC_SH_FZ), sat);
     st->u_c0 = abcq_sub_sat(abcq_sub_sat(0, st->fz, sat), abcq_mul_q(st->dm, st->satv, ABC_SH_DSAT, sat), sat);
 #if ABC_TRIM
-    st->u_c0 = abcq_sub_sat(st->u_c0, abcq_sat32(abcq_shr_round(st->b, ABC_SH_B_U), sat), sat);
+    st->u_c0 = abcq_sub_sat(st->u_c0, abcq_shr_round32(st->b, ABC_SH_B_U), sat);
 #endif
     st->clipped = 0;
 #if ABC_CLIP
@@ -330,7 +341,7 @@ static void control(abc_state_t *st, uint32_t *sat)
     st->u_c = st->u_c0;
 #endif
     st->u = clamp32(st->u_c, ABC_U_CL, ABC_U_CR);
-    st->pwm = ABC_PWM_NEUTRAL + clamp32((int32_t)abcq_shr_round(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
+    st->pwm = ABC_PWM_NEUTRAL + clamp32(abcq_shr_round32(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
 }
 
 /* The adaptation step dl: the increment of the integral of s_eps from the increments of e', e
@@ -340,8 +351,8 @@ static int32_t step_size(const abc_state_t *st, uint32_t *sat)
 #if ABC_INCR
     int32_t ep = st->started ? st->e_prev : st->e;
     int32_t e1p = st->started ? st->e1_prev : st->e1;
-    int32_t d1 = abcq_sub_sat(abcq_sat32(abcq_shr_round(st->e1, ABC_SH_E1_DL), sat),
-                              abcq_sat32(abcq_shr_round(e1p, ABC_SH_E1_DL), sat), sat);
+    int32_t d1 = abcq_sub_sat(abcq_shr_round32(st->e1, ABC_SH_E1_DL),
+                              abcq_shr_round32(e1p, ABC_SH_E1_DL), sat);
     int32_t d0 = abcq_sub_sat(abcq_mul_q(st->e, GK(TWO_LAM), ABC_SH_E_TL_DL, sat),
                               abcq_mul_q(ep, GK(TWO_LAM), ABC_SH_E_TL_DL, sat), sat);
     int32_t t = abcq_add_sat(d1, d0, sat);
@@ -369,14 +380,16 @@ static void adapt(abc_state_t *st, uint32_t *sat)
     st->dl = step_size(st, sat);
     ga = abcq_mul_q(st->dl, GK(GAMMA), ABC_SH_DL_GA, sat);
     for (k = 0u; k < ABC_N_RULES; ++k) {
-        int64_t tr;
+        int32_t tr;
         int32_t t = st->theta[k];
+        /* plain: |theta| <= T at the start of a step, the leakage and the step bounded
+           (fixed_design.py plain_ops, THETA) */
 #if ABC_LEAK
-        t = abcq_sub_sat(t, abcq_mul_q(t, GK(DT_SIGMA), ABC_SH_TH_SIG, sat), sat);
+        t = t - abcq_mul_q_fit(t, GK(DT_SIGMA), ABC_SH_TH_SIG);
 #endif
-        st->theta[k] = abcq_add_sat(t, abcq_mul_q(ga, st->xi[k], ABC_SH_GA_XI, sat), sat);
-        tr = abcq_shr_round(st->theta[k], ABC_PROJ_SH);
-        n2 += (uint64_t)(tr * tr);
+        st->theta[k] = t + abcq_mul_q_fit(ga, st->xi[k], ABC_SH_GA_XI);
+        tr = abcq_shr_round32(st->theta[k], ABC_PROJ_SH);
+        n2 += (uint64_t)((int64_t)tr * tr);
     }
     st->norm = (int32_t)abcq_isqrt64(n2);
     st->projected = 0;
@@ -390,10 +403,11 @@ static void adapt(abc_state_t *st, uint32_t *sat)
     }
 #else
     if (st->norm > ABC_OM1_R) {
-        int32_t scale = abcq_div_q(ABC_OM1_R, st->norm, 30, sat); /* omega1 / ||Theta||, Q30, one division */
+        /* omega1 / ||Theta||, Q30, one division; norm > OM1_R, so scale <= 2^30 */
+        int32_t scale = abcq_div_q(ABC_OM1_R, st->norm, 30, sat);
         st->projected = 1;
         for (k = 0u; k < ABC_N_RULES; ++k) {
-            st->theta[k] = abcq_mul_q(st->theta[k], scale, 30, sat);
+            st->theta[k] = abcq_mul_q_fit(st->theta[k], scale, 30); /* scale <= 2^30: |result| <= |theta| */
         }
     }
 #endif
