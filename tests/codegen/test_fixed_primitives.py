@@ -54,6 +54,10 @@ int32_t  w_mul_q(int32_t a, int32_t b, int n, uint32_t *sat);
 int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
 uint32_t w_isqrt64(uint64_t x);
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
+int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k);
+int32_t  w_shr_round32(int32_t x, int n);
+int32_t  w_mul_q_fit(int32_t a, int32_t b, int n);
+int      w_fast(void);
 int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac);
 int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi);
 """
@@ -73,6 +77,11 @@ int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 uint32_t w_isqrt64(uint64_t x) { return abcq_isqrt64(x); }
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u(table, n_points, x, k); }
+int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
+{ return abcq_interp_u31(table, n_points, x, k); }
+int32_t  w_shr_round32(int32_t x, int n) { return abcq_shr_round32(x, n); }
+int32_t  w_mul_q_fit(int32_t a, int32_t b, int n) { return abcq_mul_q_fit(a, b, n); }
+int      w_fast(void) { return ABCQ_FAST; }
 int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac) { return abcq_gain(bits, power, cq, fc, frac); }
 int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi) { return abcq_f32_in_box(b, lo, hi); }
 
@@ -91,25 +100,29 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror",
           "-fsanitize=undefined", "-fno-sanitize-recover", "-fno-wrapv"]
 
 
-@pytest.fixture(scope="module")
-def clib(tmp_path_factory):
-    """The compiled primitives: an object with ``.ffi`` and ``.lib``."""
+@pytest.fixture(scope="module", params=["fast", "portable"])
+def clib(request, tmp_path_factory):
+    """The compiled primitives, in both of the header's forms (abc_fixed.h ABCQ_FAST: the GCC
+    form with arithmetic shifts, overflow builtins and 32-bit divisions, and the portable C99
+    form, -DABCQ_PORTABLE): an object with ``.ffi`` and ``.lib``.  Every test below runs on both."""
     cffi = pytest.importorskip("cffi")
-    build_dir = tmp_path_factory.mktemp("abcq_cffi")
+    form = request.param
+    build_dir = tmp_path_factory.mktemp(f"abcq_cffi_{form}")
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
-    modname = "_abcq_fixed_test"
+    modname = f"_abcq_fixed_test_{form}"
     ffi.set_source(
         modname,
         SOURCE,
         include_dirs=[str(HEADER.parent)],
-        extra_compile_args=CFLAGS,
+        extra_compile_args=CFLAGS + (["-DABCQ_PORTABLE"] if form == "portable" else []),
         extra_link_args=["-fsanitize=undefined"],
     )
     so_path = ffi.compile(tmpdir=str(build_dir), verbose=False)
     spec = importlib.util.spec_from_file_location(modname, so_path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    assert mod.lib.w_fast() == (1 if form == "fast" else 0), "the header did not pick the form asked for"
     return mod
 
 
@@ -197,13 +210,13 @@ def _strip_comments(src: str) -> str:
 
 
 def test_header_strict_compile(tmp_path):
-    """Header compiles warning-free with the strict flag set, at -O0 and -O2."""
+    """Header compiles warning-free with the strict flag set, at -O0 and -O2, and in its portable form."""
     cc = shutil.which("gcc") or shutil.which("cc")
     assert cc, "no C compiler found"
     src = tmp_path / "use.c"
     src.write_text('#include "abc_fixed.h"\nint abcq_dummy(void);\n'
                    "int abcq_dummy(void) { uint32_t s = 0u; return abcq_mul_q(1, 2, 1, &s); }\n")
-    for opt in ("-O0", "-O2"):
+    for opt in ("-O0", "-O2", "-DABCQ_PORTABLE"):
         subprocess.run(
             [cc, "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Wshadow", "-Wconversion",
              "-Wsign-conversion", "-Werror", opt, "-I", str(HEADER.parent), "-c", str(src),
@@ -212,7 +225,10 @@ def test_header_strict_compile(tmp_path):
         )
 
 
-def test_header_has_no_float_and_divides_only_in_div_q_and_gain():
+def test_header_has_no_float_and_divides_only_in_div_q_gain_and_the_32_bit_helpers():
+    """Divisions only in abcq_div_q, abcq_gain (the run-time 1/epsilon) and the fast form's
+    32-bit helpers (abcq_udiv32, abcq_isqrt32, abcq_divlu: no 64-bit type in them, so UDIV, not
+    libgcc)."""
     code = _strip_comments(HEADER.read_text())
     assert not re.search(r"\b(float|double)\b", code)
     assert re.findall(r"#include\s*<([^>]+)>", code) == ["stdint.h"]
@@ -220,9 +236,11 @@ def test_header_has_no_float_and_divides_only_in_div_q_and_gain():
     # bodies of abcq_div_q and abcq_gain (the run-time 1/epsilon): from the definition to the next
     # top-level function
     outside = code
-    for fn in ("abcq_div_q", "abcq_gain"):
+    for fn in ("abcq_div_q", "abcq_gain", "abcq_udiv32", "abcq_isqrt32", "abcq_divlu"):
         m = re.search(fn + r"\s*\([^)]*\)\s*\{(.*?)\n\}", outside, flags=re.S)
         assert m, f"{fn} not found"
+        if fn in ("abcq_udiv32", "abcq_isqrt32", "abcq_divlu"):
+            assert "64" not in m.group(0), f"{fn} must divide in 32 bits"
         outside = outside[: m.start()] + outside[m.end():]
     assert "/" not in outside
     assert "%" not in outside
@@ -806,3 +824,68 @@ def test_f32_in_box_is_the_float_comparison(clib, b, lo, hi):
     want = math.isfinite(v) and lo <= v <= hi
     assert fx.f32_in_box(b, lo_b, hi_b) == want
     assert bool(clib.lib.w_f32_in_box(b, lo_b, hi_b)) == want
+
+
+# ---------------------------------------------------------------------------
+# the fast form's extra primitives (abc_fixed.h): shr_round32, mul_q_fit, interp_u31
+# ---------------------------------------------------------------------------
+
+
+def test_shr_round32_is_shr_round(clib):
+    rng = rng_for("shr_round32")
+    xs = E32 + spread_ints(rng, 31, N_RANDOM)
+    for x in xs:
+        x = clip(x, I32_MIN, I32_MAX)
+        for n in range(0, 63):
+            assert clib.lib.w_shr_round32(x, n) == fx.shr_round(x, n), (x, n)
+
+
+def test_mul_q_fit_is_mul_q_where_it_fits(clib):
+    rng = rng_for("mul_q_fit")
+    a_s = E32_SMALL + spread_ints(rng, 31, N_RANDOM)
+    b_s = E32_SMALL + spread_ints(rng, 31, N_RANDOM)
+    checked = 0
+    for i, a in enumerate(a_s):
+        a = clip(a, I32_MIN, I32_MAX)
+        b = clip(b_s[i % len(b_s)], I32_MIN, I32_MAX)
+        for n in SHIFTS:
+            c = fx.SatCounter()
+            r = fx.mul_q(a, b, n, c)
+            if c.count == 0:  # the operation did not clamp: the plain form is the same
+                assert clib.lib.w_mul_q_fit(a, b, n) == r, (a, b, n)
+                checked += 1
+    assert checked > N_RANDOM
+
+
+def test_interp_u31_is_interp_u_for_nonnegative_x(clib):
+    """The membership table's interpolation (x >= 0, neighbours closer than 2^31)."""
+    rng = rng_for("interp_u31")
+    table = list(fx.exp_neg_table(26, 21, 578))
+    ctab = clib.ffi.new("int32_t[]", table)
+    xs = [0, 1, (1 << 21) - 1, 1 << 21, 577 << 21, (577 << 21) - 1, 576 << 21, I32_MAX]
+    xs += [int(v) for v in rng.integers(0, I32_MAX, size=N_RANDOM, endpoint=True)]
+    for x in xs:
+        assert clib.lib.w_interp_u31(ctab, len(table), x, 21) == fx.interp_u(table, len(table), x, 21), x
+    wide = [I32_MAX, 0, I32_MAX, 1, -(1 << 30), (1 << 30) - 1]  # differences up to 2^31 - 1
+    cw = clib.ffi.new("int32_t[]", wide)
+    for k in (0, 1, 15, 30):
+        for x in [0, 1, I32_MAX] + [int(v) for v in rng.integers(0, I32_MAX, size=300, endpoint=True)]:
+            assert clib.lib.w_interp_u31(cw, len(wide), x, k) == fx.interp_u(wide, len(wide), x, k), (x, k)
+
+
+def test_div_q_near_the_32_bit_quotient_limit(clib):
+    """abcq_div_q's fast form divides in 32 bits when the quotient fits (abcq_divlu) and in 64
+    otherwise: quotients on both sides of 2^32, divisors of every length."""
+    rng = rng_for("divlu")
+    for _ in range(N_RANDOM):
+        den = int(rng.integers(1, I32_MAX, endpoint=True)) >> int(rng.integers(0, 31))
+        den = max(den, 1)
+        for target in (1 << 31, (1 << 32) - 1, 1 << 32, int(rng.integers(1, 1 << 40))):
+            num = min(target * den, (1 << 62) - 1)
+            for n in (0, 1):
+                num_n = num >> n
+                for sgn in (1, -1):
+                    pair = Pair(clib.ffi)
+                    got = clib.lib.w_div_q(sgn * num_n, den, n, pair.c)
+                    assert got == fx.div_q(sgn * num_n, den, n, pair.py), (sgn * num_n, den, n)
+                    pair.check((num_n, den, n))

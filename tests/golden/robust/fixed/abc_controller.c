@@ -377,6 +377,9 @@ static void adapt(abc_state_t *st, uint32_t *sat)
     uint64_t n2 = 0u;
     uint32_t k;
     int32_t inc;
+#if ABC_BOX
+    int32_t box = 0;
+#endif
     st->dl = step_size(st, sat);
     ga = abcq_mul_q(st->dl, GK(GAMMA), ABC_SH_DL_GA, sat);
     for (k = 0u; k < ABC_N_RULES; ++k) {
@@ -390,17 +393,18 @@ static void adapt(abc_state_t *st, uint32_t *sat)
         st->theta[k] = t + abcq_mul_q_fit(ga, st->xi[k], ABC_SH_GA_XI);
         tr = abcq_shr_round32(st->theta[k], ABC_PROJ_SH);
         n2 += (uint64_t)((int64_t)tr * tr);
+#if ABC_BOX
+        {   /* the box clamp, in the same pass (the norm is of Theta-hat before it) */
+            int32_t c = clamp32(st->theta[k], -ABC_OM1_Q, ABC_OM1_Q);
+            box |= c != st->theta[k] ? 1 : 0;
+            st->theta[k] = c;
+        }
+#endif
     }
     st->norm = (int32_t)abcq_isqrt64(n2);
     st->projected = 0;
 #if ABC_BOX
-    for (k = 0u; k < ABC_N_RULES; ++k) {
-        int32_t c = clamp32(st->theta[k], -ABC_OM1_Q, ABC_OM1_Q);
-        if (c != st->theta[k]) {
-            st->projected = 1;
-        }
-        st->theta[k] = c;
-    }
+    st->projected = box;
 #else
     if (st->norm > ABC_OM1_R) {
         /* omega1 / ||Theta||, Q30, one division; norm > OM1_R, so scale <= 2^30 */

@@ -295,6 +295,12 @@ ABCQ_INLINE int32_t abcq_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 }
 
 #if ABCQ_FAST
+/* a / b in 32 bits (b != 0): one UDIV on the Cortex-M4 */
+ABCQ_INLINE uint32_t abcq_udiv32(uint32_t a, uint32_t b)
+{
+    return a / b;
+}
+
 /* floor(sqrt(y)) for a uint32 y: Newton's iteration r <- (r + y / r) / 2 from above the root
    while it decreases (then r is the floor of the root; Hacker's Delight
    11-1).  32-bit hardware division (UDIV on the Cortex-M4). */
@@ -339,7 +345,7 @@ ABCQ_INLINE uint32_t abcq_isqrt64(uint64_t x)
     q = abcq_isqrt32((uint32_t)(x >> (2 * m)));      /* 2^15 <= q < 2^16 */
     r0 = (uint64_t)q << m;
     /* x - r0^2 < (2q + 2) 2^(2m), so the shifted remainder is < 2^32 */
-    r1 = r0 + (uint64_t)((uint32_t)((x - r0 * r0) >> (m + 1)) / q);
+    r1 = r0 + (uint64_t)abcq_udiv32((uint32_t)((x - r0 * r0) >> (m + 1)), q);
     if (r1 > (uint64_t)UINT32_MAX) {
         r1 = UINT32_MAX;                             /* the root of any uint64 is below 2^32 */
     }
