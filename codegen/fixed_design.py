@@ -473,6 +473,12 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     return d
 
 
+def _rnd(x: int, n: int) -> int:
+    """floor(x / 2^n + 1/2) for x >= 0, any size (fixedpoint.shr_round without its int64 domain):
+    the bound of shr_round on an operand bounded by x."""
+    return x if n == 0 else (x + (1 << (n - 1))) >> n
+
+
 def _sig_bound(d: FixedDesign, name: str) -> int:
     """The integer bound the analysis claims for a signal: max(|lo|, |hi|) * MARGIN in its format."""
     g = d.signals[name]
@@ -489,7 +495,7 @@ def front_plain(d: FixedDesign) -> bool:
     set-point lifts keep their saturating form."""
     I = d.ints
     bz, bv, ba = _sig_bound(d, "z"), _sig_bound(d, "v"), _sig_bound(d, "a")
-    m = lambda b, c, sh: fx.shr_round(b * abs(d.c(c)), I[sh])  # noqa: E731
+    m = lambda b, c, sh: _rnd(b * abs(d.c(c)), I[sh])  # noqa: E731
     zl = max(abs(I["Z_LO"]), abs(I["Z_HI"])) * 2 ** d.f("z")
     dr = zl + bz                                                   # z_d - r
     vals = [
@@ -511,13 +517,13 @@ def surface_plain(d: FixedDesign) -> bool:
     gain products are bounded from those (the gains at the top of their [tunable] box); the
     partial sum e''-term + 2 lambda e' from its terms.  sat(s/epsilon) and s_eps keep theirs."""
     I, G = d.ints, d.gains
-    m = lambda b, q, sh: fx.shr_round(b * q, I[sh])  # noqa: E731
+    m = lambda b, q, sh: _rnd(b * q, I[sh])  # noqa: E731
     e = m(_sig_bound(d, "dz"), d.c("INV_L"), "SH_DZ_E")
     e1 = m(_sig_bound(d, "dv"), d.c("INV_L"), "SH_DV_E1")
     e2 = m(_sig_bound(d, "da"), d.c("INV_L"), "SH_DA_E2")
     t1 = m(e1, G["TWO_LAM"].q_max, "SH_E1_S")
     t0 = m(e, G["LAM2"].q_max, "SH_E_S")
-    t = fx.shr_round(e2, I["SH_E2_S"]) + t1
+    t = _rnd(e2, I["SH_E2_S"]) + t1
     vals = [_sig_bound(d, "dz"), _sig_bound(d, "dv"), _sig_bound(d, "da"), e, e1, e2, t1, t0, t,
             _sig_bound(d, "s")]
     d.bounds["SURF_MAX"] = max(vals)
@@ -527,9 +533,9 @@ def surface_plain(d: FixedDesign) -> bool:
 def plain_ops(d: FixedDesign) -> None:
     """Which saturating operations of the step provably never clamp; the C emits them plain.
 
-    The bounds are integers, computed with the twin's own primitives on the extreme operands
-    (shr_round is monotone and |shr_round(-p, n)| <= shr_round(p, n)), so `True` is a proof, not
-    an estimate, given the premises named here.  The twin keeps the saturating operation and
+    The bounds are integers: the rounding shift of the primitives applied to the extreme operands
+    (_rnd; shr_round is monotone and |shr_round(-p, n)| <= shr_round(p, n)), so `True` is a proof,
+    not an estimate, given the premises named here.  The twin keeps the saturating operation and
     counts a clamp, so a wrong premise would show in lockstep (sat_events and the value).
 
     MEMB (memberships): the input is clamped to [c_0, c_last], so |x - c_j| <= W = c_last - c_0;
@@ -545,23 +551,23 @@ def plain_ops(d: FixedDesign) -> None:
     widths = []
     for i, row in enumerate(I["CENTRES"]):
         w = row[-1] - row[0]
-        dd = fx.shr_round(w * d.c(f"INV_SIG{i}"), I[f"SH_X_D{i}"])
+        dd = _rnd(w * d.c(f"INV_SIG{i}"), I[f"SH_X_D{i}"])
         widths.append((w, dd))
     dmax = max(dd for _, dd in widths)
-    qmax = fx.shr_round(dmax * dmax, I["SH_D_Q"])
+    qmax = _rnd(dmax * dmax, I["SH_D_Q"])
     d.bounds.update(MEMB_W=max(w for w, _ in widths), MEMB_D=dmax, MEMB_Q=qmax)
     d.plain["MEMB"] = all(w <= INT32_MAX and dd <= INT32_MAX for w, dd in widths) and qmax <= INT32_MAX
     ga = d.signals["ga"]
     ga_b = min(INT32_MAX + 1, math.ceil(max(abs(ga.lo), abs(ga.hi)) * MARGIN * 2**ga.frac))
     x_b = 2**30 + (2**30 >> I["SH_REC"]) + 1
-    step = fx.shr_round(ga_b * x_b, I["SH_GA_XI"])
+    step = _rnd(ga_b * x_b, I["SH_GA_XI"])
     if I.get("BOX", 0):
         t_b = I["OM1_Q"] + 1
     else:
         t_b = (I["OM1_R"] + 3) * 2 ** I["PROJ_SH"]
     leak = 0
     if I.get("LEAK", 0):  # t - t dt_sigma: |t dt_sigma| 2^-SH_TH_SIG <= L
-        leak = fx.shr_round(t_b * d.gains["DT_SIGMA"].q_max, I["SH_TH_SIG"])
+        leak = _rnd(t_b * d.gains["DT_SIGMA"].q_max, I["SH_TH_SIG"])
     d.bounds.update(THETA_T=t_b, THETA_LEAK=leak, THETA_STEP=step)
     d.plain["THETA"] = t_b + leak + step <= INT32_MAX
     d.plain["FRONT"] = front_plain(d)
