@@ -12,7 +12,7 @@
  *
  * Self-contained C99 (only <stdint.h>), no floating point, no division
  * except in abcq_div_q and abcq_gain.  The portable form does not rely on
- * implementation-defined right shifts of negative values; the fast form (GCC, clang; see
+ * implementation-defined right shifts of negative values; the fast form (GCC; see
  * ABCQ_FAST below) relies on GCC's documented arithmetic shift.  Values are int32_t,
  * intermediates int64_t.
  *
@@ -37,14 +37,14 @@
 
 /* Two forms of the same primitives, equal bit for bit and in their saturation counts
  * (tests/codegen/test_fixed_primitives.py compiles and checks both):
- *  - the fast form under GCC-compatible compilers (GCC >= 5, clang), the default:
- *    `>>` of a negative int64 (GCC documents it as arithmetic, i.e. floor), the overflow
+ *  - the fast form under GCC >= 5 (the default there): `>>` of a negative int64 (GCC
+ *    documents it as sign-extending, i.e. floor) and conversion to int32 modulo 2^32, the overflow
  *    builtins (`adds`/`subs` + one branch on the Cortex-M4's V flag), a one-compare range
  *    test before any clamp, the clamp itself out of line (cold: it never runs in a
  *    verified design, docs/fixed-point.md), and a square root started at the highest set bit;
- *  - the portable form (any C99 compiler, or -DABCQ_PORTABLE): no shift of a negative value,
- *    no builtins. */
-#if defined(__GNUC__) && (__GNUC__ >= 5 || defined(__clang__)) && !defined(ABCQ_PORTABLE)
+ *  - the portable form (any other C99 compiler, or -DABCQ_PORTABLE): no shift of a negative
+ *    value, no builtins. */
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 5 && !defined(ABCQ_PORTABLE)
 #define ABCQ_FAST 1
 #define ABCQ_LIKELY(c) __builtin_expect(!!(c), 1)
 #define ABCQ_COLD static __attribute__((noinline, cold, unused))
