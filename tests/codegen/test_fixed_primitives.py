@@ -55,6 +55,7 @@ int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
 uint32_t w_isqrt64(uint64_t x);
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
 int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k);
+int32_t  w_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points, int32_t x, int k);
 int32_t  w_shr_round32(int32_t x, int n);
 int32_t  w_mul_q_fit(int32_t a, int32_t b, int n);
 int      w_fast(void);
@@ -79,6 +80,8 @@ int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u(table, n_points, x, k); }
 int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u31(table, n_points, x, k); }
+int32_t  w_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points, int32_t x, int k)
+{ return abcq_interp_u31_split(head, h, tail, n_points, x, k); }
 int32_t  w_shr_round32(int32_t x, int n) { return abcq_shr_round32(x, n); }
 int32_t  w_mul_q_fit(int32_t a, int32_t b, int n) { return abcq_mul_q_fit(a, b, n); }
 int      w_fast(void) { return ABCQ_FAST; }
@@ -889,3 +892,19 @@ def test_div_q_near_the_32_bit_quotient_limit(clib):
                     got = clib.lib.w_div_q(sgn * num_n, den, n, pair.c)
                     assert got == fx.div_q(sgn * num_n, den, n, pair.py), (sgn * num_n, den, n)
                     pair.check((num_n, den, n))
+
+
+def test_interp_u31_split_is_interp_u_on_the_whole_table(clib):
+    """The exp table stored as int32 head and uint16 tail (the generated controller's form) gives
+    the whole table's interpolation, at every point, every segment boundary and the head/tail seam."""
+    rng = rng_for("interp_split")
+    for frac, k, n in ((26, 21, 578), (24, 19, 2306)):  # the paper and rules25 tables
+        table = list(fx.exp_neg_table(frac, k, n))
+        h = next(i for i, x in enumerate(table) if x < 1 << 16)
+        head = clib.ffi.new("int32_t[]", table[:h + 1])
+        tail = clib.ffi.new("uint16_t[]", table[h:])
+        xs = [i << k for i in range(n)] + [(i << k) - 1 for i in range(1, n)] + [(h << k) + 1, I32_MAX]
+        xs += [int(v) for v in rng.integers(0, min(I32_MAX, n << k), size=N_RANDOM, endpoint=True)]
+        for x in xs:
+            want = fx.interp_u(table, n, x, k)
+            assert clib.lib.w_interp_u31_split(head, h, tail, n, x, k) == want, (x, k, h)

@@ -414,6 +414,31 @@ ABCQ_INLINE int32_t abcq_interp_u31(const int32_t *table, int n_points, int32_t 
     return table[i] + (int32_t)abcq_shr_round62((int64_t)(table[i + 1] - table[i]) * (int64_t)f, k);
 }
 
+/* abcq_interp_u31 on a table stored in two parts: points 0 .. h in head (int32) and h .. n_points - 1
+   in tail (uint16; 0 < h < n_points - 1, point h in both).  The same values, so the same result
+   as on the whole table; the two points of a segment are read from one part. */
+ABCQ_INLINE int32_t abcq_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points,
+                                          int32_t x, int k)
+{
+    int32_t i;
+    int32_t f;
+    int32_t a;
+    int32_t b;
+    i = x >> k;
+    if (i >= n_points - 1) {
+        return (int32_t)tail[n_points - 1 - h];
+    }
+    if (i < h) {
+        a = head[i];
+        b = head[i + 1];
+    } else {
+        a = (int32_t)tail[i - h];
+        b = (int32_t)tail[i - h + 1];
+    }
+    f = x & (int32_t)(((int32_t)1 << k) - 1);
+    return a + (int32_t)abcq_shr_round62((int64_t)(b - a) * (int64_t)f, k);
+}
+
 /* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
 
 /* The float32 with bits b as a signed integer that orders like the floats (-0 and +0 both 0). */
