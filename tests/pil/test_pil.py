@@ -20,6 +20,7 @@ needs_pil = pytest.mark.skipif(MISSING is not None, reason=MISSING or "")
 
 # Budget of the default profile's worst-case step (the brief's figures).
 BUDGET_INSTRUCTIONS = 1500
+BUDGET_MEDIAN = 1000
 BUDGET_STACK = 512
 # what `abcdepth verify --target arm --json` has always given, and what the one lockstep adds to it
 LOCKSTEP_KEYS = {"target", "steps", "runs", "max_lsb_diff", "instructions_per_step", "stack_bytes", "cycles_per_step",
@@ -257,13 +258,23 @@ def test_default_profile_stack_budget(default_lockstep):
 
 
 @needs_pil
-@pytest.mark.xfail(strict=True, reason=(
-    "over budget, measured on the default profile (arm-none-eabi-gcc 12.2, -Os, 20,000 lockstep steps): "
-    "2,310 min / 2,586 median / 2,676 max instructions per step against 1,500 (stack 176 B, within 512). "
-    "With the primitives forced inline and one division per normalisation and projection, what is left "
-    "is the saturating 64-bit arithmetic that issue 3 keeps as a second line of defence; see docs/pil.md"))
 def test_default_profile_instruction_budget(default_lockstep):
-    assert default_lockstep["instructions_per_step"]["max"] <= BUDGET_INSTRUCTIONS
+    """Issue 15's targets for the paper profile's fixed-point step: worst case <= 1,500
+    instructions, median <= 1,000 (docs/pil.md has the measured table)."""
+    counts = default_lockstep["instructions_per_step"]
+    assert counts["max"] <= BUDGET_INSTRUCTIONS and counts["median"] <= BUDGET_MEDIAN, counts
+
+
+@needs_pil
+@pytest.mark.parametrize("name, budget", [("rules25", 3000), ("robust", BUDGET_INSTRUCTIONS),
+                                          ("pid", BUDGET_INSTRUCTIONS)])
+def test_other_profiles_instruction_budget(name, budget):
+    """The 25-rule profile within 3,000 instructions worst case, robust and the PID within 1,500
+    (a shorter lockstep, 0 LSB on the way)."""
+    variants = variant_profiles()
+    p = variants[name] if name in variants else load_profile(name)
+    r = pil.verify_arm(p, 1000, seed=2)
+    assert r["max_lsb_diff"] == 0 and r["instructions_per_step"]["max"] <= budget, r["instructions_per_step"]
 
 
 @needs_pil
