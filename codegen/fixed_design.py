@@ -378,9 +378,16 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     d.ints["N_RULES"] = n_rules
     kx = f_mu - TABLE_STEP_LOG2
     n_pts = int(math.ceil(q_max * 2**TABLE_STEP_LOG2)) + 2
+    # the table's values on the grid 2^-15 (the C stores them as uint16, exp(0) = 2^15, and shifts
+    # them left by EXP_S = f_mu - 15 into Q.f_mu), cut after its first 0: beyond it interp_u
+    # returns the last point, 0, as the longer table would (docs/fixed-point.md)
+    s_exp = max(0, f_mu - 15)
+    t15 = fx.exp_neg_table(f_mu - s_exp, kx - s_exp, n_pts)
+    n_pts = next((i + 1 for i, v in enumerate(t15) if v == 0), n_pts)
     d.ints["EXP_K"] = kx
     d.ints["EXP_N"] = n_pts
-    d.exp_table = fx.exp_neg_table(f_mu, kx, n_pts)
+    d.ints["EXP_S"] = s_exp
+    d.exp_table = tuple(v << s_exp for v in t15[:n_pts])
     src = {"e": "e", "de": "e1"}
     d.ints["IN_SRC"] = [0 if src[n] == "e" else 1 for n in p.fuzzy_inputs]  # type: ignore[assignment]
     cent, invs = [], []

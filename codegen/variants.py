@@ -189,19 +189,14 @@ class FixedABC(Variant):
         ints = d.ints
         scalar_ints = [(k, v) for k, v in sorted(ints.items())
                        if isinstance(v, int) and k not in ("N_IN", "N_SETS", "N_RULES", "COMP")]
-        table = [c_int(x) for x in d.exp_table]
+        table = [f"{x >> ints['EXP_S']}u" for x in d.exp_table]  # uint16: the values >> EXP_S (exact)
+        assert all((x >> ints["EXP_S"]) << ints["EXP_S"] == x and 0 <= x >> ints["EXP_S"] < 1 << 16
+                   for x in d.exp_table)
         n_in = ints["N_IN"]
-        # the exp table in two parts with the same values: int32 up to the first point below 2^16
-        # (included), uint16 from it on (the table decreases; docs/fixed-point.md)
-        h = next((i for i, x in enumerate(d.exp_table) if x < 1 << 16), len(d.exp_table))
-        split = 0 < h < len(d.exp_table) - 1 and all(0 <= x < 1 << 16 for x in d.exp_table[h:])
-        head = table[:h + 1] if split else table
-        tail = [f"{x}u" for x in d.exp_table[h:]] if split else []
-        rows = lambda t: [", ".join(t[i:i + 8]) + "," for i in range(0, len(t), 8)]  # noqa: E731
         return dict(
             profile=profile, rate_hz=rate_literal(profile), ints=ints, signals=list(d.signals.values()),
             consts=list(d.consts.values()), scalar_ints=scalar_ints,
-            exp_split=split, exp_h=h, exp_rows=rows(head), exp_tail_rows=rows(tail),
+            exp_rows=[", ".join(table[i:i + 8]) + "," for i in range(0, len(table), 8)],
             centres=[", ".join(c_int(x) for x in row) for row in ints["CENTRES"]],
             inv_sigma=", ".join(c_int(d.c(f"INV_SIG{i}")) for i in range(n_in)),
             inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),

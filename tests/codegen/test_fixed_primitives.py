@@ -54,8 +54,7 @@ int32_t  w_mul_q(int32_t a, int32_t b, int n, uint32_t *sat);
 int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
 uint32_t w_isqrt64(uint64_t x);
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
-int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k);
-int32_t  w_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points, int32_t x, int k);
+int32_t  w_interp_u16(const uint16_t *table, int n_points, int32_t x, int k, int s);
 int32_t  w_shr_round32(int32_t x, int n);
 int32_t  w_mul_q_fit(int32_t a, int32_t b, int n);
 int      w_fast(void);
@@ -78,10 +77,8 @@ int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat)
 uint32_t w_isqrt64(uint64_t x) { return abcq_isqrt64(x); }
 int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k)
 { return abcq_interp_u(table, n_points, x, k); }
-int32_t  w_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
-{ return abcq_interp_u31(table, n_points, x, k); }
-int32_t  w_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points, int32_t x, int k)
-{ return abcq_interp_u31_split(head, h, tail, n_points, x, k); }
+int32_t  w_interp_u16(const uint16_t *table, int n_points, int32_t x, int k, int s)
+{ return abcq_interp_u16(table, n_points, x, k, s); }
 int32_t  w_shr_round32(int32_t x, int n) { return abcq_shr_round32(x, n); }
 int32_t  w_mul_q_fit(int32_t a, int32_t b, int n) { return abcq_mul_q_fit(a, b, n); }
 int      w_fast(void) { return ABCQ_FAST; }
@@ -860,20 +857,28 @@ def test_mul_q_fit_is_mul_q_where_it_fits(clib):
     assert checked > N_RANDOM
 
 
-def test_interp_u31_is_interp_u_for_nonnegative_x(clib):
-    """The membership table's interpolation (x >= 0, neighbours closer than 2^31)."""
-    rng = rng_for("interp_u31")
-    table = list(fx.exp_neg_table(26, 21, 578))
-    ctab = clib.ffi.new("int32_t[]", table)
-    xs = [0, 1, (1 << 21) - 1, 1 << 21, 577 << 21, (577 << 21) - 1, 576 << 21, I32_MAX]
-    xs += [int(v) for v in rng.integers(0, I32_MAX, size=N_RANDOM, endpoint=True)]
-    for x in xs:
-        assert clib.lib.w_interp_u31(ctab, len(table), x, 21) == fx.interp_u(table, len(table), x, 21), x
-    wide = [I32_MAX, 0, I32_MAX, 1, -(1 << 30), (1 << 30) - 1]  # differences up to 2^31 - 1
-    cw = clib.ffi.new("int32_t[]", wide)
-    for k in (0, 1, 15, 30):
-        for x in [0, 1, I32_MAX] + [int(v) for v in rng.integers(0, I32_MAX, size=300, endpoint=True)]:
-            assert clib.lib.w_interp_u31(cw, len(wide), x, k) == fx.interp_u(wide, len(wide), x, k), (x, k)
+def test_interp_u16_is_interp_u_on_the_shifted_table(clib):
+    """The membership table's interpolation (uint16 values << s, x >= 0) against interp_u on the
+    shifted values: the tables the design makes (paper, rules25) and random uint16 tables."""
+    from codegen.fixed_design import design
+    from codegen.profile_cases import variant_profiles
+
+    rng = rng_for("interp_u16")
+    cases = []
+    for name in ("paper", "rules25"):
+        d = design(variant_profiles()[name])
+        cases.append(([x >> d.ints["EXP_S"] for x in d.exp_table], d.ints["EXP_K"], d.ints["EXP_S"]))
+    for s_ in (0, 1, 15):
+        t = sorted((int(v) for v in rng.integers(0, 1 << 16, size=40)), reverse=True)
+        cases.append((t, int(rng.integers(0, 16)), s_))
+    for t16, k, s_ in cases:
+        full = [v << s_ for v in t16]
+        ctab = clib.ffi.new("uint16_t[]", t16)
+        n = len(t16)
+        xs = [i << k for i in range(n)] + [(i << k) - 1 for i in range(1, n)] + [0, I32_MAX]
+        xs += [int(v) for v in rng.integers(0, min(I32_MAX, (n + 1) << k), size=N_RANDOM, endpoint=True)]
+        for x in xs:
+            assert clib.lib.w_interp_u16(ctab, n, x, k, s_) == fx.interp_u(full, n, x, k), (x, k, s_)
 
 
 def test_div_q_near_the_32_bit_quotient_limit(clib):
@@ -893,18 +898,3 @@ def test_div_q_near_the_32_bit_quotient_limit(clib):
                     assert got == fx.div_q(sgn * num_n, den, n, pair.py), (sgn * num_n, den, n)
                     pair.check((num_n, den, n))
 
-
-def test_interp_u31_split_is_interp_u_on_the_whole_table(clib):
-    """The exp table stored as int32 head and uint16 tail (the generated controller's form) gives
-    the whole table's interpolation, at every point, every segment boundary and the head/tail seam."""
-    rng = rng_for("interp_split")
-    for frac, k, n in ((26, 21, 578), (24, 19, 2306)):  # the paper and rules25 tables
-        table = list(fx.exp_neg_table(frac, k, n))
-        h = next(i for i, x in enumerate(table) if x < 1 << 16)
-        head = clib.ffi.new("int32_t[]", table[:h + 1])
-        tail = clib.ffi.new("uint16_t[]", table[h:])
-        xs = [i << k for i in range(n)] + [(i << k) - 1 for i in range(1, n)] + [(h << k) + 1, I32_MAX]
-        xs += [int(v) for v in rng.integers(0, min(I32_MAX, n << k), size=N_RANDOM, endpoint=True)]
-        for x in xs:
-            want = fx.interp_u(table, n, x, k)
-            assert clib.lib.w_interp_u31_split(head, h, tail, n, x, k) == want, (x, k, h)

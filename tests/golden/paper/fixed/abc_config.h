@@ -71,7 +71,8 @@
 /* shifts and integer limits */
 #define ABC_DM0 0
 #define ABC_EXP_K 21
-#define ABC_EXP_N 578
+#define ABC_EXP_N 356
+#define ABC_EXP_S 11
 #define ABC_OM1_R 2621440
 #define ABC_OM2_Q 180224
 #define ABC_PROJ_SH 1
@@ -116,11 +117,8 @@
 #define ABC_Z_HI 10000000
 #define ABC_Z_LO 0
 
-/* exp(-q) table: points 0 .. ABC_EXP_H in abc_exp_head (int32), ABC_EXP_H .. ABC_EXP_N - 1 (< 2^16)
-   in abc_exp_tail (uint16); abcq_interp_u31_split reads them as one table */
-#define ABC_EXP_H 222
-extern const int32_t abc_exp_head[ABC_EXP_H + 1];
-extern const uint16_t abc_exp_tail[ABC_EXP_N - ABC_EXP_H];
+/* exp(-q) table: Q.15 values on uint16 (exp(0) = 2^15), << ABC_EXP_S gives Q.f_mu */
+extern const uint16_t abc_exp_table[356];
 extern const int32_t abc_centres[ABC_N_IN][ABC_N_SETS];
 extern const int32_t abc_inv_sigma[ABC_N_IN];
 extern const uint8_t abc_inv_sigma_shift[ABC_N_IN];

@@ -63,6 +63,15 @@
 #define ABCQ_UNROLL
 #endif
 
+/* An int32 the compiler must treat as unknown from here on (GCC: an empty asm).  Where value-range
+   propagation proves that an int64 product fits 32 bits, GCC may keep the 64-bit value and later
+   multiply it as 64 x 64 bits (three multiplies) instead of 32 x 32 (one SMULL). */
+#if defined(__GNUC__) && !defined(__clang__)
+#define ABCQ_OPAQUE32(v) __asm__("" : "+r"(v))
+#else
+#define ABCQ_OPAQUE32(v) ((void)0)
+#endif
+
 /* Record one saturation event in *sat (null: ignored); sticky at UINT32_MAX. */
 ABCQ_INLINE void abcq_sat_event(uint32_t *sat)
 {
@@ -396,47 +405,28 @@ ABCQ_INLINE int32_t abcq_interp_u(const int32_t *table, int n_points, int32_t x,
     return (int32_t)((int64_t)table[i] + abcq_shr_round62(d * (int64_t)f, k));
 }
 
-/* abcq_interp_u for x >= 0 and a table whose neighbours differ by less than 2^31 (preconditions;
-   the step's q = d^2 / 2 is >= 0 and the exp table lies in [0, 2^30]): no test of the sign, the
-   difference in int32 and a 32 x 32 -> 64-bit product. */
-ABCQ_INLINE int32_t abcq_interp_u31(const int32_t *table, int n_points, int32_t x, int k)
+/* abcq_interp_u on the table table[i] << s (table: uint16, s <= 15), for x >= 0 (precondition; the
+   step's q = d^2 / 2 is): the table in half the flash, no test of the sign, the difference in
+   int32 and a 32 x 32 -> 64-bit product.  The same result as abcq_interp_u on the shifted values. */
+ABCQ_INLINE int32_t abcq_interp_u16(const uint16_t *table, int n_points, int32_t x, int k, int s)
 {
     int32_t i;
     int32_t f;
+    int32_t a;
     if (n_points < 1) {
         return 0;
     }
     i = x >> k;
     if (i >= n_points - 1) {
-        return table[n_points - 1];
+        return (int32_t)table[n_points - 1] << s;
     }
     f = x & (int32_t)(((int32_t)1 << k) - 1);
-    return table[i] + (int32_t)abcq_shr_round62((int64_t)(table[i + 1] - table[i]) * (int64_t)f, k);
-}
-
-/* abcq_interp_u31 on a table stored in two parts: points 0 .. h in head (int32) and h .. n_points - 1
-   in tail (uint16; 0 < h < n_points - 1, point h in both).  The same values, so the same result
-   as on the whole table; the two points of a segment are read from one part. */
-ABCQ_INLINE int32_t abcq_interp_u31_split(const int32_t *head, int h, const uint16_t *tail, int n_points,
-                                          int32_t x, int k)
-{
-    int32_t i;
-    int32_t f;
-    int32_t a;
-    int32_t b;
-    i = x >> k;
-    if (i >= n_points - 1) {
-        return (int32_t)tail[n_points - 1 - h];
+    a = (int32_t)table[i];
+    /* shr_round(((b - a) << s) f, k) = shr_round((b - a) f, k - s) for s <= k */
+    if (s <= k) {
+        return (a << s) + (int32_t)abcq_shr_round62((int64_t)((int32_t)table[i + 1] - a) * (int64_t)f, k - s);
     }
-    if (i < h) {
-        a = head[i];
-        b = head[i + 1];
-    } else {
-        a = (int32_t)tail[i - h];
-        b = (int32_t)tail[i - h + 1];
-    }
-    f = x & (int32_t)(((int32_t)1 << k) - 1);
-    return a + (int32_t)abcq_shr_round62((int64_t)(b - a) * (int64_t)f, k);
+    return (a << s) + (int32_t)abcq_shr_round62((int64_t)(((int32_t)table[i + 1] - a) << s) * (int64_t)f, k);
 }
 
 /* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
