@@ -426,7 +426,8 @@ ABCQ_INLINE int32_t abcq_interp_u16(const uint16_t *table, int n_points, int32_t
     if (s <= k) {
         return (a << s) + (int32_t)abcq_shr_round62((int64_t)((int32_t)table[i + 1] - a) * (int64_t)f, k - s);
     }
-    return (a << s) + (int32_t)abcq_shr_round62((int64_t)(((int32_t)table[i + 1] - a) << s) * (int64_t)f, k);
+    return (a << s) + (int32_t)abcq_shr_round62((int64_t)((int32_t)table[i + 1] - a) * (int64_t)f *
+                                                ((int64_t)1 << s), k); /* |.| < 2^16 2^30 2^15 */
 }
 
 /* ---- run-time gains (docs/model.md, "Tunable gains"): float32 bit patterns, integer only ---- */
