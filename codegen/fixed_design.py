@@ -124,6 +124,8 @@ class FixedDesign:
     exp_table: tuple[int, ...] = ()
     slots: tuple[str, ...] = ()                                 # the law's gains: st->gains[0 ...] (float32 bits)
     gains: dict[str, "RuntimeGain"] = field(default_factory=dict)  # derived at run time: st->gains[len(slots) ...]
+    plain: dict[str, bool] = field(default_factory=dict)       # operations proved not to clamp (plain_ops)
+    bounds: dict[str, int] = field(default_factory=dict)       # the integer bounds of those proofs
 
     def f(self, name: str) -> int:
         return self.signals[name].frac
@@ -376,9 +378,16 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     d.ints["N_RULES"] = n_rules
     kx = f_mu - TABLE_STEP_LOG2
     n_pts = int(math.ceil(q_max * 2**TABLE_STEP_LOG2)) + 2
+    # the table's values on the grid 2^-15 (the C stores them as uint16, exp(0) = 2^15, and shifts
+    # them left by EXP_S = f_mu - 15 into Q.f_mu), cut after its first 0: beyond it interp_u
+    # returns the last point, 0, as the longer table would (docs/fixed-point.md)
+    s_exp = max(0, f_mu - 15)
+    t15 = fx.exp_neg_table(f_mu - s_exp, kx - s_exp, n_pts)
+    n_pts = next((i + 1 for i, v in enumerate(t15) if v == 0), n_pts)
     d.ints["EXP_K"] = kx
     d.ints["EXP_N"] = n_pts
-    d.exp_table = fx.exp_neg_table(f_mu, kx, n_pts)
+    d.ints["EXP_S"] = s_exp
+    d.exp_table = tuple(v << s_exp for v in t15[:n_pts])
     src = {"e": "e", "de": "e1"}
     d.ints["IN_SRC"] = [0 if src[n] == "e" else 1 for n in p.fuzzy_inputs]  # type: ignore[assignment]
     cent, invs = [], []
@@ -467,7 +476,109 @@ def design(profile: Profile, compensation: bool | None = None) -> FixedDesign:
     # the normalisation's sum fits int32 and every rule has weight > 0 somewhere
     if n_rules * 2**f_mu > INT32_MAX:
         raise ProfileError(f"fixed point: {n_rules} rules overflow the weight sum")
+    plain_ops(d)
     return d
+
+
+def _rnd(x: int, n: int) -> int:
+    """floor(x / 2^n + 1/2) for x >= 0, any size (fixedpoint.shr_round without its int64 domain):
+    the bound of shr_round on an operand bounded by x."""
+    return x if n == 0 else (x + (1 << (n - 1))) >> n
+
+
+def _sig_bound(d: FixedDesign, name: str) -> int:
+    """The integer bound the analysis claims for a signal: max(|lo|, |hi|) * MARGIN in its format."""
+    g = d.signals[name]
+    return min(INT32_MAX + 1, math.ceil(max(abs(g.lo), abs(g.hi)) * MARGIN * 2**g.frac))
+
+
+def front_plain(d: FixedDesign) -> bool:
+    """FRONT: the estimator and the set-point shaping (codegen/templates/_fixed_front_stages.c.j2)
+    without clamp tests.  Premises (the analysis, front_end): at the start of a step z-hat and r
+    lie in the range of z, v-hat and r' in that of v, a-hat and r'' in that of a, and so do the
+    predicted depth and the residual (z), the predicted rate (v) and the new r'' (a): a sum whose
+    result is one of those has that signal's bound.  Every product is bounded from its operands'
+    bounds (exact integers), as is z_d - r.  True when every bound fits int32.  The depth and
+    set-point lifts keep their saturating form."""
+    I = d.ints
+    bz, bv, ba = _sig_bound(d, "z"), _sig_bound(d, "v"), _sig_bound(d, "a")
+    m = lambda b, c, sh: _rnd(b * abs(d.c(c)), I[sh])  # noqa: E731
+    zl = max(abs(I["Z_LO"]), abs(I["Z_HI"])) * 2 ** d.f("z")
+    dr = zl + bz                                                   # z_d - r
+    vals = [
+        m(bv, "DT", "SH_V_DT_Z"), m(ba, "DT2H", "SH_A_DT2H_Z"),
+        m(bv, "DT", "SH_V_DT_Z") + m(ba, "DT2H", "SH_A_DT2H_Z"),    # v dt + a dt^2/2
+        bz, bv, ba,                                                # zp, res, z; vp, v; a, r''; r', r
+        m(ba, "DT", "SH_A_DT_V"),
+        m(bz, "EST_G", "SH_Z_G_Z"), m(bz, "EST_H", "SH_Z_H_V"), m(bz, "EST_K", "SH_Z_K_A"),
+        dr, m(dr, "WN2", "SH_Z_WN2_A"), m(bv, "TWO_WN", "SH_V_2WN_A"),
+        m(ba, "DT", "SH_A_DT_V2"), m(bv, "DT", "SH_V_DT_Z2"),
+    ]
+    d.bounds["FRONT_MAX"] = max(vals)
+    return max(vals) <= INT32_MAX
+
+
+def surface_plain(d: FixedDesign) -> bool:
+    """SURF: e, e', e'' and s (eq. 20) without clamp tests.  Premises: z - r, v - r', a - r'' within
+    the analysed ranges dz, dv, da; s within the range of s.  e = (z - r) / L etc. and the two
+    gain products are bounded from those (the gains at the top of their [tunable] box); the
+    partial sum e''-term + 2 lambda e' from its terms.  sat(s/epsilon) and s_eps keep theirs."""
+    I, G = d.ints, d.gains
+    m = lambda b, q, sh: _rnd(b * q, I[sh])  # noqa: E731
+    e = m(_sig_bound(d, "dz"), d.c("INV_L"), "SH_DZ_E")
+    e1 = m(_sig_bound(d, "dv"), d.c("INV_L"), "SH_DV_E1")
+    e2 = m(_sig_bound(d, "da"), d.c("INV_L"), "SH_DA_E2")
+    t1 = m(e1, G["TWO_LAM"].q_max, "SH_E1_S")
+    t0 = m(e, G["LAM2"].q_max, "SH_E_S")
+    t = _rnd(e2, I["SH_E2_S"]) + t1
+    vals = [_sig_bound(d, "dz"), _sig_bound(d, "dv"), _sig_bound(d, "da"), e, e1, e2, t1, t0, t,
+            _sig_bound(d, "s")]
+    d.bounds["SURF_MAX"] = max(vals)
+    return max(vals) <= INT32_MAX
+
+
+def plain_ops(d: FixedDesign) -> None:
+    """Which saturating operations of the step provably never clamp; the C emits them plain.
+
+    The bounds are integers: the rounding shift of the primitives applied to the extreme operands
+    (_rnd; shr_round is monotone and |shr_round(-p, n)| <= shr_round(p, n)), so `True` is a proof,
+    not an estimate, given the premises named here.  The twin keeps the saturating operation and
+    counts a clamp, so a wrong premise would show in lockstep (sat_events and the value).
+
+    MEMB (memberships): the input is clamped to [c_0, c_last], so |x - c_j| <= W = c_last - c_0;
+    |d| <= D = shr_round(W inv_sigma, SH_X_D); q <= shr_round(D^2, SH_D_Q).  Structural.
+    THETA (the Theta-hat step): at the start of a step |theta_k| <= T = (OM1_R + 3) 2^PROJ_SH
+    (the ball: |tr_k| <= norm <= OM1_R, or the rounding of a projection by scale <= 2^30) or
+    OM1_Q + 1 (the box); |ga| <= the analysed range of ga (its format's margin, the premise of
+    every format here); xi <= X = 2^30 + 2^(30 - SH_REC) + 1; the step |ga xi| 2^-SH_GA_XI <= S;
+    with leakage t - t dt_sigma first, |t dt_sigma| 2^-SH_TH_SIG <= L (dt_sigma at the top of its
+    [tunable] box); plain when T + L + S <= INT32_MAX.
+    """
+    I = d.ints
+    widths = []
+    for i, row in enumerate(I["CENTRES"]):
+        w = row[-1] - row[0]
+        dd = _rnd(w * d.c(f"INV_SIG{i}"), I[f"SH_X_D{i}"])
+        widths.append((w, dd))
+    dmax = max(dd for _, dd in widths)
+    qmax = _rnd(dmax * dmax, I["SH_D_Q"])
+    d.bounds.update(MEMB_W=max(w for w, _ in widths), MEMB_D=dmax, MEMB_Q=qmax)
+    d.plain["MEMB"] = all(w <= INT32_MAX and dd <= INT32_MAX for w, dd in widths) and qmax <= INT32_MAX
+    ga = d.signals["ga"]
+    ga_b = min(INT32_MAX + 1, math.ceil(max(abs(ga.lo), abs(ga.hi)) * MARGIN * 2**ga.frac))
+    x_b = 2**30 + (2**30 >> I["SH_REC"]) + 1
+    step = _rnd(ga_b * x_b, I["SH_GA_XI"])
+    if I.get("BOX", 0):
+        t_b = I["OM1_Q"] + 1
+    else:
+        t_b = (I["OM1_R"] + 3) * 2 ** I["PROJ_SH"]
+    leak = 0
+    if I.get("LEAK", 0):  # t - t dt_sigma: |t dt_sigma| 2^-SH_TH_SIG <= L
+        leak = _rnd(t_b * d.gains["DT_SIGMA"].q_max, I["SH_TH_SIG"])
+    d.bounds.update(THETA_T=t_b, THETA_LEAK=leak, THETA_STEP=step)
+    d.plain["THETA"] = t_b + leak + step <= INT32_MAX
+    d.plain["FRONT"] = front_plain(d)
+    d.plain["SURF"] = surface_plain(d)
 
 
 def _design_ext(p: Profile, d: FixedDesign, om0: float) -> None:
@@ -554,6 +665,7 @@ def design_pid(profile: Profile, compensation: bool | None = None) -> FixedDesig
                   SH_I_U=S["integ"].frac - S["u"].frac, SH_U_PWM=S["u"].frac)
     if not 0 <= d.ints["SH_I_U"] <= 62:  # pragma: no cover - the u range holds the integral's
         raise ProfileError(f"fixed point: SH_I_U = {d.ints['SH_I_U']} out of 0..62; adjust [pid] integral_limit_us")
+    d.plain["FRONT"] = front_plain(d)
     return d
 
 

@@ -189,7 +189,9 @@ class FixedABC(Variant):
         ints = d.ints
         scalar_ints = [(k, v) for k, v in sorted(ints.items())
                        if isinstance(v, int) and k not in ("N_IN", "N_SETS", "N_RULES", "COMP")]
-        table = [c_int(x) for x in d.exp_table]
+        table = [f"{x >> ints['EXP_S']}u" for x in d.exp_table]  # uint16: the values >> EXP_S (exact)
+        assert all((x >> ints["EXP_S"]) << ints["EXP_S"] == x and 0 <= x >> ints["EXP_S"] < 1 << 16
+                   for x in d.exp_table)
         n_in = ints["N_IN"]
         return dict(
             profile=profile, rate_hz=rate_literal(profile), ints=ints, signals=list(d.signals.values()),
@@ -200,6 +202,7 @@ class FixedABC(Variant):
             inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),
             input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
             state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
+            plain={"MEMB": False, "THETA": False, **d.plain},
             **fixed_gain_context(profile, d),
         )
 
@@ -240,7 +243,7 @@ class FixedPID(FixedABC):
         return dict(profile=profile, rate_hz=rate_literal(profile), ints=d.ints, signals=list(d.signals.values()),
                     consts=list(d.consts.values()), scalar_ints=scalar_ints,
                     state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
-                    **fixed_gain_context(profile, d))
+                    plain={"FRONT": False, **d.plain}, **fixed_gain_context(profile, d))
 
 
 class FixedABCX(FixedABC):

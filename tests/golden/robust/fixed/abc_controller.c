@@ -9,80 +9,52 @@
 #include "abc_controller.h"
 #include "abc_fixed.h"
 
-const int32_t abc_exp_table[578] = {
-    67108864, 65044141, 63042943, 61103316, 59223365, 57401253, 55635202, 53923487,
-    52264436, 50656428, 49097894, 47587310, 46123203, 44704141, 43328739, 41995654,
-    40703584, 39451266, 38237478, 37061035, 35920786, 34815620, 33744456, 32706248,
-    31699983, 30724677, 29779378, 28863163, 27975137, 27114432, 26280209, 25471652,
-    24687971, 23928402, 23192203, 22478654, 21787058, 21116741, 20467047, 19837342,
-    19227011, 18635458, 18062106, 17506393, 16967778, 16445734, 15939752, 15449338,
-    14974012, 14513310, 14066782, 13633993, 13214519, 12807951, 12413892, 12031956,
-    11661772, 11302977, 10955221, 10618164, 10291478, 9974842, 9667949, 9370497,
-    9082197, 8802767, 8531935, 8269435, 8015011, 7768415, 7529406, 7297750,
-    7073222, 6855602, 6644677, 6440242, 6242097, 6050048, 5863907, 5683494,
-    5508631, 5339148, 5174880, 5015666, 4861350, 4711782, 4566816, 4426309,
-    4290126, 4158133, 4030201, 3906204, 3786023, 3669539, 3556639, 3447213,
-    3341154, 3238357, 3138723, 3042155, 2948558, 2857840, 2769914, 2684692,
-    2602093, 2522035, 2444440, 2369233, 2296339, 2225688, 2157211, 2090840,
-    2026512, 1964163, 1903732, 1845160, 1788391, 1733368, 1680038, 1628348,
-    1578249, 1529692, 1482628, 1437012, 1392800, 1349948, 1308415, 1268159,
-    1229142, 1191325, 1154672, 1119146, 1084714, 1051341, 1018994, 987643,
-    957257, 927805, 899259, 871592, 844776, 818785, 793594, 769177,
-    745512, 722575, 700344, 678797, 657912, 637670, 618051, 599036,
-    580605, 562742, 545428, 528647, 512382, 496618, 481339, 466530,
-    452176, 438264, 424780, 411711, 399044, 386767, 374867, 363334,
-    352155, 341320, 330819, 320641, 310776, 301214, 291947, 282964,
-    274259, 265821, 257642, 249715, 242032, 234586, 227368, 220373,
-    213593, 207021, 200652, 194478, 188495, 182696, 177075, 171627,
-    166346, 161228, 156268, 151460, 146800, 142283, 137906, 133663,
-    129551, 125565, 121702, 117957, 114328, 110810, 107401, 104097,
-    100894, 97790, 94781, 91865, 89039, 86299, 83644, 81071,
-    78576, 76159, 73816, 71545, 69343, 67210, 65142, 63138,
-    61195, 59313, 57488, 55719, 54005, 52343, 50733, 49172,
-    47659, 46193, 44771, 43394, 42059, 40765, 39511, 38295,
-    37117, 35975, 34868, 33795, 32756, 31748, 30771, 29824,
-    28907, 28017, 27155, 26320, 25510, 24725, 23964, 23227,
-    22513, 21820, 21149, 20498, 19867, 19256, 18664, 18089,
-    17533, 16993, 16471, 15964, 15473, 14997, 14535, 14088,
-    13655, 13234, 12827, 12433, 12050, 11679, 11320, 10972,
-    10634, 10307, 9990, 9683, 9385, 9096, 8816, 8545,
-    8282, 8027, 7780, 7541, 7309, 7084, 6866, 6655,
-    6450, 6251, 6059, 5873, 5692, 5517, 5347, 5183,
-    5023, 4869, 4719, 4574, 4433, 4297, 4164, 4036,
-    3912, 3792, 3675, 3562, 3452, 3346, 3243, 3143,
-    3047, 2953, 2862, 2774, 2689, 2606, 2526, 2448,
-    2373, 2300, 2229, 2160, 2094, 2030, 1967, 1907,
-    1848, 1791, 1736, 1683, 1631, 1581, 1532, 1485,
-    1439, 1395, 1352, 1310, 1270, 1231, 1193, 1156,
-    1121, 1086, 1053, 1021, 989, 959, 929, 901,
-    873, 846, 820, 795, 770, 747, 724, 701,
-    680, 659, 639, 619, 600, 581, 564, 546,
-    529, 513, 497, 482, 467, 453, 439, 425,
-    412, 400, 387, 375, 364, 353, 342, 331,
-    321, 311, 302, 292, 283, 275, 266, 258,
-    250, 242, 235, 228, 221, 214, 207, 201,
-    195, 189, 183, 177, 172, 167, 161, 157,
-    152, 147, 142, 138, 134, 130, 126, 122,
-    118, 115, 111, 108, 104, 101, 98, 95,
-    92, 89, 86, 84, 81, 79, 76, 74,
-    72, 69, 67, 65, 63, 61, 59, 58,
-    56, 54, 52, 51, 49, 48, 46, 45,
-    43, 42, 41, 40, 38, 37, 36, 35,
-    34, 33, 32, 31, 30, 29, 28, 27,
-    26, 26, 25, 24, 23, 23, 22, 21,
-    21, 20, 19, 19, 18, 18, 17, 16,
-    16, 15, 15, 15, 14, 14, 13, 13,
-    12, 12, 12, 11, 11, 11, 10, 10,
-    10, 9, 9, 9, 9, 8, 8, 8,
-    8, 7, 7, 7, 7, 6, 6, 6,
-    6, 6, 6, 5, 5, 5, 5, 5,
-    5, 4, 4, 4, 4, 4, 4, 4,
-    4, 3, 3, 3, 3, 3, 3, 3,
-    3, 3, 3, 3, 2, 2, 2, 2,
-    2, 2, 2, 2, 2, 2, 2, 2,
-    2, 2, 2, 2, 1, 1, 1, 1,
-    1, 1, 1, 1, 1, 1, 1, 1,
-    1, 1,
+const uint16_t abc_exp_table[356] = {
+    32768u, 31760u, 30783u, 29836u, 28918u, 28028u, 27166u, 26330u,
+    25520u, 24735u, 23974u, 23236u, 22521u, 21828u, 21157u, 20506u,
+    19875u, 19263u, 18671u, 18096u, 17539u, 17000u, 16477u, 15970u,
+    15479u, 15002u, 14541u, 14093u, 13660u, 13239u, 12832u, 12437u,
+    12055u, 11684u, 11324u, 10976u, 10638u, 10311u, 9994u, 9686u,
+    9388u, 9099u, 8819u, 8548u, 8285u, 8030u, 7783u, 7544u,
+    7312u, 7087u, 6869u, 6657u, 6452u, 6254u, 6061u, 5875u,
+    5694u, 5519u, 5349u, 5185u, 5025u, 4871u, 4721u, 4575u,
+    4435u, 4298u, 4166u, 4038u, 3914u, 3793u, 3676u, 3563u,
+    3454u, 3347u, 3244u, 3145u, 3048u, 2954u, 2863u, 2775u,
+    2690u, 2607u, 2527u, 2449u, 2374u, 2301u, 2230u, 2161u,
+    2095u, 2030u, 1968u, 1907u, 1849u, 1792u, 1737u, 1683u,
+    1631u, 1581u, 1533u, 1485u, 1440u, 1395u, 1352u, 1311u,
+    1271u, 1231u, 1194u, 1157u, 1121u, 1087u, 1053u, 1021u,
+    990u, 959u, 930u, 901u, 873u, 846u, 820u, 795u,
+    771u, 747u, 724u, 702u, 680u, 659u, 639u, 619u,
+    600u, 582u, 564u, 546u, 530u, 513u, 498u, 482u,
+    467u, 453u, 439u, 426u, 412u, 400u, 387u, 376u,
+    364u, 353u, 342u, 331u, 321u, 311u, 302u, 292u,
+    283u, 275u, 266u, 258u, 250u, 242u, 235u, 228u,
+    221u, 214u, 207u, 201u, 195u, 189u, 183u, 177u,
+    172u, 167u, 162u, 157u, 152u, 147u, 143u, 138u,
+    134u, 130u, 126u, 122u, 118u, 115u, 111u, 108u,
+    104u, 101u, 98u, 95u, 92u, 89u, 86u, 84u,
+    81u, 79u, 76u, 74u, 72u, 69u, 67u, 65u,
+    63u, 61u, 59u, 58u, 56u, 54u, 52u, 51u,
+    49u, 48u, 46u, 45u, 43u, 42u, 41u, 40u,
+    38u, 37u, 36u, 35u, 34u, 33u, 32u, 31u,
+    30u, 29u, 28u, 27u, 26u, 26u, 25u, 24u,
+    23u, 23u, 22u, 21u, 21u, 20u, 19u, 19u,
+    18u, 18u, 17u, 17u, 16u, 16u, 15u, 15u,
+    14u, 14u, 13u, 13u, 12u, 12u, 12u, 11u,
+    11u, 11u, 10u, 10u, 10u, 9u, 9u, 9u,
+    9u, 8u, 8u, 8u, 8u, 7u, 7u, 7u,
+    7u, 6u, 6u, 6u, 6u, 6u, 6u, 5u,
+    5u, 5u, 5u, 5u, 5u, 4u, 4u, 4u,
+    4u, 4u, 4u, 4u, 4u, 3u, 3u, 3u,
+    3u, 3u, 3u, 3u, 3u, 3u, 3u, 3u,
+    2u, 2u, 2u, 2u, 2u, 2u, 2u, 2u,
+    2u, 2u, 2u, 2u, 2u, 2u, 2u, 2u,
+    1u, 1u, 1u, 1u, 1u, 1u, 1u, 1u,
+    1u, 1u, 1u, 1u, 1u, 1u, 1u, 1u,
+    1u, 1u, 1u, 1u, 1u, 1u, 1u, 1u,
+    1u, 1u, 1u, 1u, 1u, 1u, 1u, 1u,
+    1u, 1u, 1u, 0u,
 };
 
 const int32_t abc_centres[ABC_N_IN][ABC_N_SETS] = {
@@ -212,13 +184,14 @@ void abc_init(abc_state_t *st)
 /* Alpha-beta-gamma predict-correct (Remark 2). */
 static void estimator(abc_state_t *st, int32_t zm, uint32_t *sat)
 {
-    int32_t zp = abcq_add_sat(st->z, abcq_add_sat(abcq_mul_q(st->v, ABC_C_DT, ABC_SH_V_DT_Z, sat),
-                                                  abcq_mul_q(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z, sat), sat), sat);
-    int32_t vp = abcq_add_sat(st->v, abcq_mul_q(st->a, ABC_C_DT, ABC_SH_A_DT_V, sat), sat);
-    int32_t res = abcq_sub_sat(lift(zm, ABC_F_Z, sat), zp, sat);
-    st->z = abcq_add_sat(zp, abcq_mul_q(res, ABC_C_EST_G, ABC_SH_Z_G_Z, sat), sat);
-    st->v = abcq_add_sat(vp, abcq_mul_q(res, ABC_C_EST_H, ABC_SH_Z_H_V, sat), sat);
-    st->a = abcq_add_sat(st->a, abcq_mul_q(res, ABC_C_EST_K, ABC_SH_Z_K_A, sat), sat);
+    /* plain: every sum and product bounded by the analysis (fixed_design.py front_plain) */
+    int32_t zp = st->z + (abcq_mul_q_fit(st->v, ABC_C_DT, ABC_SH_V_DT_Z) +
+                          abcq_mul_q_fit(st->a, ABC_C_DT2H, ABC_SH_A_DT2H_Z));
+    int32_t vp = st->v + abcq_mul_q_fit(st->a, ABC_C_DT, ABC_SH_A_DT_V);
+    int32_t res = lift(zm, ABC_F_Z, sat) - zp;
+    st->z = zp + abcq_mul_q_fit(res, ABC_C_EST_G, ABC_SH_Z_G_Z);
+    st->v = vp + abcq_mul_q_fit(res, ABC_C_EST_H, ABC_SH_Z_H_V);
+    st->a = st->a + abcq_mul_q_fit(res, ABC_C_EST_K, ABC_SH_Z_K_A);
 }
 
 /* Critically damped shaping filter (semi-implicit Euler), or the raw set-point. */
@@ -230,10 +203,11 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
     st->r1 = 0;
     st->r2 = 0;
 #else
-    int32_t r2 = abcq_sub_sat(abcq_mul_q(abcq_sub_sat(zdq, st->r, sat), ABC_C_WN2, ABC_SH_Z_WN2_A, sat),
-                              abcq_mul_q(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A, sat), sat);
-    int32_t r1 = abcq_add_sat(st->r1, abcq_mul_q(r2, ABC_C_DT, ABC_SH_A_DT_V2, sat), sat);
-    st->r = abcq_add_sat(st->r, abcq_mul_q(r1, ABC_C_DT, ABC_SH_V_DT_Z2, sat), sat);
+    /* plain: bounded by the analysis (fixed_design.py front_plain) */
+    int32_t r2 = abcq_mul_q_fit(zdq - st->r, ABC_C_WN2, ABC_SH_Z_WN2_A) -
+                 abcq_mul_q_fit(st->r1, ABC_C_TWO_WN, ABC_SH_V_2WN_A);
+    int32_t r1 = st->r1 + abcq_mul_q_fit(r2, ABC_C_DT, ABC_SH_A_DT_V2);
+    st->r = st->r + abcq_mul_q_fit(r1, ABC_C_DT, ABC_SH_V_DT_Z2);
     st->r1 = r1;
     st->r2 = r2;
 #endif
@@ -243,12 +217,12 @@ static void reference(abc_state_t *st, int32_t zd, uint32_t *sat)
 static void surface(abc_state_t *st, uint32_t *sat)
 {
     int32_t t;
-    st->e = abcq_mul_q(abcq_sub_sat(st->z, st->r, sat), ABC_C_INV_L, ABC_SH_DZ_E, sat);
-    st->e1 = abcq_mul_q(abcq_sub_sat(st->v, st->r1, sat), ABC_C_INV_L, ABC_SH_DV_E1, sat);
-    st->e2 = abcq_mul_q(abcq_sub_sat(st->a, st->r2, sat), ABC_C_INV_L, ABC_SH_DA_E2, sat);
-    t = abcq_add_sat(abcq_sat32(abcq_shr_round(st->e2, ABC_SH_E2_S), sat),
-                     abcq_mul_q(st->e1, GK(TWO_LAM), ABC_SH_E1_S, sat), sat);
-    st->s = abcq_add_sat(t, abcq_mul_q(st->e, GK(LAM2), ABC_SH_E_S, sat), sat);
+    /* plain: bounded by the analysis (fixed_design.py surface_plain) */
+    st->e = abcq_mul_q_fit(st->z - st->r, ABC_C_INV_L, ABC_SH_DZ_E);
+    st->e1 = abcq_mul_q_fit(st->v - st->r1, ABC_C_INV_L, ABC_SH_DV_E1);
+    st->e2 = abcq_mul_q_fit(st->a - st->r2, ABC_C_INV_L, ABC_SH_DA_E2);
+    t = abcq_shr_round32(st->e2, ABC_SH_E2_S) + abcq_mul_q_fit(st->e1, GK(TWO_LAM), ABC_SH_E1_S);
+    st->s = t + abcq_mul_q_fit(st->e, GK(LAM2), ABC_SH_E_S);
     if (st->s >= GK(EPS_S)) {
         st->satv = (int32_t)1 << 30;
     } else if (st->s <= -GK(EPS_S)) {
@@ -259,46 +233,55 @@ static void surface(abc_state_t *st, uint32_t *sat)
     st->s_eps = abcq_sub_sat(st->s, abcq_mul_q(st->satv, GK(EPS), ABC_SH_SAT_S, sat), sat);
 }
 
-/* Gaussian memberships (inputs clamped to the outer centres); eqs. (22)-(23) basis. */
+/* Gaussian memberships of one input's sets (x clamped to the outer centres): d = (x - c)/sigma,
+ * q = d^2 / 2 (>= 0), mu = exp(-q) from the table.  Inlined once per input, so that its shift is a
+ * constant. */
+ABCQ_INLINE void memberships(int32_t *mu, int32_t x, const int32_t *c, int32_t inv_sigma, int sh, uint32_t *sat)
+{
+    uint32_t j;
+    int32_t xc = clamp32(x, c[0], c[ABC_N_SETS - 1]);
+    (void)sat;
+    ABCQ_UNROLL
+    for (j = 0u; j < ABC_N_SETS; ++j) {
+        /* plain: |xc - c_j| <= c_last - c_0, |d| and q bounded (fixed_design.py plain_ops, MEMB) */
+        int32_t dd = abcq_mul_q_fit(xc - c[j], inv_sigma, sh);
+        mu[j] = abcq_interp_u16(abc_exp_table, ABC_EXP_N, abcq_mul_q_fit(dd, dd, ABC_SH_D_Q), ABC_EXP_K, ABC_EXP_S);
+    }
+}
+
+/* Memberships, then eqs. (22)-(23): the rule weights (cartesian product, first input outermost)
+ * and the basis.  A membership lies in [0, 1] (table values in [0, 2^f_mu]), so a product of two
+ * cannot exceed 1 and the weight sum not N_RULES (fixed_design.py refuses a design where that
+ * overflows int32): those are plain operations (abcq_mul_q_fit, an int32 sum); so is
+ * xi = w rec <= 1 (w <= the sum). */
 static void fuzzy(abc_state_t *st, uint32_t *sat)
 {
     int32_t w[ABC_N_RULES];
-    int64_t total = 0;
+    int32_t total = 0;
     int32_t rec;
-    uint32_t i, j, n, k;
-    for (i = 0u; i < ABC_N_IN; ++i) {
-        int32_t x = abc_input_src[i] == 0u ? st->e : st->e1;
-        int32_t xc = clamp32(x, abc_centres[i][0], abc_centres[i][ABC_N_SETS - 1]);
-        for (j = 0u; j < ABC_N_SETS; ++j) {
-            int32_t dd = abcq_mul_q(abcq_sub_sat(xc, abc_centres[i][j], sat), abc_inv_sigma[i],
-                                    (int)abc_inv_sigma_shift[i], sat);
-            int32_t q = abcq_sat32(abcq_shr_round((int64_t)dd * dd, ABC_SH_D_Q), sat);
-            st->mu[i * ABC_N_SETS + j] = abcq_interp_u(abc_exp_table, ABC_EXP_N, q, ABC_EXP_K);
-        }
-    }
-    /* rule weights: cartesian product, first input outermost */
-    for (j = 0u; j < ABC_N_SETS; ++j) {
-        w[j] = st->mu[j];
-    }
-    n = ABC_N_SETS;
-    for (i = 1u; i < ABC_N_IN; ++i) {
-        /* expand in place from the back: w[a * N_SETS + b] = w[a] * mu_i[b] */
-        k = n;
-        while (k > 0u) {
-            --k;
-            for (j = ABC_N_SETS; j > 0u; --j) {
-                w[k * ABC_N_SETS + (j - 1u)] = abcq_mul_q(w[k], st->mu[i * ABC_N_SETS + (j - 1u)], ABC_SH_MU_MU, sat);
+    uint32_t k;
+    memberships(st->mu + 0u * ABC_N_SETS, st->e, abc_centres[0],
+                ABC_C_INV_SIG0, ABC_SH_X_D0, sat);
+    memberships(st->mu + 1u * ABC_N_SETS, st->e1, abc_centres[1],
+                ABC_C_INV_SIG1, ABC_SH_X_D1, sat);
+    {
+        uint32_t a, b;
+        ABCQ_UNROLL
+        for (a = 0u; a < ABC_N_SETS; ++a) {
+            ABCQ_UNROLL
+            for (b = 0u; b < ABC_N_SETS; ++b) {
+                int32_t v = abcq_mul_q_fit(st->mu[a], st->mu[ABC_N_SETS + b], ABC_SH_MU_MU);
+                ABCQ_OPAQUE32(v);
+                w[a * ABC_N_SETS + b] = v;
+                total += v;
             }
         }
-        n *= ABC_N_SETS;
     }
-    for (k = 0u; k < ABC_N_RULES; ++k) {
-        total += w[k];
-    }
-    st->w_sum = abcq_sat32(total, sat);
+    st->w_sum = total;
     rec = abcq_div_q((int64_t)1 << 30, st->w_sum, ABC_SH_REC, sat); /* one division: 2^(30 + SH_REC) / sum */
+    ABCQ_UNROLL
     for (k = 0u; k < ABC_N_RULES; ++k) {
-        st->xi[k] = abcq_mul_q(w[k], rec, ABC_SH_REC, sat);
+        st->xi[k] = abcq_mul_q_fit(w[k], rec, ABC_SH_REC);
     }
 }
 
@@ -308,13 +291,14 @@ static void control(abc_state_t *st, uint32_t *sat)
 {
     int64_t acc = 0;
     uint32_t k;
+    ABCQ_UNROLL
     for (k = 0u; k < ABC_N_RULES; ++k) {
         acc += (int64_t)st->theta[k] * st->xi[k];
     }
     st->fz = abcq_sat32(abcq_shr_round(acc, ABC_SH_FZ), sat);
     st->u_c0 = abcq_sub_sat(abcq_sub_sat(0, st->fz, sat), abcq_mul_q(st->dm, st->satv, ABC_SH_DSAT, sat), sat);
 #if ABC_TRIM
-    st->u_c0 = abcq_sub_sat(st->u_c0, abcq_sat32(abcq_shr_round(st->b, ABC_SH_B_U), sat), sat);
+    st->u_c0 = abcq_sub_sat(st->u_c0, abcq_shr_round32(st->b, ABC_SH_B_U), sat);
 #endif
     st->clipped = 0;
 #if ABC_CLIP
@@ -330,7 +314,7 @@ static void control(abc_state_t *st, uint32_t *sat)
     st->u_c = st->u_c0;
 #endif
     st->u = clamp32(st->u_c, ABC_U_CL, ABC_U_CR);
-    st->pwm = ABC_PWM_NEUTRAL + clamp32((int32_t)abcq_shr_round(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
+    st->pwm = ABC_PWM_NEUTRAL + clamp32(abcq_shr_round32(st->u, ABC_SH_U_PWM), ABC_PWM_LO_INC, ABC_PWM_HI_INC);
 }
 
 /* The adaptation step dl: the increment of the integral of s_eps from the increments of e', e
@@ -340,8 +324,8 @@ static int32_t step_size(const abc_state_t *st, uint32_t *sat)
 #if ABC_INCR
     int32_t ep = st->started ? st->e_prev : st->e;
     int32_t e1p = st->started ? st->e1_prev : st->e1;
-    int32_t d1 = abcq_sub_sat(abcq_sat32(abcq_shr_round(st->e1, ABC_SH_E1_DL), sat),
-                              abcq_sat32(abcq_shr_round(e1p, ABC_SH_E1_DL), sat), sat);
+    int32_t d1 = abcq_sub_sat(abcq_shr_round32(st->e1, ABC_SH_E1_DL),
+                              abcq_shr_round32(e1p, ABC_SH_E1_DL), sat);
     int32_t d0 = abcq_sub_sat(abcq_mul_q(st->e, GK(TWO_LAM), ABC_SH_E_TL_DL, sat),
                               abcq_mul_q(ep, GK(TWO_LAM), ABC_SH_E_TL_DL, sat), sat);
     int32_t t = abcq_add_sat(d1, d0, sat);
@@ -366,34 +350,41 @@ static void adapt(abc_state_t *st, uint32_t *sat)
     uint64_t n2 = 0u;
     uint32_t k;
     int32_t inc;
+#if ABC_BOX
+    int32_t box = 0;
+#endif
     st->dl = step_size(st, sat);
     ga = abcq_mul_q(st->dl, GK(GAMMA), ABC_SH_DL_GA, sat);
     for (k = 0u; k < ABC_N_RULES; ++k) {
-        int64_t tr;
+        int32_t tr;
         int32_t t = st->theta[k];
+        /* plain: |theta| <= T at the start of a step, the leakage and the step bounded
+           (fixed_design.py plain_ops, THETA) */
 #if ABC_LEAK
-        t = abcq_sub_sat(t, abcq_mul_q(t, GK(DT_SIGMA), ABC_SH_TH_SIG, sat), sat);
+        t = t - abcq_mul_q_fit(t, GK(DT_SIGMA), ABC_SH_TH_SIG);
 #endif
-        st->theta[k] = abcq_add_sat(t, abcq_mul_q(ga, st->xi[k], ABC_SH_GA_XI, sat), sat);
-        tr = abcq_shr_round(st->theta[k], ABC_PROJ_SH);
-        n2 += (uint64_t)(tr * tr);
+        st->theta[k] = t + abcq_mul_q_fit(ga, st->xi[k], ABC_SH_GA_XI);
+        tr = abcq_shr_round32(st->theta[k], ABC_PROJ_SH);
+        n2 += (uint64_t)((int64_t)tr * tr);
+#if ABC_BOX
+        {   /* the box clamp, in the same pass (the norm is of Theta-hat before it) */
+            int32_t c = clamp32(st->theta[k], -ABC_OM1_Q, ABC_OM1_Q);
+            box |= c != st->theta[k] ? 1 : 0;
+            st->theta[k] = c;
+        }
+#endif
     }
     st->norm = (int32_t)abcq_isqrt64(n2);
     st->projected = 0;
 #if ABC_BOX
-    for (k = 0u; k < ABC_N_RULES; ++k) {
-        int32_t c = clamp32(st->theta[k], -ABC_OM1_Q, ABC_OM1_Q);
-        if (c != st->theta[k]) {
-            st->projected = 1;
-        }
-        st->theta[k] = c;
-    }
+    st->projected = box;
 #else
     if (st->norm > ABC_OM1_R) {
-        int32_t scale = abcq_div_q(ABC_OM1_R, st->norm, 30, sat); /* omega1 / ||Theta||, Q30, one division */
+        /* omega1 / ||Theta||, Q30, one division; norm > OM1_R, so scale <= 2^30 */
+        int32_t scale = abcq_div_q(ABC_OM1_R, st->norm, 30, sat);
         st->projected = 1;
         for (k = 0u; k < ABC_N_RULES; ++k) {
-            st->theta[k] = abcq_mul_q(st->theta[k], scale, 30, sat);
+            st->theta[k] = abcq_mul_q_fit(st->theta[k], scale, 30); /* scale <= 2^30: |result| <= |theta| */
         }
     }
 #endif
