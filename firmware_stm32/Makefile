@@ -52,7 +52,7 @@ endif
 # ---- the application ELF ------------------------------------------------------------------
 GEN      ?= $(BUILD)/generated
 FW_ELF   := $(BUILD)/abc-depth.elf
-FW_APP_SRCS := app.c calib.c main.c telemetry.c gcs.c param_proto.c params.c param_store.c
+FW_APP_SRCS := app.c calib.c main.c telemetry.c gcs.c param_proto.c params.c param_store.c abc_mavlink.c
 # the MAVLink C library, generated at build time by pymavlink's mavgen (make firmware does it)
 MAVLINK  ?= $(BUILD)/mavlink
 FW_APP_OBJS := $(addprefix $(BUILD)/app/,$(FW_APP_SRCS:.c=.o))
@@ -91,7 +91,7 @@ $(FW_ELF): $(BOARD_OBJS) $(APP_OBJS) $(FW_APP_OBJS) $(CTL_OBJ) $(LDSCRIPT) $(FW_
 	$(CROSS)objcopy -O ihex $@ $(BUILD)/abc-depth.hex
 
 $(BUILD)/app/app.o $(BUILD)/app/calib.o $(BUILD)/app/main.o $(BUILD)/app/telemetry.o $(BUILD)/app/gcs.o $(BUILD)/app/param_proto.o \
-  $(BUILD)/app/params.o $(BUILD)/app/param_store.o: CPPFLAGS += -I$(GEN) -isystem $(MAVLINK)
+  $(BUILD)/app/params.o $(BUILD)/app/param_store.o $(BUILD)/app/abc_mavlink.o: CPPFLAGS += -I$(GEN) -isystem $(MAVLINK)
 
 ifneq ($(SIGNING),)
 $(BUILD)/app/telemetry.o $(BUILD)/app/gcs.o $(BUILD)/app/param_proto.o $(BUILD)/app/params.o: CPPFLAGS += -DABC_SIGNING -I$(SIGNING)

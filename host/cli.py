@@ -228,6 +228,10 @@ def cmd_vehicle(a) -> int:
 
         key = read_key(a.key)
     param_file = check_param_file(a.param_file, a.board) if a.param_file else None
+    if a.board != "elf":   # compile (or find cached) the host build first: a client that connects to the
+        from host.firmware_sim import build   # printed port then finds the vehicle running, not compiling
+
+        build(prof, key=key)
     baud = a.baud or fw_baud(prof)
     port = PtyPort() if a.pty else SerialPort(a.port, baud)
     print(port.name, flush=True)

@@ -25,7 +25,7 @@ from .sim import Run, Schedule, setpoint_at
 
 FW = firmware_dir()
 APP_SOURCES = ["app/app.c", "app/calib.c", "app/ms5837.c", "app/telemetry.c", "app/gcs.c", "app/param_proto.c",
-               "app/params.c", "app/param_store.c", "host/hal_host.c"]
+               "app/params.c", "app/param_store.c", "app/abc_mavlink.c", "host/hal_host.c"]
 HEADERS = ["app/app.h", "app/calib.h", "app/ms5837.h", "app/abc_bus.h", "app/telemetry.h", "app/abc_mavlink.h",
            "app/telem_link.h", "app/gcs.h", "app/gcs_link.h", "app/params.h", "app/param_store.h", "hal/abc_hal.h",
            "host/hal_host.h"]

@@ -35,7 +35,7 @@ INDIRECT: dict[str, list[str]] = {
     "send_cmd": ["board_i2c_write"],   # ms5837.c through abc_bus_t (board/i2c.c s_bus)
     "cmd_read": ["board_i2c_read"],
     "app_step": [],                 # app->hook: set only by the host port (hal_host.c log_hook)
-    "telem_poll": [],               # signing accept_unsigned_callback: set to 0 (telemetry.c)
+    "mavlink_frame_char_buffer": [],  # signing's accept_unsigned_callback: set to 0 (telemetry.c)
 }
 
 # Interrupt handlers the image may define -> the board_config.h macro of their priority (lower is

@@ -12,9 +12,9 @@
 
 #define TELEM_COMPID 1u
 
-/* The channel status every frame is packed with (sequence number, signing): the library keeps one per
- * translation unit (a static inside mavlink_get_channel_status), so the other modules pack with the
- * library's _pack_status functions and this one, telemetry.c's. */
+/* The channel status every frame is packed with (sequence number, signing). With the helpers defined
+ * once (abc_mavlink.c) the library's own status is a single object too; the modules still pack with
+ * the _pack_status functions and this one, so that nothing depends on how the library is linked. */
 mavlink_status_t *telem_status(void);
 /* The one buffer every frame is packed into, then sent with telem_send before the next is packed. */
 mavlink_message_t *telem_tx(void);

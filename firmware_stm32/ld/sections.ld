@@ -13,13 +13,13 @@
  *
  * Symbols for startup.c: _sidata (load address of .data), _sdata/_edata, _sbss/_ebss,
  * _estack (initial stack pointer), __stack_guard_start__, __stack_start__, __stack_size__.
- * The stack size defaults to 3 KiB: the call-graph bound of host/stack_usage.py (2,484 B when set)
+ * The stack size defaults to 2,560 B: the call-graph bound of host/stack_usage.py (1,908 B when set)
  * plus room for the next change; tests/vboard/test_memory.py fails when the bound outgrows it.
  * Change it with -Wl,--defsym=__stack_size__=4096.
  */
 ENTRY(Reset_Handler)
 
-__stack_size__ = DEFINED(__stack_size__) ? __stack_size__ : 3K;
+__stack_size__ = DEFINED(__stack_size__) ? __stack_size__ : 2560;
 
 SECTIONS
 {
