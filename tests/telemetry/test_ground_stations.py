@@ -41,13 +41,14 @@ class Vehicle:
             return self.p.communicate()
 
 
-def mavproxy(port, script, tmp_path, timeout=120):
-    """Run MAVProxy headless on `port`; `script` is a list of (delay s, command); returns its output."""
+def mavproxy(port, script, tmp_path, timeout=120, cmds=()):
+    """Run MAVProxy headless on `port`; `script` is a list of (delay s, command); `cmds`: commands run at its
+    start (before it talks to the vehicle); returns its output."""
     lines = []
     for delay, command in script:
         lines.append(f"sleep {delay}; echo '{command}'")
     feeder = subprocess.Popen(["bash", "-c", "; ".join(lines) + "; sleep 1; echo 'exit'"], stdout=subprocess.PIPE)
-    r = subprocess.run([MAVPROXY, f"--master={port}", "--nowait", f"--state-basedir={tmp_path}", "--cmd=set moddebug 0"],
+    r = subprocess.run([MAVPROXY, f"--master={port}", "--nowait", f"--state-basedir={tmp_path}", "--cmd=" + "; ".join(["set moddebug 0", *cmds])],
                        stdin=feeder.stdout, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=tmp_path)
     feeder.wait(timeout=10)
     return r.stdout + r.stderr
@@ -59,25 +60,37 @@ def shown(out, name):
     return float(values[-1]) if values else None
 
 
-@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install 'abc-depth[test]')")
-def test_mavproxy_params_modes_arming_missions(tmp_path):
+def mavproxy_session(tmp_path, signed: bool) -> None:
+    """MAVProxy against the vehicle: every parameter, a gain set (in effect) and refused beyond its box, the
+    modes by name, arm/disarm, the empty lists; `signed`: the vehicle holds a key and MAVProxy signs with
+    its own `signing key` (key = SHA-256 of the passphrase, MAVProxy's rule)."""
     pfile = tmp_path / "params.bin"
     prof = load_profile()
     gain = next(iter(getattr(prof, "tunable", ()) or ()), None)   # the first tunable gain, if the law has one
     gain_cmds = [] if gain is None else [(0.3, f"param set {gain.param} {(gain.default + gain.hi) / 2:.6g}"),
-                                         (1.5, f"param show {gain.param}"), (0.3, f"param set {gain.param} {gain.hi * 3:.6g}")]
-    veh = Vehicle(tmp_path, "--param-file", str(pfile))
+                                         (1, f"param show {gain.param}"), (0.3, f"param set {gain.param} {gain.hi * 3:.6g}")]
+    extra, cmds = [], []
+    if signed:
+        passphrase = "abc-depth-mavproxy-test"   # one word: MAVProxy takes the first argument
+        kf = tmp_path / "fleet.key"
+        fd = os.open(kf, os.O_WRONLY | os.O_CREAT, 0o600)
+        os.write(fd, hashlib.sha256(passphrase.encode()).digest())
+        os.close(fd)
+        extra, cmds = ["--key", str(kf)], [f"signing key {passphrase}"]
+    veh = Vehicle(tmp_path, "--param-file", str(pfile), "--speed", "2", *extra)   # vehicle time at 2x the wall's
     try:
-        # waits in seconds of wall time: the download takes 6.5 s at the radio's pace, a command's answer < 1 s
+        # waits in seconds of wall time: the download takes 6.5 s of vehicle time at the radio's pace (signed:
+        # 9.9 s, the signed build's lower telemetry rate), a command's answer < 1 s
         out = mavproxy(veh.name, [
-            (3, "param fetch"), (8.5, "param show GATE*"),
-            (0.3, "param set GATE_NOISE_M 0.003"), (1.5, "param show GATE_NOISE_M"),
-            (0.3, "param set GATE_NOISE_M 5"), *gain_cmds, (2, "mode MANUAL"), (2, "mode ALT_HOLD"), (2, "disarm"),
-            (1.5, "arm throttle"), (1.5, "wp list"), (2, "fence list"), (2, "rally list"), (2, "status")], tmp_path)
+            (2, "param fetch"), (7 if signed else 4.5, "param show GATE*"),
+            (0.3, "param set GATE_NOISE_M 0.003"), (1, "param show GATE_NOISE_M"),
+            (0.3, "param set GATE_NOISE_M 5"), *gain_cmds, (1.2, "mode MANUAL"), (1.2, "mode ALT_HOLD"),
+            (1.2, "disarm"), (1, "arm throttle"), (1, "wp list"), (1.2, "fence list"), (1.2, "rally list"),
+            (1.2, "status")], tmp_path, cmds=cmds)
     finally:
         _, err = veh.stop()
     n = n_params(prof)
-    assert f"Received {n} parameters" in out, out[-3000:]
+    assert f"Received {n} parameters" in out, out[-3000:] + err[-1000:]
     assert shown(out, "GATE_NOISE_M") == pytest.approx(0.003, rel=1e-6), out[-3000:]
     assert "Failed to set GATE_NOISE_M to 5" in out            # out of range: the old value came back
     if gain is not None:                                         # a gain: in effect (its PARAM_VALUE), its box enforced
@@ -87,6 +100,10 @@ def test_mavproxy_params_modes_arming_missions(tmp_path):
     assert "DISARMED" in out and out.rindex("ARMED") > out.index("DISARMED")
     assert "Requesting 0 waypoints" in out and "Requesting 0 fence items" in out and "Requesting 0 rally items" in out
     assert "fence breach" not in out and "FTP: request timed out" not in out
+    if signed:   # nothing it sent was refused: every command was signed with the vehicle's key
+        refused = re.search(r"uplink commands refused: (.*)", err)
+        assert refused is None or not re.search(r"[1-9]\d* (?:unsigned|bad signature)", refused.group(1)), err[-2000:]
+        return
     # the set value was stored: a new vehicle on the same file reads it back (a power cycle)
     veh = Vehicle(tmp_path, "--param-file", str(pfile))
     try:
@@ -98,6 +115,16 @@ def test_mavproxy_params_modes_arming_missions(tmp_path):
         m.close()
     finally:
         veh.stop()
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install 'abc-depth[test]')")
+def test_mavproxy_params_modes_arming_missions(tmp_path):
+    mavproxy_session(tmp_path, signed=False)
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install 'abc-depth[test]')")
+def test_mavproxy_signed(tmp_path):
+    mavproxy_session(tmp_path, signed=True)
 
 
 def qgc_startup(port, key=None):
