@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import os
 import select
+import signal
 import sys
+import threading
 import time
 import tty
 
@@ -31,14 +33,28 @@ class PtyPort:
         self.name = os.ttyname(self.slave)
         os.set_blocking(self.master, False)
 
+    #: a pty that takes nothing for this long has no reader: its bytes are dropped, as a radio whose
+    #: buffer is full drops them, instead of stopping the vehicle (the pty holds seconds of telemetry)
+    STALL_S = 1.0
+
+    dropped = 0
+
     def write(self, data: bytes) -> None:
         view = memoryview(data)
+        t_stall = None
         while view:
             try:
                 n = os.write(self.master, view)
             except BlockingIOError:
+                now = time.monotonic()
+                if t_stall is None:
+                    t_stall = now
+                elif now - t_stall > self.STALL_S:
+                    self.dropped += len(view)
+                    return
                 select.select([], [self.master], [], 0.05)
                 continue
+            t_stall = None
             view = view[n:]
 
     def read(self) -> bytes:
@@ -124,8 +140,15 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
     interrupted = False
     t_wall0 = time.monotonic()
     logged = 0
+    stop = []
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C / SIGTERM set a flag the loop reads: raised as KeyboardInterrupt it could land inside a
+        # cffi callback of the host port (the sensor's bus), where it would be reported and lost
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, lambda *_: stop.append(1))
     try:
-        while duration is None or fw.t_us < duration * 1e6:
+        while (duration is None or fw.t_us < duration * 1e6) and not stop:
             t = fw.t_us * 1e-6
             sp = setpoint_at(schedule, t)
             if sp != last_sched:  # a scheduled change; uplink set-points hold until the next one
@@ -153,8 +176,11 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
     except KeyboardInterrupt:   # stopped (Ctrl-C): the counters so far
         interrupted = True
     finally:
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
         if csv:
             csv.close()
+    interrupted = interrupted or bool(stop)
     return {"bytes_sent": sent, "bytes_received": received, "frames_sent": fw.telem("FRAMES_SENT"),
             "uplink_frames": fw.telem("RX_FRAMES"), "refused": fw.telem("REFUSED"), "acks": fw.telem("ACKS"),
             "uplink_refused": uplink_refusals(fw), "duplicates": fw.lib.telem_count(fw.lib.TELEM_COUNT_RX_DUPLICATES),
