@@ -219,6 +219,17 @@ def test_abort_command_ends_in_neutral_then_depth_hold(tmp_path):
     assert any(t.startswith("CAL: abort: abort command") for t in g.texts()), g.texts()
     end = after_end(rows)
     assert abs(end["setpoint_m"] - min(max(end["depth_meas_m"], 1.0), 2.5)) < 2e-3   # the depth, inside the lines
+    # the HEARTBEAT's mode as pymavlink names it: ALT_HOLD, AUTO while calibrating, ALT_HOLD after the abort
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as m2
+
+    parser = m2.MAVLink(None)
+    parser.robust_parsing = True
+    modes = [mavutil.mode_string_v10(m) for r in g.raw for m in (parser.parse_buffer(r) or [])
+             if m.get_type() == "HEARTBEAT"]
+    assert "AUTO" in modes and modes[-1] == "ALT_HOLD", modes
+    first = modes.index("AUTO")
+    assert "ALT_HOLD" in modes[:first] and set(modes[first:modes.index("ALT_HOLD", first)]) == {"AUTO"}
     # the logger decodes the same record from a capture: abcdepth log --replay --cal-out
     from host.cli import main
     from host.telemetry.writers import tlog_record
