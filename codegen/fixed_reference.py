@@ -23,10 +23,18 @@ def _as_dict(self) -> dict:
     return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-FState = make_dataclass(
-    "FState", [(f.name, tuple if f.length else int) for f in STATE], frozen=True,
-    namespace={"as_dict": _as_dict, "__doc__": "The fixed-point controller state (all int; sequences are tuples)."})
-FState.__module__ = __name__
+def _state_type(name: str, state_fields, doc: str):
+    """A frozen dataclass of the contract's state fields (ints; sequences are tuples) that builds itself
+    from a C struct's values (`from_values`: a dict of the same fields, lists become tuples)."""
+    cls = make_dataclass(name, [(f.name, tuple if f.length else int) for f in state_fields], frozen=True,
+                         namespace={"as_dict": _as_dict, "__doc__": doc})
+    cls.__module__ = __name__
+    cls.from_values = staticmethod(
+        lambda d: cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()}))
+    return cls
+
+
+FState = _state_type("FState", STATE, "The fixed-point controller state (all int; sequences are tuples).")
 
 
 def _clamp(x: int, lo: int, hi: int) -> int:
@@ -262,12 +270,7 @@ class FixedABC(FixedFrontEnd):
 # ---------------------------------------------------------------------------------------------
 # The extended ABC ([extensions]): the ABC's stages, then trim, increment form, leakage, box, clip
 # ---------------------------------------------------------------------------------------------
-XFState = make_dataclass(
-    "XFState", [(f.name, tuple if f.length else int) for f in state_for("abcx")], frozen=True,
-    namespace={"as_dict": _as_dict, "__doc__": "The fixed-point extended ABC state (fields from codegen/contract.py)."})
-XFState.__module__ = __name__
-XFState.from_values = staticmethod(
-    lambda d: XFState(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()}))
+XFState = _state_type("XFState", state_for("abcx"), "The fixed-point extended ABC state (fields from codegen/contract.py).")
 
 
 class FixedABCX(FixedABC):
@@ -358,21 +361,13 @@ class FixedABCX(FixedABC):
 
 def as_fstate(d: dict) -> FState:
     """An FState from a dict of the same fields (sequences become tuples)."""
-    return FState(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()})
-
-
-FState.from_values = staticmethod(as_fstate)  # the state type builds itself from a C struct's values
+    return FState.from_values(d)
 
 
 # ---------------------------------------------------------------------------------------------
 # The PID (codegen/reference.py PID) on the same front end
 # ---------------------------------------------------------------------------------------------
-PIDFState = make_dataclass(
-    "PIDFState", [(f.name, tuple if f.length else int) for f in state_for("pid")], frozen=True,
-    namespace={"as_dict": _as_dict, "__doc__": "The fixed-point PID state (all int), fields from codegen/contract.py."})
-PIDFState.__module__ = __name__
-PIDFState.from_values = staticmethod(
-    lambda d: PIDFState(**{k: tuple(v) if isinstance(v, (list, tuple)) else int(v) for k, v in d.items()}))
+PIDFState = _state_type("PIDFState", state_for("pid"), "The fixed-point PID state (all int), fields from codegen/contract.py.")
 
 
 class FixedPID(FixedFrontEnd):

@@ -73,7 +73,7 @@ def generate_mavlink(out_dir: Path) -> Path:
 
 # The messages the vehicle parses (firmware_stm32/app/abc_mavlink.h includes only their CRC entries:
 # the full table of common.xml is 2.5 KB of flash).  A frame of any other id fails its checksum in
-# the parser and is dropped, as the firmware would ignore it anyway.  tests/firmware/test_memory.py
+# the parser and is dropped, as the firmware would ignore it anyway.  tests/vboard/test_memory.py
 # checks that every message the application's sources decode or compare a msgid with is here.
 RECEIVED = ("HEARTBEAT", "SET_MODE", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET",
             "MISSION_REQUEST_LIST", "MISSION_ACK", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_INT",
