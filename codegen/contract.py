@@ -3,9 +3,10 @@
 docs/architecture.md lists each fact and its one home.  The homes are:
 
 - here, for what the generator writes into C: the controller state fields per law
-  (`STATE_BY_LAW`: `STATE` for the ABC, `PID_STATE` for the PID; the order and C types of
-  ``abc_state_t`` per numeric variant, which the Python twins' state types are built from),
-  the telemetry layout per law (`TELEMETRY_BY_LAW`: ABCSTATE, PIDSTATE), and the firmware
+  (`STATE_BY_LAW`: `STATE` for the ABC and its extension; the order and C types of
+  ``abc_state_t`` per numeric variant, which the Python twins' state types are built from; a law
+  module's struct comes from its trace, codegen/law), the telemetry layout per law
+  (`TELEMETRY_BY_LAW`: ABCSTATE, and each law module's own array), and the firmware
   settings that come from the profile (`SETTINGS`, rendered into ``abc_app_config.h``,
   which the application, the host port and the board layer all include);
 - the C headers, for what hand-written C defines and Python only reads: the host port's
@@ -63,18 +64,6 @@ STATE_NAMES = tuple(f.name for f in STATE)
 #: fields that are integers in every variant (the rest are float32 in the f32 variant)
 INT_STATE_FIELDS = frozenset(f.name for f in STATE if f.kind != "sig")
 
-# The PID (codegen/reference.py PID): the same inputs, estimator and set-point shaping as the
-# ABC, then e = z-hat - r, e' = v-hat - r', the three terms, dead-zone translation, saturation and
-# the conditionally integrated integral (docs/fixed-point.md, "The PID").
-PID_STATE = (
-    StateField("started", "int"), StateField("sat_events", "uint"), StateField("input_clamps", "uint"),
-    StateField("z", "sig"), StateField("v", "sig"), StateField("a", "sig"), StateField("r", "sig"),
-    StateField("r1", "sig"), StateField("r2", "sig"), StateField("integral", "sig"),
-    StateField("zm", "int"), StateField("zd", "int"), StateField("e", "sig"), StateField("e1", "sig"),
-    StateField("p_term", "sig"), StateField("d_term", "sig"), StateField("u_c0", "sig"), StateField("u_c", "sig"),
-    StateField("u", "sig"), StateField("pwm", "int"), StateField("held", "int"), GAINS_FIELD,
-)
-
 # The extended ABC ([extensions] of a profile, docs/model.md "The extended ABC"): the ABC's
 # state, then its own terms: the trim b-hat, the previous e and e' (increment form), the
 # adaptation step dl and whether the command clip acted.
@@ -83,8 +72,9 @@ ABCX_STATE = _ABC_CORE + (
     StateField("clipped", "int"), GAINS_FIELD,
 )
 
-#: the state struct of each controller law, in the C struct's order
-STATE_BY_LAW = {"abc": STATE, "pid": PID_STATE, "abcx": ABCX_STATE}
+#: the state struct of each hand-designed controller law, in the C struct's order (a law module's struct
+#: comes from its trace: codegen/law/emit.py struct_fields)
+STATE_BY_LAW = {"abc": STATE, "abcx": ABCX_STATE}
 #: the fields every law has: the application, the host port and the telemetry read only these directly
 COMMON_STATE_FIELDS = ("started", "sat_events", "input_clamps", "zm", "zd", "pwm")
 assert all({f.name for f in s} >= set(COMMON_STATE_FIELDS) for s in STATE_BY_LAW.values())
@@ -131,11 +121,6 @@ TUNABLE_BY_LAW = {
         TunableGain("trim_gamma", "ABC_TRIM_GAMMA", "extensions", "trim_gamma", False, "trim b-hat rate"),
         TunableGain("leakage_per_s", "ABC_LEAKAGE", "extensions", "leakage_per_s", False, "Theta-hat leakage, 1/s"),
     ),
-    "pid": (
-        TunableGain("kp", "PID_KP", "pid", "kp_us_per_m", False, "proportional gain, µs/m"),
-        TunableGain("ki", "PID_KI", "pid", "ki_us_per_m_s", False, "integral gain, µs/(m s)"),
-        TunableGain("kd", "PID_KD", "pid", "kd_us_s_per_m", False, "derivative gain, µs s/m"),
-    ),
 }
 assert all(len(g.param) <= 16 for gs in TUNABLE_BY_LAW.values() for g in gs)
 
@@ -148,14 +133,6 @@ ABCSTATE_ARRAY_ID = 1
 ABCSTATE = ("depth_m", "setpoint_m", "error_m", "s", "s_eps", "u_us", "theta_norm_us", "d_m_us",
             "fault_flags", "sat_events", "mode", "pwm_us", "armed")
 
-# The PID's array: its own name and id, so that a log says which law flew.  Same length and the
-# same application entries at the same indices as ABCSTATE; the law's own values in between.
-PIDSTATE_NAME = "PIDSTATE"
-PIDSTATE_ARRAY_ID = 2
-PIDSTATE = ("depth_m", "setpoint_m", "error_m", "e_m", "e_rate_m_s", "u_us", "integral_us", "u_c0_us",
-            "fault_flags", "sat_events", "mode", "pwm_us", "armed")
-
-
 @dataclass(frozen=True)
 class StateArray:
     """A DEBUG_FLOAT_ARRAY telemetry layout: its name (char[10] on the wire), array id and values."""
@@ -166,12 +143,25 @@ class StateArray:
 
 
 #: the telemetry layout of each controller law
-TELEMETRY_BY_LAW = {"abc": StateArray(ABCSTATE_NAME, ABCSTATE_ARRAY_ID, ABCSTATE),
-                    "pid": StateArray(PIDSTATE_NAME, PIDSTATE_ARRAY_ID, PIDSTATE)}
 #: values the application fills whatever the law (telemetry.c); the rest are the law's
 #: (`abc_telemetry_fill` in the generated abc_law.h)
 TELEMETRY_APP_FIELDS = ("depth_m", "setpoint_m", "error_m", "u_us", "fault_flags", "sat_events", "mode", "pwm_us",
                         "armed")
+
+
+def _law_arrays() -> dict:
+    """The bundled law modules' arrays (their TELEMETRY, laid out around the application's values)."""
+    from .law.design import telemetry_layout
+    from .laws import BUNDLED
+
+    out = {}
+    for law in BUNDLED:
+        name, aid, names = telemetry_layout(law, ABCSTATE, TELEMETRY_APP_FIELDS)
+        out[law] = StateArray(name, aid, names)
+    return out
+
+
+TELEMETRY_BY_LAW = {"abc": StateArray(ABCSTATE_NAME, ABCSTATE_ARRAY_ID, ABCSTATE), **_law_arrays()}
 assert all(set(a.fields) >= set(TELEMETRY_APP_FIELDS) for a in TELEMETRY_BY_LAW.values())
 assert len({a.name for a in TELEMETRY_BY_LAW.values()}) == len({a.array_id for a in TELEMETRY_BY_LAW.values()}) \
     == len(TELEMETRY_BY_LAW)
@@ -182,8 +172,13 @@ TELEMETRY_ALIAS = {"abcx": "abc"}
 
 
 def telemetry_for(law: str) -> StateArray:
-    """The DEBUG_FLOAT_ARRAY layout of controller law `law`."""
-    return TELEMETRY_BY_LAW[TELEMETRY_ALIAS.get(law, law)]
+    """The DEBUG_FLOAT_ARRAY layout of controller law `law` (a name, or a law file's path)."""
+    law = TELEMETRY_ALIAS.get(law, law)
+    if law in TELEMETRY_BY_LAW:
+        return TELEMETRY_BY_LAW[law]
+    from .law.design import telemetry_layout
+
+    return StateArray(*telemetry_layout(law, ABCSTATE, TELEMETRY_APP_FIELDS))
 
 
 def law_of_array(name: str) -> str | None:

@@ -635,40 +635,6 @@ def _fine_const(name: str, value: float, doc: str) -> Const:
     return FineConst(name, value, frac, doc)
 
 
-def design_pid(profile: Profile, compensation: bool | None = None) -> FixedDesign:
-    """The PID's fixed-point design (docs/fixed-point.md, "The PID"): the ABC's front end (input
-    clamp, estimator, set-point shaping, z - r and v - r'), then the three terms, the integral and
-    the command, every range by interval analysis from the depth range, the gains and the limits."""
-    p = profile
-    comp = p.deadzone_compensation if compensation is None else compensation
-    d = FixedDesign(p, comp)
-    S, C = d.signals, d.consts
-    dz, dv, _ = front_end(p, d)
-    g, dt = p.pid, p.dt
-    lim = g["integral_limit_us"]
-    # e = z-hat - r is kept in the format of z (µm), e' = v-hat - r' in that of v (µm/s): no rescale
-    _slots(d)
-    p_max = _gain(d, "KP", "kp", 1, 1e-6, "kp, µs per µm", fine=True).max_value * dz
-    d_max = _gain(d, "KD", "kd", 1, 1e-6, "kd, µs per µm/s", fine=True).max_value * dv
-    inc_max = _gain(d, "DT_KI", "ki", 1, dt * 1e-6, "dt ki, µs per µm (integral step per step)", fine=True).max_value * dz
-    S["integ"] = _fmt("integ", -(lim + inc_max), lim + inc_max, "µs",
-                      "integral (ki times the integral of e), before and after the clamp")
-    dead = max(abs(p.u_l), abs(p.u_r))
-    u_abs = max(p_max + d_max + lim + dead, abs(p.u_cl), abs(p.u_cr), S["integ"].hi)
-    S["u"] = _fmt("u", -u_abs, u_abs, "µs", "P and D terms, u_c0, u_c, u")
-    uq = lambda x: fx.QFormat(S["u"].frac, -u_abs, u_abs).to_int(x)  # noqa: E731
-    d.ints.update(U_L=uq(p.u_l), U_R=uq(p.u_r), U_CL=uq(p.u_cl), U_CR=uq(p.u_cr))
-    d.ints["LIM_Q"] = fx.QFormat(S["integ"].frac, -lim, lim).to_int(lim)
-    d.ints["COMP"] = 1 if comp else 0
-    sh_ = d.shift
-    d.ints.update(SH_E_KP=sh_("z", "KP", "u"), SH_E1_KD=sh_("v", "KD", "u"), SH_E_KI=sh_("z", "DT_KI", "integ"),
-                  SH_I_U=S["integ"].frac - S["u"].frac, SH_U_PWM=S["u"].frac)
-    if not 0 <= d.ints["SH_I_U"] <= 62:  # pragma: no cover - the u range holds the integral's
-        raise ProfileError(f"fixed point: SH_I_U = {d.ints['SH_I_U']} out of 0..62; adjust [pid] integral_limit_us")
-    d.plain["FRONT"] = front_plain(d)
-    return d
-
-
 def format_table(d: FixedDesign) -> list[dict]:
     """Rows for docs/fixed-point.md and `abcdepth verify --json`: name, range, Q format, LSB."""
     return [{"signal": s.name, "lo": s.lo, "hi": s.hi, "unit": s.unit, "q": f"Q{31 - s.frac}.{s.frac}",

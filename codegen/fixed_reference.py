@@ -12,7 +12,7 @@ from dataclasses import fields, make_dataclass, replace
 
 from . import fixedpoint as fx
 from .contract import STATE, STATE_NAMES, state_for
-from .fixed_design import FixedDesign, design, design_pid
+from .fixed_design import FixedDesign, design
 from .profile import Profile
 
 # field order = the C struct's order (abc_state_t), declared once in codegen/contract.py
@@ -367,58 +367,4 @@ def as_fstate(d: dict) -> FState:
 # ---------------------------------------------------------------------------------------------
 # The PID (codegen/reference.py PID) on the same front end
 # ---------------------------------------------------------------------------------------------
-PIDFState = _state_type("PIDFState", state_for("pid"), "The fixed-point PID state (all int), fields from codegen/contract.py.")
-
-
-class FixedPID(FixedFrontEnd):
-    """The PID in fixed point (Python twin of codegen/templates/abc_controller_pid.c.j2): PID on
-    e = z-hat - r, dead-zone translation, saturation, conditional-integration anti-windup."""
-
-    name = "PID_fixed"
-    make_design = staticmethod(design_pid)
-
-    def init(self) -> PIDFState:
-        vals = {f.name: 0 for f in state_for("pid")}
-        vals["pwm"] = self.I["PWM_NEUTRAL"]
-        vals["gains"] = self.init_gains()
-        return PIDFState(**vals)
-
-    def control(self, e, e1, integral, sat):
-        """u_c0 = -(kp e + I + kd e'), translation, saturation, PWM: (p, d, u_c0, u_c, u, pwm)."""
-        I, K = self.I, self.K
-        pt = fx.mul_q(e, K["KP"], I["SH_E_KP"], sat)
-        dt_ = fx.mul_q(e1, K["KD"], I["SH_E1_KD"], sat)
-        iu = fx.sat32(fx.shr_round(integral, I["SH_I_U"]), sat)
-        u_c0 = fx.sub_sat(fx.sub_sat(fx.sub_sat(0, pt, sat), iu, sat), dt_, sat)
-        if I["COMP"]:
-            u_c = fx.add_sat(u_c0, I["U_R"] if u_c0 >= 0 else I["U_L"], sat)
-        else:
-            u_c = u_c0
-        u = _clamp(u_c, I["U_CL"], I["U_CR"])
-        pwm = I["PWM_NEUTRAL"] + _clamp(fx.shr_round(u, I["SH_U_PWM"]), I["PWM_LO_INC"], I["PWM_HI_INC"])
-        return pt, dt_, u_c0, u_c, u, pwm
-
-    def integrate(self, integral, e, u, sat):
-        """Anti-windup: hold the integral while u is saturated in the direction e pushes it (the
-        integral's contribution to u has the sign of -e); else integrate and clamp: (integral, held)."""
-        I, K = self.I, self.K
-        held = (u >= I["U_CR"] and e < 0) or (u <= I["U_CL"] and e > 0)
-        if held:
-            return integral, 1
-        inc = fx.mul_q(e, K["DT_KI"], I["SH_E_KI"], sat)
-        return _clamp(fx.add_sat(integral, inc, sat), -I["LIM_Q"], I["LIM_Q"]), 0
-
-    def step(self, st: PIDFState, z_um: int, zd_um: int) -> PIDFState:
-        """One control period: depth and set-point in µm -> the whole new state."""
-        self.use_gains(st.gains)
-        sat = fx.SatCounter(st.sat_events)
-        zm, zd, clamps, z, v, a, r, r1, r2 = self.front(st, z_um, zd_um, sat)
-        e, e1 = fx.sub_sat(z, r, sat), fx.sub_sat(v, r1, sat)
-        pt, dt_, u_c0, u_c, u, pwm = self.control(e, e1, st.integral, sat)
-        integral, held = self.integrate(st.integral, e, u, sat)
-        return PIDFState(started=1, sat_events=sat.count, input_clamps=clamps, z=z, v=v, a=a, r=r, r1=r1, r2=r2,
-                         integral=integral, zm=zm, zd=zd, e=e, e1=e1, p_term=pt, d_term=dt_, u_c0=u_c0, u_c=u_c,
-                         u=u, pwm=pwm, held=held, gains=st.gains)
-
-
-__all__ = ["FState", "FixedABC", "FixedABCX", "XFState", "FixedFrontEnd", "FixedPID", "PIDFState", "STATE_FIELDS", "as_fstate", "replace"]
+__all__ = ["FState", "FixedABC", "FixedABCX", "XFState", "FixedFrontEnd", "STATE_FIELDS", "as_fstate", "replace"]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .generate import render, write
 from .profile import PROFILE_DIR, load_profile
-from .variants import VARIANTS
+from .variants import numerics_for
 
 DEFAULT_DIR = Path("tests") / "golden"
 
@@ -21,7 +21,7 @@ def cases() -> dict[str, dict[str, str]]:
     out = {}
     for path in sorted(PROFILE_DIR.glob("*.toml")):
         prof = load_profile(path)
-        for numeric in sorted({n for n, law in VARIANTS if law == prof.law}):
+        for numeric in numerics_for(prof):
             out[f"{path.stem}/{numeric}"] = render(prof.with_changes(numeric=numeric))
     return out
 

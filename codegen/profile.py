@@ -31,7 +31,7 @@ class ProfileError(AbcDepthError):
 SCHEMA: dict[str, Any] = {
     "name": "str",
     "numeric": "enum:fixed|f32",
-    "controller": "enum:abc|pid",
+    "controller": "enum:abc|pid",  # "abc" (hand-designed, codegen/fixed_design.py) or a law module (codegen/laws)
     "loop": {"rate_hz": "pos"},
     "units": {"length_unit_m": "pos"},
     "gains": {"lambda": "pos", "gamma": "pos", "kappa": "pos", "epsilon": "pos"},
@@ -306,8 +306,11 @@ class Profile:
         from .contract import TUNABLE_BY_LAW
 
         g = next((g for gs in TUNABLE_BY_LAW.values() for g in gs if g.key == key), None)
-        if g is None:
-            raise KeyError(key)
+        if g is None:   # a law module's tunable (codegen/law): the profile value its trace bound it to
+            t = next((t for t in self.tunable if t.key == key), None)
+            if t is None:
+                raise KeyError(key)
+            return t.default
         if g.section == "gains":
             return {"lambda": self.lam, "gamma": self.gamma, "kappa": self.kappa, "epsilon": self.epsilon}[key]
         return float(self.pid[g.value_key] if g.section == "pid" else self.ext[g.value_key])
@@ -393,9 +396,14 @@ def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
     if not isinstance(tun, dict):
         raise ProfileError(f"{src}: [tunable] must be a table of gain = [lo, hi]")
     gains = {g.key: g for gs in TUNABLE_BY_LAW.values() for g in gs}
+    law_tun = _law_tunables(prof, src)
     for key in tun:
-        if key not in gains:
-            raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: {', '.join(gains)}")
+        if key not in gains and key not in law_tun:
+            raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: "
+                               f"{', '.join(list(gains) + [k for k in law_tun if k not in gains])}")
+    if prof.controller in _law_modules():
+        return tuple(Tunable(d.name, d.param_id, d.box[0], d.box[1], d.value)
+                     for d in law_tun.values() if d.law == prof.controller)
     out = {}
     for key, g in gains.items():
         if key not in tun:
@@ -423,6 +431,35 @@ def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
                 raise ProfileError(f"{src}: {where} end {x:g} is beyond float32; narrow it")
         out[key] = Tunable(key, g.param, lo, hi, dflt)
     return tuple(out[g.key] for g in TUNABLE_BY_LAW[prof.law] if g.key in out)
+
+
+def _law_modules() -> tuple:
+    from .laws import BUNDLED
+
+    return tuple(BUNDLED)
+
+
+def _law_tunables(prof: "Profile", src: str) -> dict:
+    """The tunables of the bundled law modules, traced on this profile (codegen/law): key -> declaration
+    (with `.law`, the law's name).  The law profile's own law must trace; the others are skipped when
+    they do not (a profile need not carry another law's sections)."""
+    from .law.design import graph
+    from .law.graph import LawError, TunableBoxError
+
+    out: dict = {}
+    for law in _law_modules():
+        try:
+            g = graph(prof, law)
+        except TunableBoxError as e:
+            raise ProfileError(f"{src}: {e}") from None
+        except LawError as e:
+            if law == prof.controller:
+                raise ProfileError(f"{src}: {e}") from None
+            continue
+        for d in g.decls("tunable"):
+            d.law = law
+            out.setdefault(d.name, d)
+    return out
 
 
 def profile_from_dict(data: dict, src: str = "profile") -> Profile:

@@ -10,8 +10,9 @@ around neutral; a positive u pushes the vehicle down.  The error signals e, e', 
 that the paper's gains act on are expressed in the profile's length unit
 (``[units] length_unit_m``).
 
-Also here: the paper's PID baseline (with dead-zone compensation and anti-windup) and an
-ArduSub-style depth-hold cascade, both on the same estimator and reference shaping.
+Also here: an ArduSub-style depth-hold cascade on the same estimator and reference shaping.  The
+paper's PID baseline is a law module (codegen/laws/pid.py): its float64 reference is derived from
+it (codegen/law), and `make_controller("pid", ...)` returns that.
 """
 from __future__ import annotations
 
@@ -368,52 +369,6 @@ class ABC(Tunable):
 
 
 @dataclass(frozen=True)
-class PIDState:
-    started: bool
-    est: Estimate
-    ref: Reference
-    integral: float  # µs (ki * integral of e)
-
-
-class PID(Tunable):
-    """The paper's PID baseline: PID on e (m), dead-zone compensation, conditional-integration anti-windup."""
-
-    name = "PID"
-    law_keys = ("kp", "ki", "kd")
-
-    def __init__(self, profile: Profile, compensation: bool = True):
-        self.p = self.p0 = profile
-        self.compensation = compensation
-        self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
-
-    def init(self) -> PIDState:
-        self.p = self.p0
-        return PIDState(False, Estimate(), Reference(), 0.0)
-
-    def step(self, st: PIDState, z_meas: float, z_d: float) -> tuple[PIDState, StepOut]:
-        p, g = self.p, self.p.pid
-        if not st.started:
-            st = replace(st, started=True, est=Estimate(z_meas), ref=Reference(z_meas) if p.reference_shaping == "filter" else Reference(z_d))
-        else:
-            st = replace(st, est=estimator_update(st.est, z_meas, self.gains, p.dt))
-        ref = reference_update(st.ref, z_d, p.reference_wn, p.dt, p.reference_shaping)
-        e, e1 = st.est.z - ref.r, st.est.v - ref.r1
-        lim = g["integral_limit_us"]
-        u_c0 = -(g["kp_us_per_m"] * e + st.integral + g["kd_us_s_per_m"] * e1)
-        if p.ext["feedforward"]:
-            u_c0 = u_c0 + feedforward_us(p, ref)
-        u_c = deadzone_translation(u_c0, p.u_l, p.u_r) if self.compensation else u_c0
-        u = saturation(u_c, p.u_cl, p.u_cr)
-        # anti-windup: integrate only if the command is not saturated in the direction the error pushes
-        push = -e  # sign of the integrator's contribution to u
-        saturated = (u >= p.u_cr and push > 0) or (u <= p.u_cl and push < 0)
-        integral = st.integral if saturated else clamp(st.integral + p.dt * g["ki_us_per_m_s"] * e, -lim, lim)
-        out = StepOut(e / p.length_unit_m, e1 / p.length_unit_m, 0.0, 0.0, 0.0, u_c0, u, p.neutral_us + u,
-                      abs(integral), 0.0, st.est.z, ref.r)
-        return PIDState(True, st.est, ref, integral), out
-
-
-@dataclass(frozen=True)
 class CascadeState:
     started: bool
     est: Estimate
@@ -498,7 +453,9 @@ def make_controller(kind: str, profile: Profile):
     if kind == "abc-woc":
         return ABC(profile, compensation=False)
     if kind == "pid":
-        return PID(profile)
+        from .law.design import FloatController
+
+        return FloatController(profile, "pid")
     if kind == "ardusub":
         return ArduSubCascade(profile)
     if kind == "ardusub-stock":

@@ -42,12 +42,7 @@ FIELD_DOC = {
     "u": "after saturation", "pwm": "PWM pulse, µs", "norm": "||Theta-hat|| before projection",
     "projected": "1 if the projection acted this step",
     "gains": "run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h)",
-    # the PID's own fields
-    "integral": "integral term I (ki times the integral of e, clamped)", "p_term": "kp e", "d_term": "kd e'",
-    "held": "1 if the anti-windup held the integral this step",
 }
-# the PID's e and e' are the estimate minus the shaped set-point, in the formats of z and v
-PID_FIELD_DOC = {"e": "e = z-hat - r", "e1": "e' = v-hat - r'", "u_c": "after dead-zone translation"}
 
 
 def tunable_context(profile: Profile, slots: tuple[str, ...]) -> dict:
@@ -212,40 +207,6 @@ class FixedABC(Variant):
         return {"abc_fixed.h": (codegen_dir() / "c" / "abc_fixed.h").read_text()}
 
 
-class FixedPID(FixedABC):
-    """The PID in int32 Q formats on the ABC's front end (codegen/fixed_design.py design_pid,
-    codegen/fixed_reference.py FixedPID, docs/fixed-point.md "The PID")."""
-
-    def design(self, profile: Profile):
-        from .fixed_design import design_pid
-
-        return design_pid(profile)
-
-    def templates_to_render(self) -> dict[str, str]:
-        return {"abc_config.h": "abc_config_pid.h.j2", "abc_controller.h": "abc_controller.h.j2",
-                "abc_controller.c": "abc_controller_pid.c.j2", "abc_app_config.h": "abc_app_config.h.j2",
-                "abc_law.h": "abc_law_pid.h.j2"}
-
-    def field_units(self, d) -> dict[str, str]:
-        f = d.signals
-        qz, qv, qa, qi, qu = (f"Q.{f[k].frac}" for k in ("z", "v", "a", "integ", "u"))
-        return {"z": f"{qz} µm", "v": f"{qv} µm/s", "a": f"{qa} µm/s^2", "r": f"{qz} µm", "r1": f"{qv} µm/s",
-                "r2": f"{qa} µm/s^2", "e": f"{qz} µm", "e1": f"{qv} µm/s", "integral": f"{qi} µs",
-                "p_term": f"{qu} µs", "d_term": f"{qu} µs", "u_c0": f"{qu} µs", "u_c": f"{qu} µs", "u": f"{qu} µs"}
-
-    def field_docs(self) -> dict[str, str]:
-        return PID_FIELD_DOC
-
-    def context(self, profile: Profile, d) -> dict:
-        from .generate import rate_literal
-
-        scalar_ints = [(k, v) for k, v in sorted(d.ints.items()) if k != "COMP"]
-        return dict(profile=profile, rate_hz=rate_literal(profile), ints=d.ints, signals=list(d.signals.values()),
-                    consts=list(d.consts.values()), scalar_ints=scalar_ints,
-                    state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
-                    plain={"FRONT": False, **d.plain}, **fixed_gain_context(profile, d))
-
-
 class FixedABCX(FixedABC):
     """The extended ABC ([extensions]) in int32 Q formats: the ABC's design, twin and template with
     the extension stages switched on (codegen/fixed_design.py `_design_ext`, fixed_reference FixedABCX)."""
@@ -334,6 +295,86 @@ class F32ABC(Variant):
         return int(x) if isinstance(x, int) else float(x)
 
 
+class LawFixed(Variant):
+    """A law module (codegen/laws, or a user's law file) in fixed point: design, twin, struct and C all
+    derived from one trace of the law (codegen/law, docs/laws.md).  `law` is the law's name or path."""
+
+    def design(self, profile: Profile):
+        from .law.design import fixed_design
+
+        return fixed_design(profile, self.law)
+
+    def templates_to_render(self) -> dict[str, str]:
+        return {"abc_config.h": "law_config.h.j2", "abc_controller.h": "abc_controller.h.j2",
+                "abc_controller.c": "law_controller.c.j2", "abc_app_config.h": "abc_app_config.h.j2",
+                "abc_law.h": "law_law.h.j2"}
+
+    def state_fields(self, profile: Profile, design) -> list[Field]:
+        from .law.emit import struct_fields
+
+        out = []
+        for f in struct_fields(design):
+            if f.kind == "gains":
+                out.append(Field(f.name, "int32_t", f"[{max(design.n_gains, 1)}]", f.doc, max(design.n_gains, 1)))
+            else:
+                unit = f" Q.{f.frac} {f.unit}" if f.kind == "sig" else (f" {f.unit}" if f.unit else "")
+                out.append(Field(f.name, f.ctype(), "", f.doc + ("," + unit if unit else ""), 0))
+        return out
+
+    def context(self, profile: Profile, F) -> dict:
+        from .fixedpoint import f32_bits_of
+        from .generate import rate_literal
+        from .law.emit import c_context, tunables_of
+
+        g = F.g
+        tun = tunables_of(F)
+        slots = [dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun]
+        rules = [dict(name=G.name, slot=F.slots.index(G.source), power=G.power, fc=G.fc, frac=G.frac, cq=G.cq,
+                      doc=G.doc, q_default=G.q_default, q_max=G.q_max) for G in F.gains.values()]
+        ctx = c_context(F)
+        zd = g.law.decls[ctx["inputs"][1][0]]
+        arr = contract.telemetry_for(self.law)
+        telem = []
+        for t in g.law.telemetry:
+            fname = t.node.name
+            telem.append(dict(name=t.name, field=fname, frac=F.frac[g.law.decls[fname].node.id], scale=t.scale,
+                              scale_lit=f"{t.scale!r}f"))
+        from .f32_reference import c_float
+
+        ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
+                   dflt_lit=c_float(t.default)) for t in tun]
+        init_values = [(d.name, int(round(d.init * 2 ** F.frac[d.node.id]))) for d in g.states if d.init != 0.0]
+        return dict(
+            profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
+            neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi), gain_slots=slots,
+            gain_rules=rules, box_bits=True, tunables=ts,
+            tunable_slots=", ".join(f"{F.slots.index(t.key)}u" for t in tun),
+            tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in tun),
+            tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in tun),
+            gain_default_bits=", ".join(f"0x{f32_bits_of(t.default):08X}u" for t in tun),
+            state_fields=self.state_fields(profile, F), state_doc="Q formats: abc_config.h.", telem=telem,
+            array=arr, init_values=init_values, **ctx)
+
+    def extra_files(self, profile: Profile) -> dict[str, str]:
+        from .resources import codegen_dir
+
+        return {"abc_fixed.h": (codegen_dir() / "c" / "abc_fixed.h").read_text()}
+
+    def twin(self, profile: Profile, design=None):
+        from .law.emit import FixedTwin
+
+        return FixedTwin(design if design is not None else self.design(profile))
+
+
+def _law_file(path: str) -> str:
+    """The law file as the generated header names it: its path inside the package, or its file name."""
+    from pathlib import Path
+
+    p = Path(path)
+    parts = p.parts
+    return "/".join(parts[parts.index("codegen"):]) if "codegen" in parts and "laws" in parts else p.name
+
+
 VARIANTS: dict[tuple[str, str], Variant] = {
     ("fixed", "abc"): FixedABC("fixed", "abc", "codegen.fixed_reference:FixedABC", "host.adapters:FixedAdapter",
                                (), "LSB", "python_fixed", on_arm=True),
@@ -342,17 +383,41 @@ VARIANTS: dict[tuple[str, str], Variant] = {
                            sig_ctype="float", on_arm=True),
     ("fixed", "abcx"): FixedABCX("fixed", "abcx", "codegen.fixed_reference:FixedABCX", "host.adapters:FixedAdapter",
                                  (), "LSB", "python_fixed", on_arm=True),
-    ("fixed", "pid"): FixedPID("fixed", "pid", "codegen.fixed_reference:FixedPID", "host.adapters:FixedPIDAdapter",
-                               (), "LSB", "python_fixed", title="PID", on_arm=True),
 }
 
 
 NUMERICS = tuple(sorted({n for n, _ in VARIANTS}))
 
 
+def numerics_for(profile: Profile) -> tuple[str, ...]:
+    """The numeric formats the profile's law has a generated variant in."""
+    from .law.design import law_spec
+    from .laws import BUNDLED
+
+    spec = law_spec(profile)
+    if spec in BUNDLED or spec.endswith(".py"):
+        from .law.trace import load_module
+
+        return tuple(n for n in getattr(load_module(spec), "NUMERICS", ("fixed",)) if n == "fixed")
+    return tuple(sorted({n for n, law in VARIANTS if law == profile.law}))
+
+
 def variant_for(profile: Profile) -> Variant:
     """The variant object for the profile's numeric format and controller law."""
     key = (profile.numeric, profile.law)
+    from .law.design import law_spec
+    from .laws import BUNDLED
+
+    spec = law_spec(profile)
+    if spec in BUNDLED or spec.endswith(".py"):
+        from .law.trace import load_module
+
+        mod = load_module(spec)
+        if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "fixed":
+            return LawFixed("fixed", spec, "", "host.adapters:LawAdapter", (), "LSB", "python_fixed", on_arm=True,
+                            title=str(mod.TITLE))
+        raise ProfileError(f"no generated variant for numeric = {profile.numeric!r} of law {mod.NAME!r}; "
+                           f"use one of {list(getattr(mod, 'NUMERICS', ('fixed',)))}")
     try:
         return VARIANTS[key]
     except KeyError:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from codegen.f32_reference import F32State
-from codegen.fixed_reference import FState, PIDFState, XFState
+from codegen.fixed_reference import FState, XFState
 from codegen.reference import StepOut
 
 
@@ -87,16 +87,30 @@ class F32Adapter(_Adapter):
                        float(s.pwm - neutral), float(s.pwm), norm, float(s.dm), float(s.z), float(s.r))
 
 
-class FixedPIDAdapter(_Adapter):
-    """A fixed-point PID (FixedPID or the C build of the fixed PID variant), reported like the float PID."""
+class LawAdapter(_Adapter):
+    """A law module's fixed-point twin or C build (codegen/law), reported through the law's own
+    L.report values (host.sim's StepOut fields), each a stored field times its scale."""
 
-    state_type = PIDFState
+    def __init__(self, impl, name: str):
+        super().__init__(impl, name)
+        F = self.d
+        g = F.g
+        self.state_type = getattr(impl, "State", None) or impl._state_type
+        self._rep = [(t.name, t.node.name, 2.0 ** -F.frac[g.law.decls[t.node.name].node.id] * t.scale)
+                     for t in g.law.reports]
+        self._neutral = int(round(g.p.neutral_us))
+
+    def step(self, st, z_meas: float, z_d: float):
+        if self._swap is not None and st is self._swap[0]:
+            st = self._swap[1]
+        self._swap = None
+        st = self.impl.step(st, int(round(z_meas * 1e6)), int(round(z_d * 1e6)))
+        self._st = st
+        s = st if isinstance(st, self.state_type) else self.impl.to_fstate(st)
+        return st, self._out(s, self._neutral)
 
     def _out(self, s, neutral):
-        f, p = self.d.signals, self.d.profile
-        m = 2.0 ** -f["z"].frac * 1e-6      # z, r, e: Q µm -> m
-        uq = 2.0 ** -f["u"].frac
-        L = p.length_unit_m
-        return StepOut(s.e * m / L, s.e1 * 2.0 ** -f["v"].frac * 1e-6 / L, 0.0, 0.0, 0.0, s.u_c0 * uq,
-                       float(s.pwm - neutral), float(s.pwm), abs(s.integral * 2.0 ** -f["integ"].frac), 0.0,
-                       s.z * m, s.r * m)
+        rep = {k: getattr(s, f) * m for k, f, m in self._rep}
+        return StepOut(rep.get("e", 0.0), rep.get("e1", 0.0), rep.get("e2", 0.0), rep.get("s", 0.0),
+                       rep.get("s_eps", 0.0), rep.get("u_c0", 0.0), float(s.pwm - neutral), float(s.pwm),
+                       abs(rep.get("norm", 0.0)), rep.get("dm", 0.0), rep.get("z", 0.0), rep.get("r", 0.0))

@@ -16,7 +16,8 @@ import numpy as np
 
 from codegen import calibration as cal
 from codegen.profile import Profile, ProfileError, profile_from_dict
-from codegen.reference import PID, Reference
+from codegen.law.design import FloatController
+from codegen.reference import Reference
 from host.plant import Plant, PlantParams, plant_from_dict
 
 from .fit import Fit, NotIdentifiable, fit_record
@@ -162,7 +163,7 @@ def stopping_distance(profile: Profile, plant: PlantParams, dist_peak_n: float =
         line = env["trigger_low_m"] if direction < 0 else env["trigger_high_m"]
         z0 = line + 4.0 if direction < 0 else max(0.05, line - 4.0)
         pl = Plant(p, z0=z0)
-        pid = PID(profile)
+        pid = FloatController(profile, "pid")
         st = pid.init()
         u_push = lo if direction < 0 else hi
         crossed, over, t = False, 0.0, 0.0

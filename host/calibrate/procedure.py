@@ -15,7 +15,8 @@ import numpy as np
 
 from codegen import calibration as cal
 from codegen.errors import AbcDepthError
-from codegen.reference import PID, Reference
+from codegen.law.design import FloatController
+from codegen.reference import Reference
 from host.plant import Plant, PlantParams
 
 
@@ -89,7 +90,7 @@ def run_procedure(profile, plant: PlantParams, z0: float | None = None, seed: in
     dt = profile.dt
     z_c = env["centre_m"]
     pl = Plant(plant, z0=z_c if z0 is None else z0, seed=seed)
-    pid = PID(profile)
+    pid = FloatController(profile, "pid")
     st = pid.init()
     hold_integral = 0.0
     sensor_dt = 1.0 / plant.sensor_rate

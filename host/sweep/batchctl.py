@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from codegen.reference import ABC, PID, ArduSubCascade, estimator_gains, lowpass_alpha
+from codegen.law.design import FloatController
+from codegen.reference import ABC, ArduSubCascade, estimator_gains, lowpass_alpha
 
 
 def _clamp(x, lo, hi):
@@ -169,31 +170,21 @@ class BatchABC:
         return u
 
 
-class BatchPID:
-    """codegen.reference.PID on arrays."""
+class BatchLaw:
+    """A law module's float64 reference (codegen/law FloatController) on arrays: the batched step
+    generated from the same trace (codegen/law/floatgen.py BatchLaw), so a lane equals the scalar run."""
 
-    def __init__(self, ctl: PID, n: int):
-        self.p, self.comp = ctl.p, ctl.compensation
+    def __init__(self, ctl, n: int):
+        from codegen.law.floatgen import BatchLaw as _B
+
+        self.law = _B(ctl.g, n)
+        self.law.tun = {k: np.full(n, v) for k, v in ctl.law.tun.items()}
+        self.st = self.law.init()
         self.neutral = ctl.p.neutral_us
-        self.er = _EstRef(ctl.p, n)
-        self.integral = np.zeros(n)
 
     def step(self, z_meas, z_d):
-        p, g, er = self.p, self.p.pid, self.er
-        er.update(z_meas, z_d)
-        e, e1 = er.z - er.r, er.v - er.r1
-        lim = g["integral_limit_us"]
-        u_c0 = -(g["kp_us_per_m"] * e + self.integral + g["kd_us_s_per_m"] * e1)
-        x = p.ext
-        if x["feedforward"]:
-            u_c0 = u_c0 + (x["ff_mass_kg"] * er.r2 + x["ff_damping_n_s_per_m"] * er.r1) / x["ff_gain_n_per_us"]
-        u_c = _translate(u_c0, p.u_l, p.u_r) if self.comp else u_c0
-        u = _clamp(u_c, p.u_cl, p.u_cr)
-        push = -e
-        saturated = ((u >= p.u_cr) & (push > 0)) | ((u <= p.u_cl) & (push < 0))
-        k = p.dt * g["ki_us_per_m_s"]
-        self.integral = np.where(saturated, self.integral, _clamp(self.integral + k * e, -lim, lim))
-        return u
+        self.st, sig = self.law.step(self.st, {"zm": np.asarray(z_meas) * 1e6, "zd": np.asarray(z_d, dtype=float) * 1e6})
+        return sig["u"]
 
 
 class BatchCascade:
@@ -280,8 +271,8 @@ def batch_controller(ctl, n: int):
     """The batch form of controller object `ctl` for n lanes (type dispatch; see the module doc)."""
     if isinstance(ctl, ABC):
         return BatchABC(ctl, n)
-    if isinstance(ctl, PID):
-        return BatchPID(ctl, n)
+    if isinstance(ctl, FloatController):
+        return BatchLaw(ctl, n)
     if isinstance(ctl, ArduSubCascade):
         return BatchCascade(ctl, n)
     from host.cbuild import CController

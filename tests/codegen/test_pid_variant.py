@@ -1,4 +1,5 @@
-"""The PID as a generated law (profile key controller = "pid"): contract, lockstep, closed loops, firmware, telemetry."""
+"""The PID as a generated law (profile key controller = "pid", the law module codegen/laws/pid.py): struct,
+lockstep, closed loops, firmware, telemetry."""
 import difflib
 from pathlib import Path
 
@@ -7,7 +8,8 @@ import pytest
 from pymavlink.dialects.v20 import common as m2
 
 from codegen import contract
-from codegen.fixed_reference import FixedPID, PIDFState
+from codegen.law.design import FloatController
+from codegen.law.emit import FixedTwin, struct_fields
 from codegen.generate import render
 from codegen.profile import ProfileError, load_profile, profile_from_dict
 from codegen.variants import VARIANTS, variant_for
@@ -36,7 +38,7 @@ def test_bundled_pid_profile_is_the_paper_profile_with_the_pid_law(pid):
     assert same == {k: v for k, v in paper.raw.items() if k not in ("name", "tunable")}
     assert set(pid.raw["tunable"]) == {"kp", "ki", "kd"}
     assert paper.with_changes(controller="pid").controller == "pid"
-    assert type(variant_for(pid)).__name__ == "FixedPID" and variant_for(pid).law == "pid"
+    assert type(variant_for(pid)).__name__ == "LawFixed" and variant_for(pid).law == "pid"
 
 
 @pytest.mark.parametrize("bad", ["PID", "lqr", 1, True])
@@ -49,7 +51,7 @@ def test_bad_controller_value_is_refused_in_one_line_naming_the_key(bad):
 
 def test_a_law_without_a_variant_in_that_numeric_format_is_refused(pid):
     assert ("f32", "pid") not in VARIANTS
-    with pytest.raises(ProfileError, match=r"no generated variant for numeric = 'f32', controller = 'pid'"):
+    with pytest.raises(ProfileError, match=r"no generated variant for numeric = 'f32' of law 'pid'"):
         render(pid.with_changes(numeric="f32"))
 
 
@@ -70,48 +72,50 @@ def test_abc_outputs_unchanged_by_the_law_axis():
             b[name].replace(explicit.sha256, "H").replace("paper.toml (modified)", "")
 
 
-def test_state_types_come_from_the_per_law_contract(pid):
-    names = [f.name for f in contract.state_for("pid")]
-    assert list(PIDFState.__dataclass_fields__) == names
-    assert [f.name for f in contract.STATE] == list(contract.STATE_NAMES) == \
-        [f.name for f in contract.state_for("abc")]
+def test_state_types_come_from_the_law_module(pid):
     v = variant_for(pid)
-    fields = v.state_fields(pid, v.design(pid))
+    d = v.design(pid)
+    names = [f.name for f in struct_fields(d)]
+    assert list(v.twin(pid, d).State.__dataclass_fields__) == names
+    fields = v.state_fields(pid, d)
     assert [f.name for f in fields] == names
     header = render(pid)["abc_controller.h"]
     assert [ln.split()[1].rstrip(";").split("[")[0] for ln in header.splitlines() if ln.startswith("    int32_t ")
             or ln.startswith("    uint32_t ")] == names
     assert "theta" not in names and {"integral", "held"} <= set(names)
+    assert set(contract.COMMON_STATE_FIELDS) <= set(names)
 
 
 def test_pid_design_ranges_hold_the_gains_and_limits(pid):
     d = variant_for(pid).design(pid)
     g = pid.pid
-    dz = max(abs(d.signals["dz"].lo), abs(d.signals["dz"].hi))
+    lim = g["integral_limit_us"]
     box = {t.key: t for t in pid.tunable}
-    # the ranges hold the gains at the top of their [tunable] boxes
-    assert d.signals["integ"].hi >= g["integral_limit_us"] + pid.dt * box["ki"].hi * dz * 1e-6
-    assert d.signals["u"].hi >= box["kp"].hi * dz * 1e-6 + g["integral_limit_us"]
+    decl = d.g.law.decls
+    r = d.ranges
+    # the integral's range is its clip; its next value stays inside; u_c0 holds the gains at the box's top
+    assert r[decl["integral"].node.id] == (-lim, lim)
+    e_max = max(abs(x) for x in r[decl["e"].node.id])
+    assert max(abs(x) for x in r[decl["p_term"].node.id]) >= box["kp"].hi * e_max * 1e-6 * (1 - 1e-9)
+    assert max(abs(x) for x in r[decl["u_c0"].node.id]) >= lim
     # the run-time gains at the profile's values are quantised to better than 1e-6 relative
-    for name, value in (("KP", g["kp_us_per_m"] * 1e-6), ("KD", g["kd_us_s_per_m"] * 1e-6)):
-        c = d.gains[name]
-        assert abs(c.q_default * 2.0 ** -c.frac - value) <= 1e-6 * value
-    assert d.ints["LIM_Q"] * 2.0 ** -d.signals["integ"].frac == pytest.approx(g["integral_limit_us"], abs=1e-6)
+    for G in d.gains.values():
+        value = G.factor * g[{"kp": "kp_us_per_m", "ki": "ki_us_per_m_s", "kd": "kd_us_s_per_m"}[G.source]]
+        assert abs(G.q_default * 2.0 ** -G.frac - value) <= 1e-6 * value
+    assert {G.source for G in d.gains.values()} == {"kp", "ki", "kd"}
 
 
 def test_lockstep_zero_lsb_and_no_saturation(pid):
     res = verify(pid, 4000, runs=4, seed=3)
     assert res.mismatch is None and res.max_lsb_diff == 0 and res.steps == 4000
     assert res.saturation_events == 0
-    assert set(res.signals) == {f.name for f in contract.state_for("pid")}
+    assert set(res.signals) == {f.name for f in struct_fields(variant_for(pid).design(pid))}
     assert any(n.startswith("adversarial") for n in res.run_names) and res.input_clamps > 0
 
 
 def test_twin_follows_the_float_pid_step_by_step(pid):
     """The fixed twin and the float64 PID fed the same inputs: PWM within 1 µs (the integer rounding)."""
-    from codegen.reference import PID
-
-    t, f = FixedPID(pid), PID(pid)
+    t, f = FixedTwin(variant_for(pid).design(pid)), FloatController(pid, "pid")
     st, fs = t.init(), f.init()
     rng = np.random.default_rng(0)
     held = 0
@@ -122,7 +126,7 @@ def test_twin_follows_the_float_pid_step_by_step(pid):
         st = t.step(st, int(round(z * 1e6)), int(round(zd * 1e6)))
         fs, out = f.step(fs, z, zd)
         assert abs(st.pwm - out.pwm) <= 1.0, k
-        assert abs(st.integral * 2.0 ** -t.d.f("integ") - fs.integral) < 1e-3
+        assert abs(st.integral * 2.0 ** -t.F.fmt("integral") - fs["integral"]) < 1e-3
         held += st.held
     assert held > 0 and st.sat_events == 0  # the anti-windup acted, the formats held
 

@@ -180,7 +180,15 @@ def test_every_corner_of_the_box_runs_without_saturation_inside_the_analysed_ran
 
     p, c, _ = impls[name]
     d = c.d
-    checks = {"u": "u", "theta": "theta", "dm": "dm", "s": "s"} if name != "pid" else {"u": "u", "integral": "integ"}
+    checks = {"u": "u", "theta": "theta", "dm": "dm", "s": "s"} if name != "pid" else {"u": "u", "integral": "integral"}
+
+    def sig(k):
+        """(lo, hi, frac) of a signal: the hand design's table, or a law module's analysed node."""
+        if hasattr(d, "signals"):
+            return d.signals[k].lo, d.signals[k].hi, d.signals[k].frac
+        nid = d.g.law.decls[k].node.id
+        return (*d.ranges[nid], d.frac[nid])
+
     corners = list(itertools.product(*[(t.lo, t.hi) for t in p.tunable]))
     rng = random.Random(7)
     worst = {k: 0.0 for k in checks}
@@ -200,12 +208,13 @@ def test_every_corner_of_the_box_runs_without_saturation_inside_the_analysed_ran
         for zin in adversarial_inputs(p, rng, 250):
             st_ = c.step(st_, *zin)
             s = c.to_fstate(st_)
-            for field, sig in checks.items():
+            for field, key in checks.items():
                 x = getattr(s, field)
                 m = max(abs(v) for v in x) if isinstance(x, tuple) else abs(x)
-                real = m * 2.0 ** -d.signals[sig].frac
-                assert real <= max(abs(d.signals[sig].lo), abs(d.signals[sig].hi)) * 1.25, (corner, field, real)
-                worst[field] = max(worst[field], real / max(abs(d.signals[sig].lo), abs(d.signals[sig].hi)))
+                lo, hi, frac = sig(key)
+                real = m * 2.0 ** -frac
+                assert real <= max(abs(lo), abs(hi)) * 1.25, (corner, field, real)
+                worst[field] = max(worst[field], real / max(abs(lo), abs(hi)))
         assert c.to_fstate(st_).sat_events == 0, corner
     assert len(corners) == 2 ** len(p.tunable) and all(w > 0 for w in worst.values())
 

@@ -13,27 +13,26 @@
  * last step (for telemetry and lockstep checks).  Q formats: abc_config.h. */
 typedef struct abc_state {
     int32_t started; /* 0 until the first sample */
-    uint32_t sat_events; /* arithmetic saturation events (0 when the formats hold) */
-    uint32_t input_clamps; /* inputs clamped to the sensor range */
-    int32_t z; /* depth estimate, Q.6 µm */
-    int32_t v; /* rate estimate, Q.4 µm/s */
-    int32_t a; /* acceleration estimate, Q.4 µm/s^2 */
-    int32_t r; /* shaped set-point, Q.6 µm */
-    int32_t r1; /* its rate, Q.4 µm/s */
-    int32_t r2; /* its acceleration, Q.4 µm/s^2 */
-    int32_t integral; /* integral term I (ki times the integral of e, clamped), Q.22 µs */
+    uint32_t sat_events; /* arithmetic saturation events (0: every operation is proved) */
+    uint32_t input_clamps; /* inputs clamped to their ranges */
+    int32_t z; /* depth estimate z-hat, Q.7 µm */
+    int32_t v; /* rate estimate v-hat, Q.6 µm/s */
+    int32_t a; /* acceleration estimate a-hat, Q.5 µm/s^2 */
+    int32_t r; /* shaped set-point r, Q.7 µm */
+    int32_t r1; /* its rate r', Q.8 µm/s */
+    int32_t integral; /* integral term I (ki times the integral of e), Q.26 µs */
     int32_t zm; /* depth input after the range clamp, µm */
     int32_t zd; /* set-point input after the range clamp, µm */
-    int32_t e; /* e = z-hat - r, Q.6 µm */
-    int32_t e1; /* e' = v-hat - r', Q.4 µm/s */
-    int32_t p_term; /* kp e, Q.14 µs */
+    int32_t e; /* e = z-hat - r, Q.7 µm */
+    int32_t e1; /* e' = v-hat - r', Q.5 µm/s */
+    int32_t p_term; /* kp e, Q.15 µs */
     int32_t d_term; /* kd e', Q.14 µs */
-    int32_t u_c0; /* u_c0, Q.14 µs */
-    int32_t u_c; /* after dead-zone translation, Q.14 µs */
-    int32_t u; /* after saturation, Q.14 µs */
+    int32_t u_c0; /* u_c0, Q.15 µs */
+    int32_t u_c; /* after dead-zone translation, Q.15 µs */
+    int32_t u; /* after saturation, Q.15 µs */
     int32_t pwm; /* PWM pulse, µs */
     int32_t held; /* 1 if the anti-windup held the integral this step */
-    int32_t gains[6]; /* run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h) */
+    int32_t gains[6]; /* run-time gains: the tunables' float32 bits, then the constants derived from them (ABC_G_* in abc_config.h) */
 } abc_state_t;
 
 /* Reset the state: filters start at the first measurement, adaptive states at the profile's initial

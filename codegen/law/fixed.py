@@ -1,0 +1,536 @@
+"""The fixed-point form of a traced law: a Q format per node, the integer step as one list of
+statements that is printed twice (Python for the twin, C for the firmware), and a sound per-step
+round-off bound.
+
+Every signal is an int32 X standing for X 2^-f; f comes from the node's analysed range with a
+headroom of MARGIN (codegen/fixedpoint.py format_for_range).  Each op is lowered so that it is exact
+but for one rounding (half up, as shr_round), and its result is proved to fit its format from the
+range plus the round-off bound: so no operation of the step can saturate and every one is plain
+integer arithmetic (sat_events stays 0; a proof that fails refuses the profile, naming the node).
+A tunable enters only as a monomial c k^p (p = 1, 2, -1) times a signal: a run-time constant that
+abc_tunable_set derives from the float32 value (fixedpoint.gain_q, abcq_gain), with its format
+chosen over the tunable's whole box.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .. import fixedpoint as fx
+from .graph import LawError, Node
+from .ranges import analyse
+from .trace import Graph
+
+MARGIN = 1.25
+I31 = 2**31 - 1
+
+
+def _frac(lo: float, hi: float, n: Node, max_frac: int = 30) -> int:
+    try:
+        return fx.format_for_range(lo, hi, margin=MARGIN, max_frac=max_frac).frac_bits
+    except ValueError:
+        raise LawError(f"{n.where}: [eq. {n.label or '-'}] range [{lo:.6g}, {hi:.6g}] does not fit int32 even "
+                       "with 0 fraction bits; narrow the ranges that set it (the inputs', a [tunable] box)") from None
+
+
+def _const_frac(c: float, cap: int = 62) -> int:
+    """The most fraction bits (<= cap) with round(|c| 2^f) <= INT32_MAX."""
+    a = abs(c)
+    if a == 0.0:
+        return cap
+    f = min(cap, max(0, int(math.floor(math.log2(I31 / a)))))
+    while f > 0 and round(a * 2**f) > I31:
+        f -= 1
+    if round(a * 2**f) > I31:
+        raise ValueError(c)
+    return f
+
+
+def _q(c: float, f: int) -> int:
+    return int(math.floor(c * 2.0**f + 0.5))
+
+
+@dataclass
+class Gain:
+    """A run-time constant derived from a tunable: round(c v^p 2^frac) for its float32 value v."""
+
+    name: str
+    source: str
+    power: int
+    factor: float
+    frac: int
+    cq: int
+    fc: int
+    q_default: int
+    q_max: int
+    doc: str
+
+    @property
+    def max_value(self) -> float:
+        return self.q_max * 2.0**-self.frac
+
+
+@dataclass
+class FixedLaw:
+    """The fixed-point design of one law for one profile: formats, statements, gains, bounds."""
+
+    g: Graph
+    ranges: dict
+    frac: dict = field(default_factory=dict)        # node id -> fraction bits (None: a condition)
+    err: dict = field(default_factory=dict)         # node id -> round-off bound, real units
+    py: list = field(default_factory=list)          # the twin's statements
+    c: list = field(default_factory=list)           # the C statements (same order)
+    var: dict = field(default_factory=dict)         # node id -> (python expr, C expr)
+    where: dict = field(default_factory=dict)       # C statement index -> node (file:line, label)
+    gains: dict = field(default_factory=dict)       # name -> Gain
+    slots: tuple = ()                               # the tunables, st->gains[0 ..]
+    stored: list = field(default_factory=list)      # (field name, node id, frac, integer) of the struct
+    ops: dict = field(default_factory=dict)         # op counts (plain; saturating: 0)
+
+    @property
+    def n_gains(self) -> int:
+        return len(self.slots) + len(self.gains)
+
+    def fmt(self, name: str) -> int:
+        d = self.g.law.decls[name]
+        return self.frac[d.node.id]
+
+
+def _monomial(g: Graph, n: Node, memo: dict):
+    """(tunable name, power, factor) if n is c k^p of one tunable k and constants, else None."""
+    if n.id in memo:
+        return memo[n.id]
+    r = None
+    if n.op == "tun":
+        r = (n.name, 1, 1.0)
+    elif n.op == "copy":
+        r = _monomial(g, n.args[0], memo)
+    elif n.op == "neg":
+        m = _monomial(g, n.args[0], memo)
+        r = m and (m[0], m[1], -m[2])
+    elif n.op in ("mul", "div") and len(n.args) == 2:
+        a, b = n.args
+        ma, mb = _monomial(g, a, memo), _monomial(g, b, memo)
+        ca, cb = g.const.get(a.id), g.const.get(b.id)
+        if n.op == "mul":
+            if ma and cb is not None:
+                r = (ma[0], ma[1], ma[2] * cb)
+            elif mb and ca is not None:
+                r = (mb[0], mb[1], mb[2] * ca)
+            elif ma and mb and ma[0] == mb[0]:
+                r = (ma[0], ma[1] + mb[1], ma[2] * mb[2])
+        else:
+            if ma and cb is not None and cb != 0.0:
+                r = (ma[0], ma[1], ma[2] / cb)
+            elif mb and ca is not None:
+                r = (mb[0], -mb[1], ca / mb[2])
+    memo[n.id] = r
+    return r
+
+
+def design(g: Graph) -> FixedLaw:
+    """Ranges, formats, the integer statements and the round-off bounds of `g`; LawError when a
+    format cannot be proved."""
+    rng, acc = analyse(g)
+    F = FixedLaw(g, rng)
+    F.slots = tuple(d.name for d in g.tunables)
+    tun_decl = {d.name: d for d in g.tunables}
+    memo: dict = {}
+    mono = {n.id: _monomial(g, n, memo) for n in g.nodes}
+    integer = {}
+    P, C, V, E, R = F.py, F.c, F.var, F.err, rng
+
+    def emit(n: Node, py: str, c: str, frac, is_int: bool = False, ctype: str = "int32_t"):
+        F.frac[n.id] = frac
+        integer[n.id] = is_int
+        F.where[len(C)] = n
+        P.append(f"t{n.id} = {py}")
+        C.append(f"{ctype} t{n.id} = {c};")
+        V[n.id] = (f"t{n.id}", f"t{n.id}")
+        F.ops[n.op] = F.ops.get(n.op, 0) + 1
+
+    def conv(a: Node, to: int) -> tuple[str, str]:
+        """a in format `to` (exact upward, rounded downward); constants exactly rounded."""
+        if a.id in g.const:
+            q = _q(g.const[a.id], to)
+            return str(q), fx_c_int(q)
+        fa = F.frac[a.id]
+        pa, ca = V[a.id]
+        if fa == to:
+            return pa, ca
+        if to > fa:
+            return f"({pa} << {to - fa})", f"({ca} * (int32_t){1 << (to - fa)})"
+        return f"_r({pa}, {fa - to})", f"abcq_shr_round32({ca}, {fa - to})"
+
+    def wide(a: Node, w: int) -> tuple[str, str]:
+        """a in format w as an int64 expression (exact: w >= the operand's format)."""
+        if a.id in g.const:
+            q = _q(g.const[a.id], w)
+            return str(q), f"(int64_t){fx_c_int(q)}"
+        fa = F.frac[a.id]
+        pa, ca = V[a.id]
+        if w == fa:
+            return pa, f"(int64_t){ca}"
+        return f"({pa} << {w - fa})", f"((int64_t){ca} * {1 << (w - fa)})"
+
+    def own_frac(n: Node) -> int:
+        lo, hi = R[n.id]
+        f = _frac(lo, hi, n)
+        return min(f, pref.get(n.id, f))
+
+    # a product or quotient used once, by a sum: computed straight in the sum's format (one rounding,
+    # not two, and no rescale)
+    pref: dict = {}
+    for n in g.nodes:
+        if n.op in ("add", "sub") and n.id in R and n.id not in g.const:
+            fn = _frac(*R[n.id], n)
+            for a in n.args:
+                if a.op in ("mul", "div") and a.id not in g.const and g.uses.get(a.id, 0) == 1:
+                    pref[a.id] = min(pref.get(a.id, 99), fn)
+
+    def cerr(a: Node, f: int) -> float:
+        """The representation error of constant a in format f (0 for a signal)."""
+        if a.id not in g.const:
+            return E[a.id]
+        c = g.const[a.id]
+        return abs(_q(c, f) * 2.0**-f - c)
+
+    def mag(a: Node) -> float:
+        lo, hi = R[a.id]
+        return max(abs(lo), abs(hi))
+
+    def fits(a: Node, f: int) -> bool:
+        """a's whole range (with its round-off and headroom) fits int32 in format f."""
+        return (mag(a) + E.get(a.id, 0.0) + acc.get(a.id, 0.0)) * MARGIN * 2.0**f < I31
+
+    for n in g.nodes:
+        if n.id in g.const or n.op in ("param",):
+            continue
+        op, args = n.op, n.args
+        if mono.get(n.id) and op != "tun":
+            continue            # a run-time gain: lowered where a signal is multiplied by it
+        if op == "tun":
+            continue
+        if op == "input":
+            F.frac[n.id], integer[n.id], E[n.id] = 0, True, 0.0
+            V[n.id] = (n.name, n.name)
+            continue
+        if op == "state":
+            F.frac[n.id] = own_frac(n)
+            integer[n.id], E[n.id] = False, 0.0
+            V[n.id] = (f"S[{n.name!r}]", f"st->{n.name}")
+            continue
+        if op == "started":
+            F.frac[n.id], E[n.id] = None, 0.0
+            V[n.id] = ("S['started']", "st->started")
+            continue
+        if op == "copy":
+            a = args[0]
+            if a.id in g.const:
+                f = 0 if float(g.const[a.id]).is_integer() else _const_frac(g.const[a.id], 30)
+                q = _q(g.const[a.id], f)
+                emit(n, str(q), fx_c_int(q), f, f == 0)
+                E[n.id] = cerr(a, f)
+            else:
+                F.frac[n.id], integer[n.id], E[n.id] = F.frac[a.id], integer.get(a.id, False), E[a.id]
+                V[n.id] = V[a.id]
+            continue
+        isint = _is_integer(g, n, integer)
+        if op in ("lt", "le", "gt", "ge"):
+            a, b = args
+            if a.id in g.const:       # c < x  ->  x > c
+                a, b = b, a
+                op = {"lt": "gt", "le": "ge", "gt": "lt", "ge": "le"}[op]
+            sym = {"lt": "<", "le": "<=", "gt": ">", "ge": ">="}[op]
+            if b.id in g.const:
+                fa = F.frac[a.id]
+                t = g.const[b.id] * 2.0**fa
+                # exact: x < c <=> X < ceil(c 2^f); x <= c <=> X <= floor(c 2^f)
+                k = math.ceil(t) if op in ("lt", "ge") else math.floor(t)
+                emit(n, f"{V[a.id][0]} {sym} {k}", f"{V[a.id][1]} {sym} {fx_c_int(k)}", None, ctype="int")
+            else:
+                w = max(F.frac[a.id], F.frac[b.id])
+                (pa, ca), (pb, cb) = wide(a, w), wide(b, w)
+                emit(n, f"{pa} {sym} {pb}", f"{ca} {sym} {cb}", None, ctype="int")
+            E[n.id] = 0.0
+            continue
+        if op in ("and", "or", "not"):
+            p_ = [V[a.id][0] for a in args]
+            c_ = [V[a.id][1] for a in args]
+            if op == "not":
+                emit(n, f"not {p_[0]}", f"!{c_[0]}", None, ctype="int")
+            else:
+                emit(n, f"({p_[0]} {op} {p_[1]})", f"({c_[0]} {'&&' if op == 'and' else '||'} {c_[1]})", None,
+                     ctype="int")
+            E[n.id] = 0.0
+            continue
+        fr = 0 if isint else own_frac(n)
+        if op in ("add", "sub"):
+            a, b = args
+            s = "+" if op == "add" else "-"
+            fa = F.frac.get(a.id, fr) if a.id not in g.const else fr
+            fb = F.frac.get(b.id, fr) if b.id not in g.const else fr
+            if fa == fb == fr or all(x.id in g.const or fits(x, fr) for x in (a, b)):
+                # int32: each operand in the result's format (exact upward, one rounding downward)
+                (pa, ca), (pb, cb) = conv(a, fr), conv(b, fr)
+                emit(n, f"{pa} {s} {pb}", f"{ca} {s} {cb}", fr, isint)
+                E[n.id] = sum(cerr(x, fr) + (2.0**-(fr + 1) if x.id not in g.const and F.frac[x.id] > fr else 0.0)
+                              for x in (a, b))
+            else:
+                w = max(fa, fb, fr)
+                (pa, ca), (pb, cb) = wide(a, w), wide(b, w)
+                if w == fr:
+                    emit(n, f"{pa} {s} {pb}", f"(int32_t)({ca} {s} {cb})", fr, isint)
+                    E[n.id] = cerr(a, w) + cerr(b, w)
+                else:
+                    emit(n, f"_r({pa} {s} {pb}, {w - fr})", f"(int32_t)abcq_shr_round62({ca} {s} {cb}, {w - fr})",
+                         fr, isint)
+                    E[n.id] = cerr(a, w) + cerr(b, w) + 2.0**-(fr + 1)
+        elif op == "neg":
+            a = args[0]
+            F.frac[n.id] = F.frac[a.id]
+            emit(n, f"-{V[a.id][0]}", f"-{V[a.id][1]}", F.frac[a.id], integer.get(a.id, False))
+            E[n.id] = E[a.id]
+        elif op == "abs":
+            a = args[0]
+            pa, ca = V[a.id]
+            emit(n, f"abs({pa})", f"({ca} < 0 ? -{ca} : {ca})", F.frac[a.id], integer.get(a.id, False))
+            E[n.id] = E[a.id]
+        elif op in ("mul", "div"):
+            _lower_mul(F, g, n, op, fr, mono, tun_decl, emit, conv, mag, acc)
+        elif op == "clip":
+            x, lo, hi = args
+            fx_ = F.frac[x.id]
+            LO, HI = _q(g.const[lo.id], fx_), _q(g.const[hi.id], fx_)
+            LO, HI = max(LO, -I31), min(HI, I31)
+            px, cx = V[x.id]
+            emit(n, f"_clamp({px}, {LO}, {HI})", f"clamp32({cx}, {fx_c_int(LO)}, {fx_c_int(HI)})", fx_,
+                 integer.get(x.id, False))
+            E[n.id] = E[x.id] + max(cerr(lo, fx_), cerr(hi, fx_))
+        elif op in ("min", "max", "select"):
+            if op == "select":
+                cnd, a, b = args
+                pc, cc = V[cnd.id]
+            else:
+                a, b = args
+                w = max(F.frac.get(a.id, 0), F.frac.get(b.id, 0))
+                (pa, ca), (pb, cb) = wide(a, w), wide(b, w)
+                sym = "<" if op == "min" else ">"
+                pc, cc = f"{pa} {sym} {pb}", f"{ca} {sym} {cb}"
+            (pa, ca), (pb, cb) = conv(a, fr), conv(b, fr)
+            emit(n, f"({pa} if {pc} else {pb})", f"({cc}) ? {ca} : {cb}", fr, isint)
+            ea = cerr(a, fr) + (2.0**-(fr + 1) if a.id not in g.const and F.frac[a.id] > fr else 0.0)
+            eb = cerr(b, fr) + (2.0**-(fr + 1) if b.id not in g.const and F.frac[b.id] > fr else 0.0)
+            E[n.id] = max(ea, eb)
+        elif op == "round":
+            x = args[0]
+            fx_ = F.frac[x.id]
+            px, cx = V[x.id]
+            emit(n, f"_r({px}, {fx_})" if fx_ else px, f"abcq_shr_round32({cx}, {fx_})" if fx_ else cx, 0, True)
+            E[n.id] = E[x.id] + 1.0   # the exact value may round the other way: |round a - round b| <= |a - b| + 1
+        elif op == "sqrt":
+            x = args[0]
+            fx_ = F.frac[x.id]
+            fr = min(fr, (fx_ + 62 - max(1, math.ceil(math.log2(mag(x) * 2**fx_ + 1)))) // 2 + fx_ // 2)
+            k = 2 * fr - fx_
+            if k < 0:
+                fr, k = (fx_ + 1) // 2, 2 * ((fx_ + 1) // 2) - fx_
+            px, cx = V[x.id]
+            emit(n, f"_isqrt({px} << {k})", f"(int32_t)abcq_isqrt64((uint64_t){cx} << {k})", fr)
+            lo = R[x.id][0]
+            ex = E[x.id]
+            E[n.id] = (ex / (2.0 * math.sqrt(lo)) if lo > 0 else math.sqrt(ex)) + 2.0**-fr
+        else:  # pragma: no cover
+            raise LawError(f"{n.where}: op {op} has no fixed-point lowering")
+    _prove(F, g, acc)
+    _store(F, g)
+    return F
+
+
+def _is_integer(g: Graph, n: Node, integer: dict) -> bool:
+    if n.op == "round":
+        return True
+    if n.op not in ("add", "sub", "neg", "clip", "select", "min", "max", "abs", "copy"):
+        return False
+    vals = n.args[1:] if n.op == "select" else n.args
+    for a in vals:
+        if a.id in g.const:
+            if not float(g.const[a.id]).is_integer():
+                return False
+        elif not integer.get(a.id, False):
+            return False
+    return True
+
+
+def _lower_mul(F, g, n, op, fr, mono, tun_decl, emit, conv, mag, acc) -> None:
+    a, b = n.args
+    E, V, R = F.err, F.var, F.ranges
+    ma, mb = mono.get(a.id), mono.get(b.id)
+    if op == "div":
+        if b.id in g.const:
+            _mul_const(F, g, n, a, 1.0 / g.const[b.id], fr, emit, mag)
+            return
+        if mb:
+            if ma:
+                raise LawError(f"{n.where}: [eq. {n.label or '-'}] a ratio of two tunables; a tunable enters as "
+                               "c k, c k^2 or c / k times a signal")
+            _mul_gain(F, g, n, a, (mb[0], -mb[1], 1.0 / mb[2]), fr, tun_decl, emit, mag)
+            return
+        lo, hi = R[b.id]
+        neg = hi < 0
+        fa, fb = F.frac[a.id], F.frac[b.id]
+        sh = fr - fa + fb
+        pre = 0
+        if sh < 0:
+            pre, sh = -sh, 0
+        if math.log2(mag(a) * 2**fa + 1) + sh > 62:
+            raise LawError(f"{n.where}: [eq. {n.label or '-'}] the division needs more than 62 bits; narrow the "
+                           "numerator's range or raise the divisor's")
+        pa, ca = V[a.id]
+        pb, cb = V[b.id]
+        s = "-" if neg else ""
+        py = f"_div({s}{pa}, {s}{pb}, {sh})"
+        c = f"abcq_div_q({s}(int64_t){ca}, {s}{cb}, {sh}, &sat)"
+        if pre:
+            fr = fa - fb - pre
+            py, c = f"_r({py}, {pre})", f"abcq_shr_round32({c}, {pre})"
+        emit(n, py, c, fr + pre if pre else fr)
+        if pre:
+            F.frac[n.id] = fa - fb - pre
+        dmin = min(abs(lo), abs(hi))
+        E[n.id] = E[a.id] / dmin + mag(a) * E[b.id] / (dmin * max(dmin - E[b.id], 1e-300)) + 2.0**-(F.frac[n.id] + 1) * (
+            2 if pre else 1)
+        return
+    if a.id in g.const or b.id in g.const:
+        x, c = (b, g.const[a.id]) if a.id in g.const else (a, g.const[b.id])
+        _mul_const(F, g, n, x, c, fr, emit, mag)
+        return
+    if ma or mb:
+        x, m = (b, ma) if ma else (a, mb)
+        if mono.get(x.id):
+            raise LawError(f"{n.where}: [eq. {n.label or '-'}] a product of two tunables; a tunable enters as "
+                           "c k, c k^2 or c / k times a signal")
+        _mul_gain(F, g, n, x, m, fr, tun_decl, emit, mag)
+        return
+    fa, fb = F.frac[a.id], F.frac[b.id]
+    fr = min(fr, fa + fb)
+    (pa, ca), (pb, cb) = V[a.id], V[b.id]
+    emit(n, f"_r({pa} * {pb}, {fa + fb - fr})", f"abcq_mul_q_fit({ca}, {cb}, {fa + fb - fr})", fr)
+    E[n.id] = mag(a) * E[b.id] + mag(b) * E[a.id] + E[a.id] * E[b.id] + 2.0**-(fr + 1)
+
+
+def _mul_const(F, g, n, x, c, fr, emit, mag) -> None:
+    E, V = F.err, F.var
+    fa = F.frac[x.id]
+    px, cx = V[x.id]
+    if c == 1.0 or c == -1.0:
+        s = "-" if c < 0 else ""
+        emit(n, f"{s}{px}", f"{s}{cx}", fa)
+        E[n.id] = E[x.id]
+        return
+    fc = min(_const_frac(c), 62 - fa + fr)
+    if fa + fc < fr:
+        fr = fa + fc
+    # a shift of 32 is one multiply (the high word, rounded) on the M4: take it where the constant keeps
+    # 2^23 and the result gives up at most 2 bits
+    for drop in range(3):
+        f32 = 32 - fa + fr - drop
+        if 0 <= f32 <= fc and abs(c) * 2.0**f32 >= 2**23:
+            fc, fr = f32, fr - drop
+            break
+    k = _q(c, fc)
+    sh = fa + fc - fr
+    emit(n, f"_r({px} * {k}, {sh})", f"abcq_mul_q_fit({cx}, {fx_c_int(k)}, {sh})", fr)
+    E[n.id] = mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id] + 2.0**-(fr + 1) if sh else \
+        mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id]
+
+
+def _mul_gain(F, g, n, x, m, fr, tun_decl, emit, mag) -> None:
+    """x times the run-time constant c k^p of tunable k."""
+    E, V = F.err, F.var
+    name, power, factor = m
+    if power not in (1, 2, -1):
+        raise LawError(f"{n.where}: [eq. {n.label or '-'}] tunable {name} to the power {power}; a tunable enters "
+                       "as c k, c k^2 or c / k")
+    d = tun_decl[name]
+    lo, hi = d.box
+    if power == -1 and not lo > 0:
+        raise LawError(f"{d.where}: tunable {name} is divided by, so its box must stay > 0; raise [tunable] {name}'s "
+                       "low end")
+    neg = factor < 0
+    f = abs(factor)
+    key = f"{name.upper()}_{'P' if power == 1 else 'SQ' if power == 2 else 'INV'}_{len(F.gains)}"
+    ext_b = fx.f32_bits_of(lo if power == -1 else hi)
+    vmax = f * fx.f32_value(ext_b) ** power
+    cq, fcq = fx.factor_q(f)
+    frac = _const_frac(vmax)
+    fa = F.frac[x.id]
+    frac = min(frac, 62 - fa + fr)
+    vmin = f * fx.f32_value(fx.f32_bits_of(hi if power == -1 else lo)) ** power
+    for drop in range(3):       # a shift of 32: one multiply on the M4, if the gain keeps 2^20 over its box
+        f32 = 32 - fa + fr - drop
+        if 0 <= f32 <= frac and vmin * 2.0**f32 >= 2**20:
+            frac, fr = f32, fr - drop
+            break
+    while True:
+        qmax = fx.gain_q(ext_b, power, cq, fcq, frac)
+        if qmax < I31 or frac == 0:
+            break
+        frac -= 1
+    if qmax >= I31:
+        raise LawError(f"{d.where}: tunable {name}: c k^p = {vmax:g} at the end of its box does not fit int32; "
+                       "narrow [tunable] " + name)
+    if power == -1:
+        for b in (fx.f32_bits_of(lo), fx.f32_bits_of(hi)):
+            xe = ((b >> 23) & 0xFF) - 150 if (b >> 23) & 0xFF else -149
+            if not 0 <= frac - fcq - xe <= 32:
+                raise LawError(f"{d.where}: tunable {name}: 1/{name} over its box needs a rescale of "
+                               f"{frac - fcq - xe} bits (0..32); narrow [tunable] {name}")
+    qdef = fx.gain_q(fx.f32_bits_of(d.value), power, cq, fcq, frac)
+    G = Gain(key, name, power, f, frac, cq, fcq, qdef, qmax, f"{'-' if neg else ''}{f:.6g} {name}"
+             f"{'' if power == 1 else '^2' if power == 2 else '^-1'}")
+    F.gains[key] = G
+    if fa + frac < fr:
+        fr = fa + frac
+    sh = fa + frac - fr
+    s = "-" if neg else ""
+    px, cx = V[x.id]
+    emit(n, f"{s}_r({px} * K[{key!r}], {sh})", f"{s}abcq_mul_q_fit({cx}, GK({key}), {sh})", fr)
+    # the gain's integer differs from c v^p (v the float32 value) by its rounding and c's (factor_q)
+    gerr = 2.0**-(frac + 1) + vmax * 2.0**-30
+    E[n.id] = mag(x) * gerr + G.max_value * E[x.id] + (2.0**-(fr + 1) if sh else 0.0)
+
+
+def fx_c_int(v: int) -> str:
+    v = int(v)
+    if v == -(2**31):
+        return "(-2147483647 - 1)"
+    return f"({v})" if v < 0 else str(v)
+
+
+def _prove(F: FixedLaw, g: Graph, acc: dict) -> None:
+    """Every node's integer fits int32: (|range| + accumulated filter error + round-off) 2^f < 2^31."""
+    per_step = max((F.err.get(d.next.id, 0.0) for d in g.states), default=0.0)
+    for n in g.nodes:
+        f = F.frac.get(n.id)
+        if f is None or n.id not in F.ranges or n.id in g.const:
+            continue
+        lo, hi = F.ranges[n.id]
+        dev = acc.get(n.id, 0.0) * per_step
+        m = (max(abs(lo), abs(hi)) + dev + F.err.get(n.id, 0.0)) * 2.0**f
+        if m >= I31:
+            raise LawError(f"{n.where}: [eq. {n.label or '-'}] value in Q.{f} may reach {m:.4g} >= 2^31 (range "
+                           f"[{lo:.6g}, {hi:.6g}] plus round-off {dev + F.err.get(n.id, 0.0):.3g}); narrow the ranges")
+    F.filter_dev = {nid: acc[nid] * per_step for nid in acc}
+
+
+def _store(F: FixedLaw, g: Graph) -> None:
+    """The struct's law fields: the states (in their formats), then the named signals."""
+    for d in g.states:
+        F.stored.append((d.name, d.node.id, F.frac[d.node.id], False, "state"))
+    for d in g.signals:
+        nid = d.node.id
+        if d.node.id in g.const:
+            raise LawError(f"{d.where}: signal {d.name} is a constant; store it as a parameter instead")
+        f = F.frac.get(nid)
+        F.stored.append((d.name, nid, 0 if f is None else f, f is None, "signal"))
