@@ -7,8 +7,9 @@ keys.  Each object knows its design (ranges and formats, or float32 constants), 
 twin, the templates it renders (`templates_to_render`) and their context (`context`, the
 view model: templates hold little logic), the state struct's fields (from
 codegen/contract.py), its host compile flags, how lockstep compares two states, and the
-adapter that puts it behind the float controllers' interface.  Adding a variant is adding
-an object here and its templates.
+host adapter kind that puts it behind the float controllers' interface (host/controllers.py
+wraps it: codegen imports nothing of host).  Adding a variant is adding an object here and its
+templates; a law module needs neither (LawFixed serves every one).
 """
 from __future__ import annotations
 
@@ -84,7 +85,8 @@ class Variant:
     numeric: str
     law: str
     twin_path: str          # "module:Class" of the Python twin (init/step on integer inputs)
-    adapter_path: str       # "module:Class" wrapping twin or C build behind the float interface
+    adapter: str            # the host adapter kind that puts twin or C build behind the float interface
+                            # (host/controllers.py ADAPTERS: "fixed", "f32", "law")
     cflags: tuple[str, ...]  # host compile flags beyond the common ones
     unit: str               # what one step of difference is called in lockstep reports
     twin_label: str         # the twin's name in mismatch reports
@@ -133,16 +135,6 @@ class Variant:
         """The Python twin of the generated C for `profile` (shares `design` when given)."""
         cls = _load(self.twin_path)
         return cls(profile, fd=design) if design is not None else cls(profile)
-
-    def controller(self, profile: Profile, impl: str, name: str):
-        """A closed-loop controller: impl "twin" (Python) or "c" (the generated C, host build)."""
-        if impl == "twin":
-            core = self.twin(profile)
-        else:
-            from host.cbuild import CController
-
-            core = CController(profile)
-        return _load(self.adapter_path)(core, name)
 
     def diff(self, a, b) -> int:
         """Distance of two values of one state field (LSB, or float32 ulp), tuples field-wise."""
@@ -376,12 +368,12 @@ def _law_file(path: str) -> str:
 
 
 VARIANTS: dict[tuple[str, str], Variant] = {
-    ("fixed", "abc"): FixedABC("fixed", "abc", "codegen.fixed_reference:FixedABC", "host.adapters:FixedAdapter",
+    ("fixed", "abc"): FixedABC("fixed", "abc", "codegen.fixed_reference:FixedABC", "fixed",
                                (), "LSB", "python_fixed", on_arm=True),
-    ("f32", "abc"): F32ABC("f32", "abc", "codegen.f32_reference:F32ABC", "host.adapters:F32Adapter",
+    ("f32", "abc"): F32ABC("f32", "abc", "codegen.f32_reference:F32ABC", "f32",
                            ("-ffp-contract=off", "-Wdouble-promotion"), "float32 ulp (bit-identical)", "python_f32",
                            sig_ctype="float", on_arm=True),
-    ("fixed", "abcx"): FixedABCX("fixed", "abcx", "codegen.fixed_reference:FixedABCX", "host.adapters:FixedAdapter",
+    ("fixed", "abcx"): FixedABCX("fixed", "abcx", "codegen.fixed_reference:FixedABCX", "fixed",
                                  (), "LSB", "python_fixed", on_arm=True),
 }
 
@@ -414,7 +406,7 @@ def variant_for(profile: Profile) -> Variant:
 
         mod = load_module(spec)
         if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "fixed":
-            return LawFixed("fixed", spec, "", "host.adapters:LawAdapter", (), "LSB", "python_fixed", on_arm=True,
+            return LawFixed("fixed", spec, "", "law", (), "LSB", "python_fixed", on_arm=True,
                             title=str(mod.TITLE))
         raise ProfileError(f"no generated variant for numeric = {profile.numeric!r} of law {mod.NAME!r}; "
                            f"use one of {list(getattr(mod, 'NUMERICS', ('fixed',)))}")

@@ -54,4 +54,18 @@ def make_controller(kind: str, profile: Profile) -> Controller:
     numeric, impl, comp = GENERATED[kind]
     p = profile.with_changes(numeric=numeric, thruster={"deadzone_compensation": comp})
     v = variant_for(p)  # the profile's law (controller = "abc" | "pid") in this numeric format
-    return v.controller(p, impl, v.title + LABELS[(numeric, impl, comp)])
+    return variant_controller(v, p, impl, v.title + LABELS[(numeric, impl, comp)])
+
+
+def variant_controller(v, profile: Profile, impl: str, name: str):
+    """A generated variant as a closed-loop controller: impl "twin" (Python) or "c" (the generated C,
+    host build), behind the adapter of the variant's kind (host.adapters)."""
+    from . import adapters
+    from .cbuild import CController
+
+    core = v.twin(profile) if impl == "twin" else CController(profile)
+    return ADAPTERS[v.adapter](adapters)(core, name)
+
+
+#: the adapter of each variant kind (codegen/variants.py Variant.adapter)
+ADAPTERS = {"fixed": lambda a: a.FixedAdapter, "f32": lambda a: a.F32Adapter, "law": lambda a: a.LawAdapter}

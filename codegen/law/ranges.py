@@ -138,7 +138,6 @@ def linear_bounds(g: Graph, f) -> tuple[dict, dict]:
     names = [s.name for s in f.states]
     n = len(names)
     cone = _cone(g, f)
-    step = compile_step(g, batch=True, forced=None)
     ins = {d.name: np.zeros(n + 2) for d in g.inputs}
     # columns: 0 = zero, 1..n = unit state, n+1 = unit input
     S = {"started": np.ones(n + 2, dtype=bool), **{d.name: np.zeros(n + 2) for d in g.states}}

@@ -71,3 +71,23 @@ def build(L, p):
     L.report("norm", integ)
     L.report("z", z, 1e-6)
     L.report("r", r, 1e-6)
+
+
+# ---- for the calibration procedure, which holds depth with this law (host/calibrate) -------------
+def restart_hold(st: dict, z_m: float, integral_us: float) -> dict:
+    """The float64 state with the set-point shaping restarted at depth z_m (at rest) and the integral
+    set: a depth hold that starts from here."""
+    out = with_integral(st, integral_us)
+    if "r" in out:
+        out.update(r=z_m * 1e6, r1=0.0)
+    return out
+
+
+def with_integral(st: dict, integral_us: float) -> dict:
+    """The float64 state with the integral term set (µs)."""
+    return dict(st, integral=float(integral_us))
+
+
+def integral_of(st: dict) -> float:
+    """The integral term of a float64 state, µs."""
+    return float(st["integral"])

@@ -17,7 +17,7 @@ import numpy as np
 from codegen import calibration as cal
 from codegen.profile import Profile, ProfileError, profile_from_dict
 from codegen.law.design import FloatController
-from codegen.reference import Reference
+from codegen.laws import pid as pid_law
 from host.plant import Plant, PlantParams, plant_from_dict
 
 from .fit import Fit, NotIdentifiable, fit_record
@@ -171,7 +171,7 @@ def stopping_distance(profile: Profile, plant: PlantParams, dist_peak_n: float =
             z = pl.measure()
             if not crossed and (z - line) * direction >= 0:
                 crossed = True
-                st = type(st)(st.started, st.est, Reference(z), 0.0)
+                st = pid_law.restart_hold(st, z, 0.0)
             st, out = pid.step(st, z, env["centre_m"])
             u = min(max(out.u, lo), hi) if crossed else u_push
             pl.advance(u, profile.dt)

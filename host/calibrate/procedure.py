@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from codegen import calibration as cal
 from codegen.errors import AbcDepthError
 from codegen.law.design import FloatController
-from codegen.reference import Reference
+from codegen.laws import pid as pid_law
 from host.plant import Plant, PlantParams
 
 
@@ -142,14 +142,14 @@ def run_procedure(profile, plant: PlantParams, z0: float | None = None, seed: in
         # the command ------------------------------------------------------------------------
         holding = recovering or seg.hold
         if holding and not was_holding:
-            st = replace(st, ref=Reference(z_meas), integral=hold_integral)  # a hold starts from here
+            st = pid_law.restart_hold(st, z_meas, hold_integral)  # a hold starts from here
         st, out = pid.step(st, z_meas, z_c)
         if holding:
             u = out.u
-            hold_integral = st.integral
+            hold_integral = pid_law.integral_of(st)
         else:
             u = float(seg.u_us)
-            st = replace(st, integral=hold_integral)
+            st = pid_law.with_integral(st, hold_integral)
         was_holding = holding
         u = min(max(u, lo_b), hi_b)
         stage = "recovery" if recovering else seg.purpose
