@@ -20,9 +20,9 @@ from .. import fixedpoint as fx
 from .graph import LawError, Node
 from .ranges import analyse
 from .trace import Graph
+from .mul import I31, Gain, _const_frac, _q, fx_c_int, lower_mul  # noqa: F401  (Gain: the constants' type)
 
 MARGIN = 1.25
-I31 = 2**31 - 1
 
 
 def _frac(lo: float, hi: float, n: Node, max_frac: int = 30) -> int:
@@ -31,43 +31,6 @@ def _frac(lo: float, hi: float, n: Node, max_frac: int = 30) -> int:
     except ValueError:
         raise LawError(f"{n.where}: [eq. {n.label or '-'}] range [{lo:.6g}, {hi:.6g}] does not fit int32 even "
                        "with 0 fraction bits; narrow the ranges that set it (the inputs', a [tunable] box)") from None
-
-
-def _const_frac(c: float, cap: int = 62) -> int:
-    """The most fraction bits (<= cap) with round(|c| 2^f) <= INT32_MAX."""
-    a = abs(c)
-    if a == 0.0:
-        return cap
-    f = min(cap, max(0, int(math.floor(math.log2(I31 / a)))))
-    while f > 0 and round(a * 2**f) > I31:
-        f -= 1
-    if round(a * 2**f) > I31:
-        raise ValueError(c)
-    return f
-
-
-def _q(c: float, f: int) -> int:
-    return int(math.floor(c * 2.0**f + 0.5))
-
-
-@dataclass
-class Gain:
-    """A run-time constant derived from a tunable: round(c v^p 2^frac) for its float32 value v."""
-
-    name: str
-    source: str
-    power: int
-    factor: float
-    frac: int
-    cq: int
-    fc: int
-    q_default: int
-    q_max: int
-    doc: str
-
-    @property
-    def max_value(self) -> float:
-        return self.q_max * 2.0**-self.frac
 
 
 @dataclass
@@ -297,7 +260,7 @@ def design(g: Graph) -> FixedLaw:
             emit(n, f"abs({pa})", f"({ca} < 0 ? -{ca} : {ca})", F.frac[a.id], integer.get(a.id, False))
             E[n.id] = E[a.id]
         elif op in ("mul", "div"):
-            _lower_mul(F, g, n, op, fr, mono, tun_decl, emit, conv, mag, acc)
+            lower_mul(F, g, n, op, fr, mono, tun_decl, emit, mag)
         elif op == "clip":
             x, lo, hi = args
             fx_ = F.frac[x.id]
@@ -360,152 +323,6 @@ def _is_integer(g: Graph, n: Node, integer: dict) -> bool:
         elif not integer.get(a.id, False):
             return False
     return True
-
-
-def _lower_mul(F, g, n, op, fr, mono, tun_decl, emit, conv, mag, acc) -> None:
-    a, b = n.args
-    E, V, R = F.err, F.var, F.ranges
-    ma, mb = mono.get(a.id), mono.get(b.id)
-    if op == "div":
-        if b.id in g.const:
-            _mul_const(F, g, n, a, 1.0 / g.const[b.id], fr, emit, mag)
-            return
-        if mb:
-            if ma:
-                raise LawError(f"{n.where}: [eq. {n.label or '-'}] a ratio of two tunables; a tunable enters as "
-                               "c k, c k^2 or c / k times a signal")
-            _mul_gain(F, g, n, a, (mb[0], -mb[1], 1.0 / mb[2]), fr, tun_decl, emit, mag)
-            return
-        lo, hi = R[b.id]
-        neg = hi < 0
-        fa, fb = F.frac[a.id], F.frac[b.id]
-        sh = fr - fa + fb
-        pre = 0
-        if sh < 0:
-            pre, sh = -sh, 0
-        if math.log2(mag(a) * 2**fa + 1) + sh > 62:
-            raise LawError(f"{n.where}: [eq. {n.label or '-'}] the division needs more than 62 bits; narrow the "
-                           "numerator's range or raise the divisor's")
-        pa, ca = V[a.id]
-        pb, cb = V[b.id]
-        s = "-" if neg else ""
-        py = f"_div({s}{pa}, {s}{pb}, {sh})"
-        c = f"abcq_div_q({s}(int64_t){ca}, {s}{cb}, {sh}, &sat)"
-        if pre:
-            fr = fa - fb - pre
-            py, c = f"_r({py}, {pre})", f"abcq_shr_round32({c}, {pre})"
-        emit(n, py, c, fr + pre if pre else fr)
-        if pre:
-            F.frac[n.id] = fa - fb - pre
-        dmin = min(abs(lo), abs(hi))
-        E[n.id] = E[a.id] / dmin + mag(a) * E[b.id] / (dmin * max(dmin - E[b.id], 1e-300)) + 2.0**-(F.frac[n.id] + 1) * (
-            2 if pre else 1)
-        return
-    if a.id in g.const or b.id in g.const:
-        x, c = (b, g.const[a.id]) if a.id in g.const else (a, g.const[b.id])
-        _mul_const(F, g, n, x, c, fr, emit, mag)
-        return
-    if ma or mb:
-        x, m = (b, ma) if ma else (a, mb)
-        if mono.get(x.id):
-            raise LawError(f"{n.where}: [eq. {n.label or '-'}] a product of two tunables; a tunable enters as "
-                           "c k, c k^2 or c / k times a signal")
-        _mul_gain(F, g, n, x, m, fr, tun_decl, emit, mag)
-        return
-    fa, fb = F.frac[a.id], F.frac[b.id]
-    fr = min(fr, fa + fb)
-    (pa, ca), (pb, cb) = V[a.id], V[b.id]
-    emit(n, f"_r({pa} * {pb}, {fa + fb - fr})", f"abcq_mul_q_fit({ca}, {cb}, {fa + fb - fr})", fr)
-    E[n.id] = mag(a) * E[b.id] + mag(b) * E[a.id] + E[a.id] * E[b.id] + 2.0**-(fr + 1)
-
-
-def _mul_const(F, g, n, x, c, fr, emit, mag) -> None:
-    E, V = F.err, F.var
-    fa = F.frac[x.id]
-    px, cx = V[x.id]
-    if c == 1.0 or c == -1.0:
-        s = "-" if c < 0 else ""
-        emit(n, f"{s}{px}", f"{s}{cx}", fa)
-        E[n.id] = E[x.id]
-        return
-    fc = min(_const_frac(c), 62 - fa + fr)
-    if fa + fc < fr:
-        fr = fa + fc
-    # a shift of 32 is one multiply (the high word, rounded) on the M4: take it where the constant keeps
-    # 2^23 and the result gives up at most 2 bits
-    for drop in range(3):
-        f32 = 32 - fa + fr - drop
-        if 0 <= f32 <= fc and abs(c) * 2.0**f32 >= 2**23:
-            fc, fr = f32, fr - drop
-            break
-    k = _q(c, fc)
-    sh = fa + fc - fr
-    emit(n, f"_r({px} * {k}, {sh})", f"abcq_mul_q_fit({cx}, {fx_c_int(k)}, {sh})", fr)
-    E[n.id] = mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id] + 2.0**-(fr + 1) if sh else \
-        mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id]
-
-
-def _mul_gain(F, g, n, x, m, fr, tun_decl, emit, mag) -> None:
-    """x times the run-time constant c k^p of tunable k."""
-    E, V = F.err, F.var
-    name, power, factor = m
-    if power not in (1, 2, -1):
-        raise LawError(f"{n.where}: [eq. {n.label or '-'}] tunable {name} to the power {power}; a tunable enters "
-                       "as c k, c k^2 or c / k")
-    d = tun_decl[name]
-    lo, hi = d.box
-    if power == -1 and not lo > 0:
-        raise LawError(f"{d.where}: tunable {name} is divided by, so its box must stay > 0; raise [tunable] {name}'s "
-                       "low end")
-    neg = factor < 0
-    f = abs(factor)
-    key = f"{name.upper()}_{'P' if power == 1 else 'SQ' if power == 2 else 'INV'}_{len(F.gains)}"
-    ext_b = fx.f32_bits_of(lo if power == -1 else hi)
-    vmax = f * fx.f32_value(ext_b) ** power
-    cq, fcq = fx.factor_q(f)
-    frac = _const_frac(vmax)
-    fa = F.frac[x.id]
-    frac = min(frac, 62 - fa + fr)
-    vmin = f * fx.f32_value(fx.f32_bits_of(hi if power == -1 else lo)) ** power
-    for drop in range(3):       # a shift of 32: one multiply on the M4, if the gain keeps 2^20 over its box
-        f32 = 32 - fa + fr - drop
-        if 0 <= f32 <= frac and vmin * 2.0**f32 >= 2**20:
-            frac, fr = f32, fr - drop
-            break
-    while True:
-        qmax = fx.gain_q(ext_b, power, cq, fcq, frac)
-        if qmax < I31 or frac == 0:
-            break
-        frac -= 1
-    if qmax >= I31:
-        raise LawError(f"{d.where}: tunable {name}: c k^p = {vmax:g} at the end of its box does not fit int32; "
-                       "narrow [tunable] " + name)
-    if power == -1:
-        for b in (fx.f32_bits_of(lo), fx.f32_bits_of(hi)):
-            xe = ((b >> 23) & 0xFF) - 150 if (b >> 23) & 0xFF else -149
-            if not 0 <= frac - fcq - xe <= 32:
-                raise LawError(f"{d.where}: tunable {name}: 1/{name} over its box needs a rescale of "
-                               f"{frac - fcq - xe} bits (0..32); narrow [tunable] {name}")
-    qdef = fx.gain_q(fx.f32_bits_of(d.value), power, cq, fcq, frac)
-    G = Gain(key, name, power, f, frac, cq, fcq, qdef, qmax, f"{'-' if neg else ''}{f:.6g} {name}"
-             f"{'' if power == 1 else '^2' if power == 2 else '^-1'}")
-    F.gains[key] = G
-    if fa + frac < fr:
-        fr = fa + frac
-    sh = fa + frac - fr
-    s = "-" if neg else ""
-    px, cx = V[x.id]
-    emit(n, f"{s}_r({px} * K[{key!r}], {sh})", f"{s}abcq_mul_q_fit({cx}, GK({key}), {sh})", fr)
-    # the gain's integer differs from c v^p (v the float32 value) by its rounding and c's (factor_q)
-    gerr = 2.0**-(frac + 1) + vmax * 2.0**-30
-    E[n.id] = mag(x) * gerr + G.max_value * E[x.id] + (2.0**-(fr + 1) if sh else 0.0)
-
-
-def fx_c_int(v: int) -> str:
-    v = int(v)
-    if v == -(2**31):
-        return "(-2147483647 - 1)"
-    return f"({v})" if v < 0 else str(v)
 
 
 def _prove(F: FixedLaw, g: Graph, acc: dict) -> None:

@@ -19,7 +19,6 @@ import math
 
 import numpy as np
 
-from .floatgen import compile_step
 from .graph import LawError
 from .trace import Graph
 

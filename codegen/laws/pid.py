@@ -58,7 +58,7 @@ def build(L, p):
         L.let("pwm", p.neutral_us + clip(round_int(u), math.ceil(p.u_cl), math.floor(p.u_cr)), "µs", "PWM pulse")
     with L.eq("P3", "anti-windup: hold I while u is saturated the way e pushes it; else I + dt ki e, clamped"):
         held = ((u >= p.u_cr) & (e < 0.0)) | ((u <= p.u_cl) & (e > 0.0))
-        L.let("held", select(held, 1.0, 0.0), "", "1 if the anti-windup held the integral this step")
+        L.let("aw_held", select(held, 1.0, 0.0), "", "1 if the anti-windup held the integral this step")
         L.next(integ, select(held, integ, clip(integ + (ki * (p.dt * 1e-6)) * e, -lim, lim)))
     L.telemetry_value("e_m", e, 1e-6)
     L.telemetry_value("e_rate_m_s", e1, 1e-6)

@@ -82,7 +82,7 @@ def test_state_types_come_from_the_law_module(pid):
     header = render(pid)["abc_controller.h"]
     assert [ln.split()[1].rstrip(";").split("[")[0] for ln in header.splitlines() if ln.startswith("    int32_t ")
             or ln.startswith("    uint32_t ")] == names
-    assert "theta" not in names and {"integral", "held"} <= set(names)
+    assert "theta" not in names and {"integral", "aw_held"} <= set(names)
     assert set(contract.COMMON_STATE_FIELDS) <= set(names)
 
 
@@ -127,7 +127,7 @@ def test_twin_follows_the_float_pid_step_by_step(pid):
         fs, out = f.step(fs, z, zd)
         assert abs(st.pwm - out.pwm) <= 1.0, k
         assert abs(st.integral * 2.0 ** -t.F.fmt("integral") - fs["integral"]) < 1e-3
-        held += st.held
+        held += st.aw_held
     assert held > 0 and st.sat_events == 0  # the anti-windup acted, the formats held
 
 

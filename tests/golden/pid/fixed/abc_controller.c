@@ -176,7 +176,7 @@ void abc_step(abc_state_t *st, int32_t depth_um, int32_t setpoint_um)
     st->u_c = (int32_t)(t463);
     st->u = (int32_t)(t466);
     st->pwm = (int32_t)(t472);
-    st->held = (int32_t)(t486);
+    st->aw_held = (int32_t)(t486);
     st->zm = zm;
     st->zd = zd;
     st->started = 1;

@@ -31,7 +31,7 @@ typedef struct abc_state {
     int32_t u_c; /* after dead-zone translation, Q.15 µs */
     int32_t u; /* after saturation, Q.15 µs */
     int32_t pwm; /* PWM pulse, µs */
-    int32_t held; /* 1 if the anti-windup held the integral this step */
+    int32_t aw_held; /* 1 if the anti-windup held the integral this step */
     int32_t gains[6]; /* run-time gains: the tunables' float32 bits, then the constants derived from them (ABC_G_* in abc_config.h) */
 } abc_state_t;
 
