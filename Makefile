@@ -28,11 +28,12 @@ demo: setup
 
 FW_BUILD := $(CURDIR)/build/firmware
 
-# generate the controller for the default profile, then cross-compile the whole firmware
+# generate the controller for the default profile (PROFILE=..., and LAW=my_law.py for a law file of
+# your own, docs/laws.md), then cross-compile the whole firmware
 firmware: setup
 	@command -v arm-none-eabi-gcc >/dev/null || { echo "firmware: arm-none-eabi-gcc not found; install it" \
 	  "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; exit 1; }
-	$(ABCDEPTH) generate --profile $(or $(PROFILE),paper) --out $(FW_BUILD)/generated
+	$(ABCDEPTH) generate --profile $(or $(PROFILE),paper) $(if $(LAW),--law $(LAW)) --out $(FW_BUILD)/generated
 	$(PY) -c "from codegen.telemetry import generate_mavlink; generate_mavlink('$(FW_BUILD)/mavlink')"
 	@# SIGNING_KEY=FILE (from abcdepth keygen) builds MAVLink signing in: the key becomes a header in the
 	@# build directory only (mode 0600); nothing here prints it. Without it, any old header is removed.

@@ -57,5 +57,8 @@ if __name__ == "__main__":
     # instructions per step on the emulated Cortex-M4, sizes (needs arm-none-eabi-gcc and unicorn)
     subprocess.run([sys.executable, str(Path(__file__).with_name("pil_bench.py"))], check=False)
     print()
+    # the law modules: saturating ops and instructions before/after, the round-off bound on 100,000 states
+    subprocess.run([sys.executable, str(Path(__file__).with_name("law_bench.py"))], check=False)
+    print()
     # the flashed image on the virtual STM32F429: E1 wall time, instructions per control period
     subprocess.run([sys.executable, str(Path(__file__).with_name("vboard_bench.py"))], check=False)

@@ -25,13 +25,17 @@ class ProfileError(AbcDepthError):
     """A profile (or plant file) that cannot be used; the message names the key."""
 
 
+from .laws import BUNDLED as BUNDLED_LAWS  # noqa: E402  (a plain table: no import of the law language)
+
 # --- schema -----------------------------------------------------------------
 # Each leaf is (kind, rule) where kind is one of "str", "bool", "num", "pos",
 # "nonneg", "pair", "list_str", "matrix", "list_pos", "list_sysid", "enum:a|b".
 SCHEMA: dict[str, Any] = {
     "name": "str",
     "numeric": "enum:fixed|f32",
-    "controller": "enum:abc|pid",  # "abc" (hand-designed, codegen/fixed_design.py) or a law module (codegen/laws)
+    # "abc" (hand-designed, codegen/fixed_design.py) or a bundled law module (codegen/laws)
+    "controller": "enum:abc|" + "|".join(BUNDLED_LAWS),
+    "law": "str",                 # a law file of the user's (path, relative to the profile): overrides controller
     "loop": {"rate_hz": "pos"},
     "units": {"length_unit_m": "pos"},
     "gains": {"lambda": "pos", "gamma": "pos", "kappa": "pos", "epsilon": "pos"},
@@ -80,7 +84,7 @@ SCHEMA: dict[str, Any] = {
 }
 
 #: top-level keys that may be absent, with the value an absent key means (the hash covers the file as written)
-OPTIONAL = {"controller": "abc"}
+OPTIONAL = {"controller": "abc", "law": ""}
 #: keys inside a table that may be absent, with the value an absent key means:
 #: [telemetry] radio_bytes_per_s, what the radio carries over the air, sustained (docs/sources.md,
 #: Telemetry: YL-100 radio estimate: about 300 B/s at a 2.4 kbps air rate)
@@ -273,10 +277,12 @@ class Profile:
     gate: dict = field(default_factory=lambda: dict(OPTIONAL_SECTIONS["gate"]), hash=False, compare=False)
     bus: dict = field(default_factory=lambda: dict(OPTIONAL_SECTIONS["bus"]), hash=False, compare=False)
     calibration: dict = field(default_factory=lambda: dict(CALIBRATION_DEFAULTS), hash=False, compare=False)
-    controller: str = "abc"  # the control law the generator builds: "abc" (the paper's) or "pid"
+    controller: str = "abc"  # the control law the generator builds: "abc" (the paper's) or a bundled law module
+    law_path: str = ""       # a law file of the user's (`law = "..."` or --law), resolved; "" for none
     ext: dict = field(default_factory=lambda: dict(EXT_DEFAULTS), hash=False, compare=False)
     tunable: tuple = ()      # the [tunable] gains (Tunable), in the law's index order
     source: str = ""
+    base: str = field(default="", hash=False, compare=False)   # the profile file's directory (relative law paths)
     sha256: str = ""
     raw: dict = field(default_factory=dict, hash=False, compare=False, repr=False)
 
@@ -296,7 +302,10 @@ class Profile:
 
     @property
     def law(self) -> str:
-        """The generated law: "abc" (the paper's), "abcx" (the ABC with [extensions]) or "pid"."""
+        """The generated law: "abc" (the paper's), "abcx" (the ABC with [extensions]), a bundled law
+        module's name ("pid"), or the path of the user's law file."""
+        if self.law_path:
+            return self.law_path
         if self.controller == "abc" and self.extended:
             return "abcx"
         return self.controller
@@ -334,7 +343,7 @@ class Profile:
                 data.setdefault(sec, {}).update(vals)
             else:
                 data[sec] = vals
-        return profile_from_dict(data, src=f"{self.source} (modified)")
+        return profile_from_dict(data, src=f"{self.source} (modified)", base=self.base)
 
 
 def _deep_copy(d: Any) -> Any:
@@ -401,9 +410,10 @@ def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
         if key not in gains and key not in law_tun:
             raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: "
                                f"{', '.join(list(gains) + [k for k in law_tun if k not in gains])}")
-    if prof.controller in _law_modules():
+    own = _law_of(prof)
+    if own is not None:
         return tuple(Tunable(d.name, d.param_id, d.box[0], d.box[1], d.value)
-                     for d in law_tun.values() if d.law == prof.controller)
+                     for d in law_tun.values() if d.law == own)
     out = {}
     for key, g in gains.items():
         if key not in tun:
@@ -447,26 +457,36 @@ def _law_tunables(prof: "Profile", src: str) -> dict:
     from .law.graph import LawError, TunableBoxError
 
     out: dict = {}
-    for law in _law_modules():
+    laws = ([prof.law_path] if prof.law_path else []) + list(_law_modules())
+    own = _law_of(prof)
+    for law in laws:
         try:
             g = graph(prof, law)
         except TunableBoxError as e:
             raise ProfileError(f"{src}: {e}") from None
         except LawError as e:
-            if law == prof.controller:
+            if law == own:
                 raise ProfileError(f"{src}: {e}") from None
             continue
         for d in g.decls("tunable"):
-            d.law = law
-            out.setdefault(d.name, d)
+            if law == own or d.name not in out:
+                d.law = law
+                out[d.name] = d
     return out
 
 
-def profile_from_dict(data: dict, src: str = "profile") -> Profile:
-    """Validate a parsed profile and return a Profile; raise ProfileError on the first problem."""
+def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profile:
+    """Validate a parsed profile and return a Profile; raise ProfileError on the first problem.
+    `base`: the directory a relative `law` path is taken from (the profile file's)."""
     ext_raw = data.get("extensions", {})
     tun_raw = data.get("tunable", {})
-    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable")}, SCHEMA, src)
+    # tables no schema here knows may belong to the law (its parameters' sections): checked after
+    # the law is traced (_check_law_sections)
+    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable")
+                    and isinstance(v, dict)}
+    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable") and k not in law_sections},
+                 SCHEMA, src)
+    law_path = _law_path(data.get("law", ""), base, src)
     ext = _check_extensions(ext_raw, src)
     th = data["thruster"]
     u_l, u_r = th["deadzone_us"]
@@ -585,13 +605,54 @@ def profile_from_dict(data: dict, src: str = "profile") -> Profile:
         bus={**OPTIONAL_SECTIONS["bus"], **data.get("bus", {})},
         calibration=cal,
         controller=data.get("controller", OPTIONAL["controller"]),
+        law_path=law_path,
+        base=base,
         ext=ext,
         source=src,
         sha256=canonical_hash(data),
         raw=_deep_copy(data),
     )
     _check_limits(prof, data, src)
-    return replace(prof, tunable=_check_tunable(tun_raw, prof, src))
+    prof = replace(prof, tunable=_check_tunable(tun_raw, prof, src))
+    _check_law_sections(prof, law_sections, src)
+    return prof
+
+
+def _law_path(value: Any, base: str, src: str) -> str:
+    """The law file a profile names (`law = "my_law.py"`, relative to the profile), resolved; "" for none."""
+    if value in ("", None):
+        return ""
+    p = Path(value)
+    if not p.is_absolute():
+        p = Path(base or ".") / p
+    if p.suffix != ".py" or not p.is_file():
+        raise ProfileError(f"{src}: law = {value!r}: no law file there (a .py law module, relative to the profile); "
+                           "fix the path")
+    return str(p.resolve())
+
+
+def _law_of(prof: "Profile") -> str | None:
+    """The law module the profile flies: the user's file, a bundled module, or None (the hand-written ABC)."""
+    if prof.law_path:
+        return prof.law_path
+    return prof.controller if prof.controller in BUNDLED_LAWS else None
+
+
+def _check_law_sections(prof: "Profile", sections: set, src: str) -> None:
+    """Tables the schema does not know must be read by the profile's law (its parameters)."""
+    if not sections:
+        return
+    law = _law_of(prof)
+    read: set = set()
+    if law is not None:
+        from .law.design import graph
+
+        read = graph(prof, law).law.reads
+    for sec in sorted(sections):
+        for key in prof.raw[sec]:
+            if (sec, key) not in read:
+                raise ProfileError(f"{src}: unknown key [{sec}] {key}: neither the profile schema nor the law "
+                                   f"{law or prof.controller!r} reads it; remove it or fix its name")
 
 
 def _with_defaults(section: str, table: dict) -> dict:
@@ -681,4 +742,12 @@ def read_toml(path: Path, kind: str) -> dict:
 def load_profile(path_or_name: str | Path = "paper") -> Profile:
     """Load and validate a controller profile by path or bundled name."""
     path = resolve(path_or_name, PROFILE_DIR, "profile")
-    return profile_from_dict(read_toml(path, "profile"), src=path.name)
+    return profile_from_dict(read_toml(path, "profile"), src=path.name, base=str(path.resolve().parent))
+
+
+def load_profile_ref(ref: str) -> Profile:
+    """A profile as the sweep names it to its workers: "NAME_OR_PATH", or "NAME_OR_PATH|law=LAW_PATH"
+    (the profile flying a law file of the user's, `--law`)."""
+    base, sep, law = str(ref).partition("|law=")
+    prof = load_profile(base)
+    return prof.with_changes(law=law) if sep else prof

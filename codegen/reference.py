@@ -443,11 +443,12 @@ class ArduSubCascade:
         return CascadeState(True, st.est, ref, a_f, integ, thr_f), out
 
 
-CONTROLLERS = ("abc", "abc-woc", "pid", "ardusub", "ardusub-stock")
+CONTROLLERS = ("abc", "abc-woc", "pid", "ardusub", "ardusub-stock", "law")
 
 
 def make_controller(kind: str, profile: Profile):
-    """Build a controller by CLI name: abc (with compensation), abc-woc, pid, ardusub."""
+    """Build a controller by CLI name: abc (with compensation), abc-woc, pid, ardusub, ardusub-stock, law
+    (the float64 reference of the profile's law module)."""
     if kind == "abc":
         return ABC(profile, compensation=True)
     if kind == "abc-woc":
@@ -456,6 +457,15 @@ def make_controller(kind: str, profile: Profile):
         from .law.design import FloatController
 
         return FloatController(profile, "pid")
+    if kind == "law":   # the float64 reference of the profile's law module (a bundled one, or --law)
+        from .law.design import FloatController, law_spec
+        from .laws import BUNDLED
+
+        spec = law_spec(profile)
+        if not (spec in BUNDLED or spec.endswith(".py")):
+            raise ValueError(f"controller law: profile {profile.name!r} flies the hand-written {spec!r}, not a law "
+                             "module; give --law FILE, or use abc")
+        return FloatController(profile, spec)
     if kind == "ardusub":
         return ArduSubCascade(profile)
     if kind == "ardusub-stock":

@@ -17,6 +17,26 @@ def _common(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scenario")
     g.add_argument("--profile", default="paper", help="controller profile: path or bundled name (default: %(default)s)")
     g.add_argument("--plant", default="paper_vehicle", help="plant file: path or bundled name (default: %(default)s)")
+    _law_arg(g)
+
+
+def _law_arg(g) -> None:
+    g.add_argument("--law", default=None, metavar="PATH",
+                   help="a law file of your own (docs/laws.md): the profile flies it instead of its controller")
+
+
+def _load_profile(a):
+    """The --profile, with --law (when given) as its law."""
+    return with_law(load_profile(a.profile), getattr(a, "law", None))
+
+
+def with_law(prof, law):
+    if not law:
+        return prof
+    path = Path(law)
+    if path.suffix != ".py" or not path.is_file():
+        raise ProfileError(f"--law {law}: no law file there; give the path of a .py law module (docs/laws.md)")
+    return prof.with_changes(law=str(path.resolve()))
 
 
 def cmd_sim(a) -> int:
@@ -24,7 +44,7 @@ def cmd_sim(a) -> int:
     from host.plant import load_plant
     from host.sim import parse_gain_change, parse_setpoint, simulate
 
-    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    prof, plant = _load_profile(a), load_plant(a.plant)
     if a.set_gain and (a.controller == "elf" or is_firmware(a.controller)):
         raise ValueError(f"--set-gain needs a controller, not the whole firmware (got {a.controller}); "
                          "use abc, pid, c, c-f32, fixed, ...")
@@ -85,7 +105,7 @@ def cmd_experiments(a) -> int:
     from host.experiments import WARMUP_S, run_all, write_outputs
     from host.plant import load_plant
 
-    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    prof, plant = _load_profile(a), load_plant(a.plant)
     check_output(a.out, "--out", is_dir=True)
     out = Path(a.out)
     ctls, note = None, "Python float64 reference"
@@ -110,8 +130,8 @@ def cmd_generate(a) -> int:
 
 
 def _profile_numeric(a):
-    """The --profile, with --numeric (when given) replacing its numeric key."""
-    prof = load_profile(a.profile)
+    """The --profile, with --numeric (when given) replacing its numeric key, and --law its law."""
+    prof = _load_profile(a)
     return prof.with_changes(numeric=a.numeric) if a.numeric else prof
 
 
@@ -202,7 +222,7 @@ def cmd_vehicle(a) -> int:
     from host.sim import parse_setpoint
     from host.vehicle import PtyPort, SerialPort, fw_baud, run_vehicle
 
-    prof, plant = load_profile(a.profile), load_plant(a.plant)
+    prof, plant = _load_profile(a), load_plant(a.plant)
     if (a.port is None) == (not a.pty):
         raise ProfileError("give exactly one of --port URL or --pty")
     faults = None
@@ -311,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="render the controller into C (fixed point, or float32 with --numeric f32)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
+    _law_arg(g)
     g.add_argument("--out", default="build/generated", help="output directory")
     g.add_argument("--numeric", choices=NUMERICS, default=None,
                    help="override the profile's numeric variant: fixed (Q formats) or f32 (float32, for the M4F's FPU)")
@@ -319,6 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("verify", help="lockstep: Python fixed twin vs the generated C, every signal, every step",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     v.add_argument("--profile", default="paper", help="controller profile: path or bundled name")
+    _law_arg(v)
     v.add_argument("--steps", type=STEPS, default=20000)
     v.add_argument("--runs", type=RUNS, default=None, help="number of runs (default: steps / 2000, 2..40)")
     v.add_argument("--seed", type=number(0, 2**63 - 1, integer=True), default=1)

@@ -223,6 +223,7 @@ class Law:
         self.equations: dict[str, str] = {}
         self.label = ""
         self._consts: dict = {}
+        self.reads: set = set()     # the (section, key) pairs of the profile the law read
         self.started = Node(self, "started", name="started")
 
     # ---- values -------------------------------------------------------------------------------
@@ -252,34 +253,39 @@ class Law:
         n = Node(self, "input", name=name)
         return self._declare(Decl("input", name, n, unit, doc, w, self.label, lo, hi, integer=True))
 
-    def _profile_value(self, key: str, w: str) -> float:
+    def _profile_value(self, key: str, w: str, default: float | None = None) -> float:
         sec, _, k = key.partition(".")
         raw = self.p.raw
         if not k or sec not in raw or not isinstance(raw[sec], dict) or k not in raw[sec]:
+            if default is not None and k:
+                return float(default)
             raise LawError(f"{w}: profile key [{sec}] {k or '?'} not found in profile {self.p.name!r}; "
                            f"add it to the profile (or bind the parameter to an existing key)")
         v = raw[sec][k]
+        self.reads.add((sec, k))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise LawError(f"{w}: profile key [{sec}] {k} = {v!r} must be a finite number")
         return float(v)
 
-    def param(self, name: str, key: str, unit: str = "", doc: str = "", value: float | None = None) -> Node:
+    def param(self, name: str, key: str, unit: str = "", doc: str = "", value: float | None = None,
+              default: float | None = None) -> Node:
         """A parameter bound to the profile key `key` ("section.key"), fixed when the law is traced.
-        `value` overrides the profile's (a value the profile derives, e.g. from a calibration)."""
+        `value` overrides the profile's (a value the profile derives); `default` is taken when the
+        profile has no such key."""
         w = _caller()
-        v = self._profile_value(key, w) if value is None else float(value)
+        v = self._profile_value(key, w, default) if value is None else float(value)
         n = Node(self, "param", val=v, name=name)
         return self._declare(Decl("param", name, n, unit, doc, w, self.label, key=key, value=v))
 
     def tunable(self, name: str, key: str, param_id: str, unit: str = "", doc: str = "",
-                positive: bool = False, box: tuple | None = None) -> Node:
+                positive: bool = False, box: tuple | None = None, default: float | None = None) -> Node:
         """A gain bound to profile key `key` that may change in flight (a PARAM_SET `param_id`) inside a
         box: the profile's [tunable] `name` = [lo, hi], else `box` here.  A tunable with neither is
         refused (the analysis must cover every value it may take)."""
         w = _caller()
         if not (0 < len(param_id) <= 16 and param_id.replace("_", "").isalnum()):
             raise LawError(f"{w}: tunable {name}: parameter id {param_id!r} must be 1-16 letters, digits, _")
-        v = self._profile_value(key, w)
+        v = self._profile_value(key, w, default)
         law_box = box
         box = next(((t.lo, t.hi) for t in self.p.tunable if t.key == name), None)
         raw_box = (self.p.raw.get("tunable") or {}).get(name)

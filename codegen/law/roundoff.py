@@ -47,12 +47,17 @@ def _samples(F: FixedLaw, n: int, rng) -> list:
     ins = {d.name: rng.uniform(d.lo, d.hi, lanes) for d in g.inputs}
     out = []
     k = 0
+    first = g.inputs[0]
+    follow = np.arange(lanes) % 2 == 0     # half the lanes: the first input follows the others slowly
     while len(out) < n:
         for d in g.inputs:   # piecewise constant with jumps, plus noise: steps and drifts alike
             jump = rng.random(lanes) < 0.02
             ins[d.name] = np.where(jump, rng.uniform(d.lo, d.hi, lanes), ins[d.name])
             ins[d.name] = np.clip(ins[d.name] + rng.normal(0, 1e-4 * (d.hi - d.lo), lanes), d.lo, d.hi)
-        nxt = {d.name: np.rint(np.clip(ins[d.name] + rng.normal(0, 1e-3 * (d.hi - d.lo), lanes), d.lo, d.hi))
+        if len(g.inputs) > 1:  # as a closed loop does: the measurement approaches the set-point
+            tgt = ins[g.inputs[1].name]
+            ins[first.name] = np.where(follow, ins[first.name] + 0.05 * (tgt - ins[first.name]), ins[first.name])
+        nxt = {d.name: np.rint(np.clip(ins[d.name] + rng.normal(0, 2e-4 * (d.hi - d.lo), lanes), d.lo, d.hi))
                for d in g.inputs}
         if k % steps_between == 0 and k > 0:
             for j in range(lanes):

@@ -15,6 +15,7 @@ from . import front
 NAME = "pid"
 TITLE = "PID"
 NUMERICS = ("fixed",)
+PROFILE = "pid"      # its bundled profile
 #: the DEBUG_FLOAT_ARRAY the firmware sends: name, id, the law's own values (SI units)
 TELEMETRY = ("PIDSTATE", 2, ("e_m", "e_rate_m_s", "integral_us", "u_c0_us"))
 

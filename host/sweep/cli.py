@@ -22,6 +22,7 @@ def add_sweep_parser(sub, func) -> None:
                    help="names sim --controller takes, comma separated; NAME@PROFILE uses another profile")
     g.add_argument("--experiments", default="e1,e2", help="e1, e2, e3, e4, comma separated")
     g.add_argument("--profile", default="paper", help="profile of bare controller names and of the feasibility band")
+    g.add_argument("--law", default=None, metavar="PATH", help="a law file of your own: the bare names' profile flies it")
     g.add_argument("--chunk", type=number(1, 100_000, integer=True), default=100,
                    help="plants per batch (part of the inputs: the same chunk gives the same bytes on any executor)")
     x = s.add_argument_group("execution")
@@ -48,11 +49,17 @@ def build_spec(a):
     if a.chunk < 1:
         raise ProfileError("--chunk must be >= 1")
     dist = load_distribution(a.plants)
-    from codegen.profile import load_profile
+    from codegen.profile import load_profile_ref
 
-    load_profile(a.profile)
-    return SweepSpec(dist, a.seed, a.n, parse_controllers(a.controllers, a.profile), parse_experiments(a.experiments),
-                     profile=a.profile, chunk=a.chunk)
+    ref = a.profile
+    if getattr(a, "law", None):
+        law = Path(a.law)
+        if law.suffix != ".py" or not law.is_file():
+            raise ProfileError(f"--law {a.law}: no law file there; give the path of a .py law module (docs/laws.md)")
+        ref = f"{a.profile}|law={law.resolve()}"
+    load_profile_ref(ref)
+    return SweepSpec(dist, a.seed, a.n, parse_controllers(a.controllers, ref), parse_experiments(a.experiments),
+                     profile=ref, chunk=a.chunk)
 
 
 def run(a) -> int:

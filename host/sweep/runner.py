@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.profile import load_profile
+from codegen.profile import load_profile_ref
 
 from .dist import Distribution
 from .engine import Experiment, draws_needed, run_lanes
@@ -64,7 +64,7 @@ _PROFILE_CACHE: dict = {}
 
 def get_profile(ref: str):
     if ref not in _PROFILE_CACHE:
-        _PROFILE_CACHE[ref] = load_profile(ref)
+        _PROFILE_CACHE[ref] = load_profile_ref(ref)
     return _PROFILE_CACHE[ref]
 
 

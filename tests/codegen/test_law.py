@@ -260,3 +260,10 @@ def test_float_controller_reports_and_tunes_like_the_c_api(pid):
     assert out.pwm == pid.neutral_us + out.u and out.z_hat == pytest.approx(0.5)
     c.init()
     assert c.tunable_get(0) == pid.pid["kp_us_per_m"]
+
+
+def test_the_equation_map_in_docs_is_current():
+    """docs/model.md's law tables are generated from the labels (python -m codegen.law.eqmap docs/model.md)."""
+    from codegen.law.eqmap import current
+
+    assert current(ROOT / "docs" / "model.md"), "run: python -m codegen.law.eqmap docs/model.md"

@@ -136,32 +136,32 @@ void abc_step(abc_state_t *st, int32_t depth_um, int32_t setpoint_um)
     int32_t t439 = t430 + t438; /* eq. RF, front.py:64 */
     int32_t t441 = abcq_mul_q_fit(t439, 107374182, 32); /* eq. RF, front.py:65 */
     int32_t t442 = t428 + t441; /* eq. RF, front.py:65 */
-    int32_t t447 = t421 - t442; /* eq. P1, pid.py:40 */
-    int32_t t448 = abcq_shr_round32(t423, 1) - abcq_shr_round32(t439, 3); /* eq. P1, pid.py:41 */
-    int32_t t451 = abcq_mul_q_fit(t447, GK(KP_P_0), 32); /* eq. P2, pid.py:43 */
-    int32_t t454 = abcq_mul_q_fit(t448, GK(KD_P_1), 32); /* eq. P2, pid.py:44 */
-    int32_t t455 = (t451 * (int32_t)2) + abcq_shr_round32(st->integral, 10); /* eq. P2, pid.py:45 */
-    int32_t t456 = abcq_shr_round32(t455, 1) + (t454 * (int32_t)2); /* eq. P2, pid.py:45 */
-    int32_t t457 = -t456; /* eq. P2, pid.py:45 */
-    int t459 = t457 >= 0; /* eq. 31, pid.py:54 */
-    int32_t t462 = (t459) ? 7 : (-40); /* eq. 31, pid.py:54 */
-    int32_t t463 = t457 + (t462 * (int32_t)32768); /* eq. 31, pid.py:54 */
-    int32_t t466 = clamp32(t463, (-2146304), 1064960); /* eq. 17, pid.py:57 */
-    int32_t t467 = abcq_shr_round32(t466, 15); /* eq. 17, pid.py:58 */
-    int32_t t470 = clamp32(t467, (-65), 32); /* eq. 17, pid.py:58 */
-    int32_t t472 = 1500 + t470; /* eq. 17, pid.py:58 */
-    int t474 = t466 >= 1064960; /* eq. P3, pid.py:60 */
-    int t476 = t447 < 0; /* eq. P3, pid.py:60 */
-    int t477 = (t474 && t476); /* eq. P3, pid.py:60 */
-    int t479 = t466 <= (-2146304); /* eq. P3, pid.py:60 */
-    int t481 = t447 > 0; /* eq. P3, pid.py:60 */
-    int t482 = (t479 && t481); /* eq. P3, pid.py:60 */
-    int t483 = (t477 || t482); /* eq. P3, pid.py:60 */
-    int32_t t486 = (t483) ? 1 : 0; /* eq. P3, pid.py:61 */
-    int32_t t489 = abcq_mul_q_fit(t447, GK(KI_P_2), 32); /* eq. P3, pid.py:62 */
-    int32_t t490 = abcq_shr_round32(st->integral, 4) + (t489 * (int32_t)2); /* eq. P3, pid.py:62 */
-    int32_t t493 = clamp32(t490, (-106954752), 106954752); /* eq. P3, pid.py:62 */
-    int32_t t494 = (t483) ? st->integral : (t493 * (int32_t)16); /* eq. P3, pid.py:62 */
+    int32_t t447 = t421 - t442; /* eq. P1, pid.py:41 */
+    int32_t t448 = abcq_shr_round32(t423, 1) - abcq_shr_round32(t439, 3); /* eq. P1, pid.py:42 */
+    int32_t t451 = abcq_mul_q_fit(t447, GK(KP_P_0), 32); /* eq. P2, pid.py:44 */
+    int32_t t454 = abcq_mul_q_fit(t448, GK(KD_P_1), 32); /* eq. P2, pid.py:45 */
+    int32_t t455 = (t451 * (int32_t)2) + abcq_shr_round32(st->integral, 10); /* eq. P2, pid.py:46 */
+    int32_t t456 = abcq_shr_round32(t455, 1) + (t454 * (int32_t)2); /* eq. P2, pid.py:46 */
+    int32_t t457 = -t456; /* eq. P2, pid.py:46 */
+    int t459 = t457 >= 0; /* eq. 31, pid.py:55 */
+    int32_t t462 = (t459) ? 7 : (-40); /* eq. 31, pid.py:55 */
+    int32_t t463 = t457 + (t462 * (int32_t)32768); /* eq. 31, pid.py:55 */
+    int32_t t466 = clamp32(t463, (-2146304), 1064960); /* eq. 17, pid.py:58 */
+    int32_t t467 = abcq_shr_round32(t466, 15); /* eq. 17, pid.py:59 */
+    int32_t t470 = clamp32(t467, (-65), 32); /* eq. 17, pid.py:59 */
+    int32_t t472 = 1500 + t470; /* eq. 17, pid.py:59 */
+    int t474 = t466 >= 1064960; /* eq. P3, pid.py:61 */
+    int t476 = t447 < 0; /* eq. P3, pid.py:61 */
+    int t477 = (t474 && t476); /* eq. P3, pid.py:61 */
+    int t479 = t466 <= (-2146304); /* eq. P3, pid.py:61 */
+    int t481 = t447 > 0; /* eq. P3, pid.py:61 */
+    int t482 = (t479 && t481); /* eq. P3, pid.py:61 */
+    int t483 = (t477 || t482); /* eq. P3, pid.py:61 */
+    int32_t t486 = (t483) ? 1 : 0; /* eq. P3, pid.py:62 */
+    int32_t t489 = abcq_mul_q_fit(t447, GK(KI_P_2), 32); /* eq. P3, pid.py:63 */
+    int32_t t490 = abcq_shr_round32(st->integral, 4) + (t489 * (int32_t)2); /* eq. P3, pid.py:63 */
+    int32_t t493 = clamp32(t490, (-106954752), 106954752); /* eq. P3, pid.py:63 */
+    int32_t t494 = (t483) ? st->integral : (t493 * (int32_t)16); /* eq. P3, pid.py:63 */
     st->z = t421;
     st->v = t423;
     st->a = t425;

@@ -1,0 +1,106 @@
+"""The law language's figures, per bundled law module: saturating operations and instructions per step
+on the emulated Cortex-M4, before (the hand-written law at BEFORE, when this is a git checkout that has
+it) and after (the law module); and the round-off bound against 100,000 random states.
+
+Run: python bench/law_bench.py [--samples N] [--steps N]   (make bench runs it)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+#: the last commit with the hand-written PID (codegen/fixed_reference.py FixedPID, abc_controller_pid.c.j2)
+BEFORE = "ea45782"
+SAT_CALL = re.compile(r"abcq_(mul_q|add_sat|sub_sat|sat32|div_q|sat_range)\(|\blift\(")
+
+
+def saturating_ops(c_text: str) -> int:
+    """Saturating calls in the step's functions (the helpers' own definitions left out)."""
+    body = []
+    keep = False
+    for line in c_text.splitlines():
+        if re.match(r"^(static void (estimator|reference|control|integrate|surface|fuzzy|adapt)\b|void abc_step\()", line):
+            keep = True
+        if keep:
+            body.append(line)
+            if line.startswith("}"):
+                keep = False
+    return len(SAT_CALL.findall("\n".join(body)))
+
+
+def arm_instructions(env_path: str | None, profile: str, steps: int) -> dict | None:
+    env = dict(os.environ)
+    if env_path:
+        env["PYTHONPATH"] = env_path
+    r = subprocess.run([sys.executable, "-m", "host.cli", "verify", "--profile", profile, "--target", "arm",
+                        "--steps", str(steps), "--json"], capture_output=True, text=True, env=env,
+                       cwd=env_path or str(ROOT))
+    if r.returncode != 0:
+        return None
+    doc = json.loads(r.stdout)
+    return doc.get("instructions_per_step")
+
+
+def before(profile: str, steps: int):
+    """(saturating ops, instructions) of the hand-written law at BEFORE, or None outside a git checkout."""
+    try:
+        old_c = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:tests/golden/{profile}/fixed/abc_controller.c"],
+                               capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        wt = Path(tmp) / "before"
+        ok = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), BEFORE],
+                            capture_output=True).returncode == 0
+        ins = arm_instructions(str(wt), profile, steps) if ok else None
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+    return saturating_ops(old_c), ins
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=100_000)
+    ap.add_argument("--steps", type=int, default=20_000)
+    a = ap.parse_args()
+    from codegen.generate import render
+    from codegen.law.design import fixed_design
+    from codegen.law.roundoff import report
+    from codegen.law.trace import load_module
+    from codegen.laws import BUNDLED
+    from codegen.profile import load_profile
+
+    print("| law | saturating ops before | after | instructions/step before (min/median/max) | after |")
+    print("|---|---|---|---|---|")
+    for law in BUNDLED:
+        prof = getattr(load_module(law), "PROFILE", law)
+        p = load_profile(prof)
+        after_sat = saturating_ops(render(p)["abc_controller.c"])
+        after_ins = arm_instructions(None, prof, a.steps)
+        b = before(prof, a.steps)
+        fmt = lambda d: f"{d['min']}/{d['median']}/{d['max']}" if d else "n/a"  # noqa: E731
+        print(f"| {law} | {b[0] if b else 'n/a'} | {after_sat} | {fmt(b[1]) if b else 'n/a'} | {fmt(after_ins)} |",
+              flush=True)
+    print()
+    for law in BUNDLED:
+        prof = getattr(load_module(law), "PROFILE", law)
+        F = fixed_design(load_profile(prof), law)
+        print(f"round-off, {law} ({a.samples} states along random input sequences, gains random in their boxes):")
+        print("| field | bound | largest seen | bound / seen |")
+        print("|---|---|---|---|")
+        for r in report(F, a.samples, seed=2):
+            ratio = f"{r['ratio']:.2f}" if r["ratio"] != float("inf") else "-"
+            print(f"| {r['field']} | {r['bound']:.4g} | {r['seen']:.4g} | {ratio} |{'' if r['holds'] else ' EXCEEDED'}")
+        print()
+
+
+if __name__ == "__main__":
+    main()
