@@ -112,8 +112,8 @@ def twin_source(F: FixedLaw, all_values: bool = False) -> str:
                + ", ".join(f"{i!r}: {i}" for i in ins) + "}")
     out += ["    " + s for s in _py_store(F)]
     if all_values:
-        ids = [int(line.split(" = ", 1)[0][1:]) for line in F.py]
-        out.append("    return N, {" + ", ".join(f"{i}: t{i}" for i in ids) + "}")
+        ids = [F.where[i].id for i in range(len(F.py))]
+        out.append("    return N, {" + ", ".join(f"{i}: {F.var[i][0]}" for i in ids) + "}")
     else:
         out.append("    return N")
     return "\n".join(out) + "\n"

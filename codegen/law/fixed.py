@@ -101,15 +101,17 @@ def design(g: Graph) -> FixedLaw:
     memo: dict = {}
     mono = {n.id: _monomial(g, n, memo) for n in g.nodes}
     integer = {}
+    pos = {n.id: i for i, n in enumerate(g.nodes)}
     P, C, V, E, R = F.py, F.c, F.var, F.err, rng
 
     def emit(n: Node, py: str, c: str, frac, is_int: bool = False, ctype: str = "int32_t"):
         F.frac[n.id] = frac
         integer[n.id] = is_int
         F.where[len(C)] = n
-        P.append(f"t{n.id} = {py}")
-        C.append(f"{ctype} t{n.id} = {c};")
-        V[n.id] = (f"t{n.id}", f"t{n.id}")
+        t = f"t{pos[n.id]}"        # by position in the step: the same names whatever was traced before
+        P.append(f"{t} = {py}")
+        C.append(f"{ctype} {t} = {c};")
+        V[n.id] = (t, t)
         F.ops[n.op] = F.ops.get(n.op, 0) + 1
 
     def conv(a: Node, to: int) -> tuple[str, str]:

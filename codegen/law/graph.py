@@ -194,11 +194,12 @@ class Decl:
 
 @dataclass
 class Filter:
-    """A linear filter block: states updated by a linear recurrence driven by one input node."""
+    """A linear filter block: states updated by a linear recurrence driven by input nodes (the law's
+    inputs, or states outside the block with a bound)."""
 
     name: str
     states: tuple
-    input: Node
+    inputs: tuple
     where: str
 
 
@@ -356,14 +357,19 @@ class Law:
             return n
         return self._declare(d)
 
-    def filter(self, name: str, states, input) -> None:
-        """Declare a linear filter block: `states` follow a linear recurrence driven by `input`, bounded
-        by the l1 norm of its impulse response (their start values a steady state of the block)."""
+    def filter(self, name: str, states, inputs) -> None:
+        """Declare a linear filter block: `states` follow a linear recurrence driven by `inputs` (one node
+        or a tuple: the law's inputs, or bounded states outside the block), bounded by the l1 norms of
+        its impulse responses (its start values a state that inputs in range reach)."""
         w = _caller()
         sts = tuple(states)
+        ins = tuple(inputs) if isinstance(inputs, (tuple, list)) else (inputs,)
         if not sts or any(not isinstance(s, Node) or s.op != "state" for s in sts):
             raise LawError(f"{w}: filter {name}: states must be states of this law")
-        self.filters.append(Filter(name, sts, self.wrap(input), w))
+        if not ins or any(not isinstance(i, Node) or i.op not in ("input", "state") or any(i is s for s in sts)
+                          for i in ins):
+            raise LawError(f"{w}: filter {name}: its inputs must be the law's inputs or states outside the block")
+        self.filters.append(Filter(name, sts, ins, w))
 
     def telemetry_value(self, name: str, signal: Node, scale: float = 1.0) -> None:
         """A value of the law's telemetry array: a stored signal or state times `scale` (to SI units)."""

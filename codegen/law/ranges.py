@@ -113,14 +113,12 @@ def interval_pass(g: Graph, env: dict, fixed: dict) -> dict:
 
 # ---- linear filter blocks -----------------------------------------------------------------------
 def _cone(g: Graph, f) -> set:
-    """Nodes computed from the block's states, its input and constants only (the select on
+    """Nodes computed from the block's states, its inputs and constants only (the select on
     `started` included: the block is analysed for started steps)."""
-    leaves = {s.id for s in f.states} | {f.input.id}
+    leaves = {s.id for s in f.states} | {i.id for i in f.inputs}
     cone = set(leaves)
     for n in g.nodes:
-        if n.id in cone or n.id in g.const:
-            continue
-        if n.op == "started":
+        if n.id in cone or n.id in g.const or n.op == "started":
             continue
         if n.op == "select":
             if n.args[0].op == "started" and n.args[1].id in cone:
@@ -131,94 +129,110 @@ def _cone(g: Graph, f) -> set:
     return cone
 
 
+def _evaluate(g: Graph, f, cols_states, cols_inputs, started: bool) -> dict:
+    """Every node's value for columns of block states and block inputs (other states at their initial
+    values, other inputs 0; unclamped)."""
+    k = cols_states.shape[1]
+    S = {"started": np.full(k, started), **{d.name: np.full(k, d.init) for d in g.states}}
+    ins = {d.name: np.zeros(k) for d in g.inputs}
+    for i, s in enumerate(f.states):
+        S[s.name] = cols_states[i].copy()
+    for j, u in enumerate(f.inputs):
+        (ins if u.op == "input" else S)[u.name] = cols_inputs[j].copy()
+    return _all_values(g, S, ins, unclamped=True)
+
+
+def _input_range(g: Graph, u, env: dict) -> tuple:
+    if u.op == "input":
+        d = g.law.decls[u.name]
+        return float(d.lo), float(d.hi)
+    d = g.law.decls[u.name]
+    if d.lo is None:
+        raise LawError(f"{d.where}: state {d.name} drives a filter block, so it needs a declared bound=(lo, hi)")
+    return float(d.lo), float(d.hi)
+
+
 def linear_bounds(g: Graph, f) -> tuple[dict, dict]:
     """(node id -> (lo, hi)) for the block's cone, and the block's accumulated-error gains
     (node id -> sum over states of the l1 norm of the node's response to that state)."""
     names = [s.name for s in f.states]
-    n = len(names)
+    n, m = len(names), len(f.inputs)
     cone = _cone(g, f)
-    ins = {d.name: np.zeros(n + 2) for d in g.inputs}
-    # columns: 0 = zero, 1..n = unit state, n+1 = unit input
-    S = {"started": np.ones(n + 2, dtype=bool), **{d.name: np.zeros(n + 2) for d in g.states}}
-    for i, nm in enumerate(names):
-        S[nm][1 + i] = 1.0
-    inp = f.input
-    if inp.op != "input":
-        raise LawError(f"{f.where}: filter {f.name}: its input must be an input of the law (L.input)")
-    ins[inp.name] = np.zeros(n + 2)
-    ins[inp.name][n + 1] = 1.0
-    values = _all_values(g, S, ins, unclamped=True)
+    for nid in cone:
+        node = next(x for x in g.nodes if x.id == nid)
+        if node.op == "tun" or any(a.op == "tun" for a in node.args):
+            raise LawError(f"{node.where}: [eq. {node.label or '-'}] filter {f.name}: a tunable in a filter block; "
+                           "its coefficients must be parameters (the l1 bound is for fixed coefficients)")
+    # columns: 0 = zero, 1..n = unit states, n+1..n+m = unit inputs
+    X = np.zeros((n, 1 + n + m))
+    U = np.zeros((m, 1 + n + m))
+    for i in range(n):
+        X[i, 1 + i] = 1.0
+    for j in range(m):
+        U[j, 1 + n + j] = 1.0
+    values = _evaluate(g, f, X, U, True)
     nxt = {d.name: values[d.next.id] for d in g.states}
-    A = np.array([[nxt[r][1 + c] - nxt[r][0] for c in range(n)] for r in names])
-    B = np.array([nxt[r][n + 1] - nxt[r][0] for r in names])
+    A = np.array([[nxt[r][1 + c] - nxt[r][0] for c in range(n)] for r in names]).reshape(n, n)
+    B = np.array([[nxt[r][1 + n + j] - nxt[r][0] for j in range(m)] for r in names]).reshape(n, m)
     off = np.array([nxt[r][0] for r in names])
     if np.max(np.abs(off)) > 0.0:
         raise LawError(f"{f.where}: filter {f.name}: the recurrence has a constant term; a filter block is linear")
-    # superposition check on random points: the cone must be linear
     rng = np.random.default_rng(0)
-    X = rng.normal(size=(n, 4))
-    U = rng.normal(size=4)
-    S2 = {"started": np.ones(4, dtype=bool), **{d.name: np.zeros(4) for d in g.states}}
-    for i, nm in enumerate(names):
-        S2[nm] = X[i].copy()
-    ins2 = {d.name: np.zeros(4) for d in g.inputs}
-    ins2[inp.name] = U.copy()
-    v2 = _all_values(g, S2, ins2, unclamped=True)
+    X2, U2 = rng.normal(size=(n, 4)), rng.normal(size=(m, 4))
+    v2 = _evaluate(g, f, X2, U2, True)
     rows = {}
     for nid in cone:
         col = values[nid]
         C = np.array([col[1 + c] - col[0] for c in range(n)])
-        D = col[n + 1] - col[0]
-        pred = C @ X + D * U + col[0]
-        scale = 1.0 + np.max(np.abs(v2[nid]))
-        if np.max(np.abs(pred - v2[nid])) > 1e-9 * scale:
+        D = np.array([col[1 + n + j] - col[0] for j in range(m)])
+        pred = C @ X2 + D @ U2 + col[0]
+        if np.max(np.abs(pred - v2[nid])) > 1e-9 * (1.0 + np.max(np.abs(v2[nid]))):
             node = next(x for x in g.nodes if x.id == nid)
             raise LawError(f"{node.where}: [eq. {node.label or '-'}] filter {f.name}: this value is not linear in "
-                           f"the block's states and input; take it out of the block or declare a bounded state")
-        rows[nid] = (C, D, col[0])
+                           f"the block's states and inputs; take it out of the block or declare a bounded state")
+        rows[nid] = (C, D)
     rho = max(abs(np.linalg.eigvals(A))) if n else 0.0
     if rho >= 1.0 - 1e-12:
         raise LawError(f"{f.where}: filter {f.name} is not stable (spectral radius {rho:.6g} >= 1); its states "
                        "are unbounded: change the filter's parameters")
-    dec = {d.name: d for d in g.states}
-    lo_u, hi_u = (float(g.law.decls[inp.name].lo), float(g.law.decls[inp.name].hi))
-    _check_start(g, f, A, B, lo_u, hi_u, dec)
-    mid, half = 0.5 * (lo_u + hi_u), 0.5 * (hi_u - lo_u)
-    out, acc = {}, {}
+    ranges = [_input_range(g, u, {}) for u in f.inputs]
+    _check_start(g, f, A, B, ranges)
+    mid = np.array([0.5 * (lo + hi) for lo, hi in ranges])
+    half = np.array([0.5 * (hi - lo) for lo, hi in ranges])
     ids = list(rows)
-    Cm = np.array([rows[i][0] for i in ids]) if ids else np.zeros((0, n))
-    Dm = np.array([rows[i][1] for i in ids])
-    dc = Dm.copy()
-    l1 = np.abs(Dm)
+    Cm = np.array([rows[i][0] for i in ids]).reshape(len(ids), n)
+    Dm = np.array([rows[i][1] for i in ids]).reshape(len(ids), m)
+    dc, l1 = Dm.copy(), np.abs(Dm)
     err_l1 = np.zeros(len(ids))
-    Ak_B = B.copy()            # A^(k-1) B
-    Ak = np.eye(n)             # A^(k-1): the response to a state perturbation
+    Ak_B, Ak = B.copy(), np.eye(n)   # A^(k-1) B; A^(k-1): the response to a state perturbation
     for _ in range(MAX_ITER):
         h = Cm @ Ak_B
         dc += h
         l1 += np.abs(h)
         err_l1 += np.abs(Cm @ Ak).sum(axis=1)
-        Ak_B = A @ Ak_B
-        Ak = A @ Ak
+        Ak_B, Ak = A @ Ak_B, A @ Ak
         if np.max(np.abs(Ak)) < 1e-13:
             break
+    out, acc = {}, {}
     for k, nid in enumerate(ids):
-        c = dc[k] * mid
-        out[nid] = (c - l1[k] * half - 1e-9 * abs(c), c + l1[k] * half + 1e-9 * abs(c))
+        c = float(dc[k] @ mid)
+        w = float(l1[k] @ half)
+        out[nid] = (c - w - 1e-9 * abs(c), c + w + 1e-9 * abs(c))
         acc[nid] = float(err_l1[k])
     return out, acc
 
 
-def _check_start(g, f, A, B, lo_u, hi_u, dec) -> None:
-    """The block's values at init and after its first (not started) step must be states that a
-    constant input inside the range holds (a steady state), or one step from one."""
+def _check_start(g, f, A, B, ranges) -> None:
+    """The block's values at init and after its first (not started) step must be states that constant
+    inputs inside their ranges hold (a steady state), or one step from one."""
     names = [s.name for s in f.states]
     n = len(names)
-    xs = np.linalg.solve(np.eye(n) - A, B) if n else np.zeros(0)   # the steady state for input 1
+    dec = {d.name: d for d in g.states}
+    Xs = np.linalg.solve(np.eye(n) - A, B)    # the steady state for each unit input (n x m)
     init = np.array([dec[nm].init for nm in names])
-    if not _reachable(init, xs, A, B, lo_u, hi_u):
+    if not _reachable(init, Xs, A, B, ranges):
         raise LawError(f"{dec[names[0]].where}: filter {f.name}: initial values {tuple(init)} are not a steady "
-                       f"state of the filter for an input in [{lo_u:g}, {hi_u:g}]; start it at one")
+                       "state of the filter for inputs in their ranges; start it at one")
     rng = np.random.default_rng(1)
     k = 8
     S = {"started": np.zeros(k, dtype=bool), **{d.name: np.full(k, d.init) for d in g.states}}
@@ -226,30 +240,32 @@ def _check_start(g, f, A, B, lo_u, hi_u, dec) -> None:
     values = _all_values(g, S, ins, unclamped=False)
     for j in range(k):
         x0 = np.array([values[dec[nm].next.id][j] for nm in names])
-        if not _reachable(x0, xs, A, B, lo_u, hi_u):
+        if not _reachable(x0, Xs, A, B, ranges):
             raise LawError(f"{dec[names[0]].where}: filter {f.name}: the values after the first step {tuple(x0)} are "
                            "not a state the filter reaches from a steady state; start it at a steady state")
 
 
-def _reachable(x, xs, A, B, lo, hi) -> bool:
-    """x = xs w (steady for input w), or A xs w + B u, with w, u in [lo, hi]."""
+def _reachable(x, Xs, A, B, ranges) -> bool:
+    """x = Xs w (steady for inputs w), or A Xs w + B u, with w, u inside the inputs' ranges."""
     tol = 1e-7 * (1.0 + np.max(np.abs(x)))
-    M = np.column_stack([A @ xs, B])
-    sol, *_ = np.linalg.lstsq(M, x, rcond=None)
-    ok = np.max(np.abs(M @ sol - x)) <= tol and all(lo - 1e-6 * (1 + abs(lo)) <= s <= hi + 1e-6 * (1 + abs(hi))
-                                                     for s in sol)
-    if ok:
-        return True
-    w = float(np.dot(xs, x) / max(np.dot(xs, xs), 1e-300))
-    return bool(np.max(np.abs(xs * w - x)) <= tol and lo - 1e-9 <= w <= hi + 1e-9)
+    lo = np.array([r[0] for r in ranges])
+    hi = np.array([r[1] for r in ranges])
+    slack = 1e-6 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
+    for M, parts in ((Xs, 1), (np.column_stack([A @ Xs, B]), 2)):
+        sol, *_ = np.linalg.lstsq(M, x, rcond=None)
+        if np.max(np.abs(M @ sol - x)) <= tol:
+            lo2, hi2, sl = np.tile(lo, parts), np.tile(hi, parts), np.tile(slack, parts)
+            if np.all(sol >= lo2 - sl) and np.all(sol <= hi2 + sl):
+                return True
+    return False
 
 
 def _all_values(g: Graph, S: dict, ins: dict, unclamped: bool) -> dict:
     """Every node's value (batched numpy), for the linear analysis."""
     from .floatgen import node_values
 
-    return node_values(g, S, ins, {d.name: np.full(len(next(iter(ins.values()))), d.value) for d in g.tunables},
-                       clamp=not unclamped)
+    k = len(next(iter(S.values())))
+    return node_values(g, S, ins, {d.name: np.full(k, d.value) for d in g.tunables}, clamp=not unclamped)
 
 
 # ---- the whole analysis -------------------------------------------------------------------------
@@ -261,8 +277,8 @@ def analyse(g: Graph) -> tuple[dict, dict]:
         b, a = linear_bounds(g, f)
         fixed.update(b)
         acc.update(a)
-        for s in f.states:
-            in_filter[s.id] = f
+        for st in f.states:
+            in_filter[st.id] = f
     env = {}
     for d in g.tunables:
         env[d.node.id] = tuple(d.box)

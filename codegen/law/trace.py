@@ -162,7 +162,7 @@ def _prepare(g: Graph) -> None:
         live.add(n.id)
         stack.extend(n.args)
     for f in L.filters:
-        live.add(f.input.id)
+        live |= {i.id for i in f.inputs}
     g.nodes = [n for n in L.nodes if n.id in live]
     for n in g.nodes:
         for a in n.args:

@@ -222,10 +222,11 @@ def test_a_law_modules_names_appear_nowhere_else():
     from codegen.contract import COMMON_STATE_FIELDS
     from codegen.laws import BUNDLED
 
-    p = load_profile("pid")
+    from codegen.law.trace import load_module
+
     names = set()
     for law in BUNDLED:
-        g = trace(law, p)
+        g = trace(law, load_profile(getattr(load_module(law), "PROFILE", law)))
         names |= {d.name for d in g.law.decls.values() if d.kind in ("state", "param", "tunable", "signal")}
     names -= set(COMMON_STATE_FIELDS) | {"u"}
     names = {n for n in names if len(n) >= 2}     # one letter (z, v, a, r, e) is every module's local
