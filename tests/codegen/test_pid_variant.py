@@ -44,7 +44,7 @@ def test_bundled_pid_profile_is_the_paper_profile_with_the_pid_law(pid):
 @pytest.mark.parametrize("bad", ["PID", "lqr", 1, True])
 def test_bad_controller_value_is_refused_in_one_line_naming_the_key(bad):
     data = dict(load_profile("paper").raw, controller=bad)
-    with pytest.raises(ProfileError, match=r"^[^\n]*: controller must be one of 'abc', 'pid' \(got") as e:
+    with pytest.raises(ProfileError, match=r"^[^\n]*: controller must be one of 'abc', 'pid', 'adrc' \(got") as e:
         profile_from_dict(data, src="x.toml")
     assert "\n" not in str(e.value)
 
