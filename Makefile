@@ -26,7 +26,9 @@ demo: setup
 	$(ABCDEPTH) experiments --out $(OUT)/experiments
 	@echo "demo: reports in $(OUT)/experiments/report.md (float64 reference) and $(OUT)/experiments_c/report.md (generated C)"
 
-FW_BUILD := $(CURDIR)/build/firmware
+# FIRMWARE_OUT=DIR builds somewhere else than build/firmware (the tutorial test does)
+FIRMWARE_OUT ?= $(CURDIR)/build/firmware
+FW_BUILD := $(FIRMWARE_OUT)
 
 # generate the controller for the default profile (PROFILE=..., and LAW=my_law.py for a law file of
 # your own, docs/laws.md), then cross-compile the whole firmware

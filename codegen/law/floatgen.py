@@ -88,7 +88,9 @@ def node_values(g: Graph, S: dict, I: dict, T: dict, clamp: bool = True) -> dict
     ns = {"math": math, "np": np, "_clip": _clip}
     exec(compile(python_source(g, batch=True, all_values=True, clamp=clamp), f"<law {g.name} values>", "exec"), ns)
     n = len(next(iter(I.values())))
-    return {k: (np.full(n, v) if np.ndim(v) == 0 else v) for k, v in ns["step"](S, I, T).items()}
+    with np.errstate(all="ignore"):   # unit vectors through a law that the analysis may yet refuse
+        vals = ns["step"](S, I, T)
+    return {k: (np.full(n, v) if np.ndim(v) == 0 else v) for k, v in vals.items()}
 
 
 class FloatLaw:

@@ -35,7 +35,7 @@ def parse_controllers(text: str, profile: str) -> list[tuple[str, str, str]]:
         if "@" in item and not ref:
             raise ProfileError(f"--controllers {item!r}: give a profile after @ (a path or bundled name), e.g. {kind}@paper")
         ref = ref or profile
-        resolve(ref, PROFILE_DIR, "profile")  # refuse a missing profile before any work
+        resolve(ref.partition("|law=")[0], PROFILE_DIR, "profile")  # refuse a missing profile before any work
         if any(item == o[0] for o in out):
             raise ProfileError(f"--controllers: {item!r} given twice; give each controller once")
         out.append((item, kind, ref))

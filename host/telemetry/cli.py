@@ -55,6 +55,8 @@ def add_log_parser(subparsers) -> argparse.ArgumentParser:
                    help="MAVLink signing key (abcdepth keygen; mode 0600): sign the uplink, and log only downlink "
                         "frames signed with it (unsigned, wrongly signed, replayed, stale: counted, not logged)")
     p.add_argument("--fsync", action="store_true", help="fsync the CSV/.tlog after every row (power-loss safe)")
+    p.add_argument("--law", metavar="FILE.py", help="a law file of your own: its state array is decoded too "
+                   "(law_values column)")
     p.add_argument("--quiet", action="store_true", help="no status line and no vehicle STATUSTEXT echo")
     p.add_argument("--json-summary", action="store_true", help="print the summary as JSON on stdout at the end")
     p.set_defaults(func=cmd_log)
@@ -113,6 +115,15 @@ def _commands(a):
 
 def _validate_log(a) -> None:
     from .errors import TelemetryError
+
+    if getattr(a, "law", None):
+        from pathlib import Path
+
+        from .writers import register_law
+
+        if Path(a.law).suffix != ".py" or not Path(a.law).is_file():
+            raise TelemetryError(f"--law {a.law}: no law file there; give the path of a .py law module")
+        register_law(a.law)
 
     if a.replay is not None:
         for flag, given in (("--tlog", a.tlog is not None), ("--setpoint", a.setpoint is not None),

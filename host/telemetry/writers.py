@@ -13,10 +13,11 @@ from codegen.contract import TELEMETRY_BY_LAW, law_of_array
 
 from .protocol import VEHICLE_SYSID
 
-# the ABC's own values (s ... d_m_us) are empty in a row from another law; `law` names the law that flew
+# the ABC's own values (s ... d_m_us) are empty in a row from another law; `law` names the law that flew;
+# `law_values` holds the law's own values of its array, name=value;name=value (any law, a user's too)
 CSV_COLUMNS = ("time_s", "depth_m", "setpoint_m", "error_m", "pwm_us", "pressure_mbar", "temperature_c",
                "fault", "mode", "armed", "s", "s_eps", "u_us", "theta_norm_us", "d_m_us", "sat_events", "seq",
-               "host_time_s", "servo1_raw_us", "law")
+               "host_time_s", "servo1_raw_us", "law", "law_values")
 CSV_HEADER = ",".join(CSV_COLUMNS) + "\n"
 
 
@@ -45,12 +46,39 @@ def text_of(v) -> str:
     return str(v)
 
 
-def state_law(msg) -> str | None:
-    """The controller law whose state array `msg` is (ABCSTATE, PIDSTATE: codegen/contract.py), or None."""
+#: the arrays of law files the logger was told of (`abcdepth log --law FILE`): name -> (law name, layout)
+_LAW_FILES: dict = {}
+
+
+def register_law(path: str) -> str:
+    """Decode the state array of the law file `path` too (its TELEMETRY); returns the array's name."""
+    from codegen.contract import telemetry_for
+    from codegen.law.trace import load_module
+
+    arr = telemetry_for(str(Path(path).resolve()))
+    _LAW_FILES[arr.name] = (str(load_module(str(Path(path).resolve())).NAME), arr)
+    return arr.name
+
+
+def _layout(msg):
+    """(law name, layout) of a DEBUG_FLOAT_ARRAY that is a law's state array, else None."""
     if msg.get_type() != "DEBUG_FLOAT_ARRAY":
         return None
-    law = law_of_array(text_of(msg.name))
-    return law if law is not None and msg.array_id == TELEMETRY_BY_LAW[law].array_id else None
+    name = text_of(msg.name)
+    law = law_of_array(name)
+    if law is not None and msg.array_id == TELEMETRY_BY_LAW[law].array_id:
+        return law, TELEMETRY_BY_LAW[law]
+    extra = _LAW_FILES.get(name)
+    if extra is not None and msg.array_id == extra[1].array_id:
+        return extra
+    return None
+
+
+def state_law(msg) -> str | None:
+    """The controller law whose state array `msg` is (ABCSTATE, PIDSTATE, ...: codegen/contract.py, or a
+    law file's given with --law), or None."""
+    got = _layout(msg)
+    return got[0] if got else None
 
 
 def is_state(msg) -> bool:
@@ -76,11 +104,16 @@ class StateRows:
         if t == "SERVO_OUTPUT_RAW":
             self._servo = str(msg.servo1_raw)
             return None
-        law = state_law(msg)
-        if law is None:
+        got = _layout(msg)
+        if got is None:
             return None
-        d = dict(zip(TELEMETRY_BY_LAW[law].fields, msg.data))
+        law, arr = got
+        d = dict(zip(arr.fields, msg.data))
         self.last = d
+        from codegen.contract import TELEMETRY_APP_FIELDS
+
+        own = ";".join(f"{k}={_f32(d[k])}" for k in arr.fields
+                       if k not in TELEMETRY_APP_FIELDS and k in d and not k.startswith("spare_"))
 
         def f(key):
             return _f32(d[key]) if key in d else ""
@@ -88,7 +121,7 @@ class StateRows:
         vals = (_usec(msg.time_usec), f("depth_m"), f("setpoint_m"), f("error_m"), f("pwm_us"),
                 self._press[0], self._press[1], _int(d["fault_flags"]), _int(d["mode"]), _int(d["armed"]),
                 f("s"), f("s_eps"), f("u_us"), f("theta_norm_us"), f("d_m_us"),
-                _int(d["sat_events"]), str(msg.get_seq()), _usec(host_us), self._servo, law)
+                _int(d["sat_events"]), str(msg.get_seq()), _usec(host_us), self._servo, law, own)
         return ",".join(vals) + "\n"
 
 
