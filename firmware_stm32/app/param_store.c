@@ -6,96 +6,174 @@
 #include "abc_hal.h"
 
 #define HDR_WORDS 3u   /* magic | layout, seq, n */
+#define REC_MAX_WORDS (HDR_WORDS + PSTORE_MAX_VALUES + 1u)
+
+/* CRC-32 by a 256-entry table (one lookup per byte, Sarwate), built in RAM at the first use: the boot
+ * scan of a full log costs about 25 instructions a word instead of the bitwise CRC's 150 or so, and the
+ * table costs no flash (issue 24: the scan runs under the watchdog). */
+static uint32_t s_crc_table[256];
+
+static void crc_table_init(void)
+{
+    uint32_t i, k, c;
+    if (s_crc_table[128] != 0u) {                /* entry 128 is 0xEDB88320: never 0 once built */
+        return;
+    }
+    for (i = 0u; i < 256u; ++i) {
+        c = i;
+        for (k = 0u; k < 8u; ++k) {
+            c = (c >> 1) ^ (0xEDB88320u & (0u - (c & 1u)));
+        }
+        s_crc_table[i] = c;
+    }
+}
+
+/* one little-endian word into a running (inverted) CRC */
+static uint32_t crc_step_word(uint32_t c, uint32_t w)
+{
+    c ^= w;
+    c = (c >> 8) ^ s_crc_table[c & 0xFFu];
+    c = (c >> 8) ^ s_crc_table[c & 0xFFu];
+    c = (c >> 8) ^ s_crc_table[c & 0xFFu];
+    c = (c >> 8) ^ s_crc_table[c & 0xFFu];
+    return c;
+}
 
 uint32_t pstore_crc32(uint32_t crc, const uint8_t *p, uint32_t n)
 {
-    uint32_t i, k;
+    uint32_t i;
+    crc_table_init();
     crc = ~crc;
     for (i = 0u; i < n; ++i) {
-        crc ^= p[i];
-        for (k = 0u; k < 8u; ++k) {
-            crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
-        }
+        crc = (crc >> 8) ^ s_crc_table[(crc ^ p[i]) & 0xFFu];
     }
     return ~crc;
 }
 
 static uint32_t rd32(uint32_t sector, uint32_t off)
 {
-    uint8_t b[4];
-    if (abc_hal_param_read(sector, off, b, 4u) != 0) {
+    uint32_t w;
+    if (abc_hal_param_read(sector, off, &w, 4u) != 0) {   /* little endian, as the record is */
         return PSTORE_NONE;
     }
-    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
+    return w;
 }
 
-static void put32(uint8_t *b, uint32_t w)
+/* the CRC of the n words of w (the bytes of the words, little endian: as zlib.crc32 of the record) */
+static uint32_t crc_words(const uint32_t *w, uint32_t n)
 {
-    b[0] = (uint8_t)w; b[1] = (uint8_t)(w >> 8); b[2] = (uint8_t)(w >> 16); b[3] = (uint8_t)(w >> 24);
-}
-
-/* CRC of the n words at off of sector */
-static uint32_t crc_words(uint32_t sector, uint32_t off, uint32_t n)
-{
-    uint32_t crc = 0u, i;
-    uint8_t b[4];
+    uint32_t c = 0xFFFFFFFFu, i;
+    crc_table_init();
     for (i = 0u; i < n; ++i) {
-        put32(b, rd32(sector, off + 4u * i));
-        crc = pstore_crc32(crc, b, 4u);
+        c = crc_step_word(c, w[i]);
     }
-    return crc;
+    return ~c;
 }
 
+/* the record at off of sec read whole into rec (one read); its length in words, 0 when there is none
+ * (erased: *erased = 1), or it is not a record start, or it does not fit */
+static uint32_t read_record(uint32_t sec, uint32_t off, uint32_t size, uint32_t *rec, int *erased)
+{
+    uint32_t len;
+    *erased = 0;
+    if (abc_hal_param_read(sec, off, rec, 4u * HDR_WORDS) != 0) {
+        return 0u;
+    }
+    if (rec[0] == 0xFFFFFFFFu) {
+        *erased = 1;                             /* programmed in order: erased from here on */
+        return 0u;
+    }
+    if ((rec[0] & 0xFFFF0000u) != PSTORE_MAGIC || rec[2] > PSTORE_MAX_VALUES) {
+        return 0u;                               /* not a record start: nothing after it can be trusted */
+    }
+    len = HDR_WORDS + rec[2] + 1u;
+    if (off + 4u * len > size ||
+        abc_hal_param_read(sec, off + 4u * HDR_WORDS, &rec[HDR_WORDS], 4u * (len - HDR_WORDS)) != 0) {
+        return 0u;
+    }
+    return len;
+}
+
+static int record_good(const uint32_t *rec, uint32_t len)
+{
+    return crc_words(rec, len - 1u) == rec[len - 1u];
+}
+
+/* the sequence number of the first record of sec when it is complete and good, else 0 */
+static uint32_t first_seq(uint32_t sec, uint32_t size, uint32_t *rec)
+{
+    int erased;
+    uint32_t len = read_record(sec, 0u, size, rec, &erased);
+    return (len != 0u && record_good(rec, len) && rec[1] != 0xFFFFFFFFu) ? rec[1] : 0u;
+}
+
+#define SEEN_RECORDS 1u
+#define SEEN_OTHER 2u
+
+/* walk sec from its start to its first erased word: free_off, the newest good record of (layout, n)
+ * (*best_seq, *best_off; *best_seq stays when there is none newer), what else was there (*seen) */
+static void scan_sector(pstore_t *s, uint32_t sec, uint32_t size, uint32_t layout, uint32_t n,
+                        uint32_t *rec, uint32_t *best_seq, uint32_t *best_off, uint32_t *seen)
+{
+    uint32_t off = 0u, len;
+    int erased;
+    s->free_off[sec] = PSTORE_NONE;
+    while (off + 4u * (HDR_WORDS + 1u) <= size) {
+        len = read_record(sec, off, size, rec, &erased);
+        if (erased) {
+            s->free_off[sec] = off;
+            return;
+        }
+        *seen |= SEEN_RECORDS;
+        if (len == 0u) {
+            s->skipped_bad = 1u;
+            return;
+        }
+        if (!record_good(rec, len)) {
+            s->skipped_bad = 1u;                 /* cut short or damaged: skip it */
+        } else if ((rec[0] & 0xFFFFu) != (layout & 0xFFFFu) || rec[2] != n) {
+            *seen |= SEEN_OTHER;
+        } else if (rec[1] >= *best_seq && rec[1] != 0xFFFFFFFFu) {
+            *best_seq = rec[1];
+            *best_off = off;
+        }
+        off += 4u * len;
+    }
+}
+
+/* The sector whose first record is the newer is scanned first: every record of the newer sector was
+ * written after every record of the older one (a sector is erased before its first record), so the older
+ * sector is read only when the newer has no good record of this layout. A sector whose first record is
+ * damaged counts as the older: the log never appends after a damaged record (pstore_save erases first). */
 pstore_status_t pstore_load(pstore_t *s, uint32_t layout, uint32_t *out, uint32_t n)
 {
     const uint32_t size = abc_hal_param_sector_size();
-    uint32_t sec, best_off = 0u, best_sec = 0u, i;
-    int seen_records = 0, seen_other = 0;
+    uint32_t rec[REC_MAX_WORDS];
+    uint32_t order[ABC_HAL_PARAM_SECTORS], k, best_seq = 0u, best_off = 0u, best_sec = 0u, seen = 0u;
     s->seq = 0u;
     s->active = 0u;
     s->skipped_bad = 0u;
-    for (sec = 0u; sec < ABC_HAL_PARAM_SECTORS; ++sec) {
-        uint32_t off = 0u;
-        s->free_off[sec] = PSTORE_NONE;
-        while (off + 4u * (HDR_WORDS + 1u) <= size) {
-            uint32_t w0 = rd32(sec, off), seq, cnt, len;
-            if (w0 == 0xFFFFFFFFu) {
-                s->free_off[sec] = off;          /* programmed in order: erased from here on */
-                break;
-            }
-            seen_records = 1;
-            seq = rd32(sec, off + 4u);
-            cnt = rd32(sec, off + 8u);
-            if ((w0 & 0xFFFF0000u) != PSTORE_MAGIC || cnt > PSTORE_MAX_VALUES) {
-                s->skipped_bad = 1u;             /* not a record start: nothing after it can be trusted */
-                break;
-            }
-            len = HDR_WORDS + cnt + 1u;
-            if (off + 4u * len > size) {
-                s->skipped_bad = 1u;
-                break;
-            }
-            if (crc_words(sec, off, HDR_WORDS + cnt) != rd32(sec, off + 4u * (HDR_WORDS + cnt))) {
-                s->skipped_bad = 1u;             /* cut short or damaged: skip it */
-            } else if ((w0 & 0xFFFFu) != (layout & 0xFFFFu) || cnt != n) {
-                seen_other = 1;
-            } else if (seq >= s->seq && seq != 0xFFFFFFFFu) {
-                s->seq = seq;
-                best_sec = sec;
-                best_off = off;
-            }
-            off += 4u * len;
-            if (off + 4u * (HDR_WORDS + 1u) > size) {
-                s->free_off[sec] = PSTORE_NONE;  /* full */
-            }
+    order[0] = first_seq(1u, size, rec) > first_seq(0u, size, rec) ? 1u : 0u;
+    order[1] = order[0] ^ 1u;
+    for (k = 0u; k < ABC_HAL_PARAM_SECTORS; ++k) {
+        uint32_t sec = order[k];
+        if (best_seq != 0u) {                    /* found in the newer sector: the older only for its free offset */
+            s->free_off[sec] = rd32(sec, 0u) == 0xFFFFFFFFu ? 0u : PSTORE_NONE;
+            continue;
+        }
+        scan_sector(s, sec, size, layout, n, rec, &best_seq, &best_off, &seen);
+        if (best_seq != 0u) {
+            best_sec = sec;
         }
     }
-    if (s->seq == 0u) {
-        return !seen_records ? PSTORE_EMPTY : (seen_other && !s->skipped_bad ? PSTORE_OTHER_LAYOUT : PSTORE_BAD);
+    if (best_seq == 0u) {
+        return (seen & SEEN_RECORDS) == 0u ? PSTORE_EMPTY :
+               ((seen & SEEN_OTHER) != 0u && !s->skipped_bad ? PSTORE_OTHER_LAYOUT : PSTORE_BAD);
     }
+    s->seq = best_seq;
     s->active = (uint8_t)best_sec;
-    for (i = 0u; i < n; ++i) {
-        out[i] = rd32(best_sec, best_off + 4u * (HDR_WORDS + i));
+    if (abc_hal_param_read(best_sec, best_off + 4u * HDR_WORDS, out, 4u * n) != 0) {
+        return PSTORE_BAD;
     }
     return PSTORE_LOADED;
 }
@@ -110,18 +188,17 @@ static int put_word(uint32_t sec, uint32_t off, uint32_t w)
  * record on the stack), each read back */
 static int write_record(pstore_t *s, uint32_t sec, uint32_t off, uint32_t layout, const uint32_t *vals, uint32_t n)
 {
-    uint32_t crc = 0u, i, w;
-    uint8_t b[4];
+    uint32_t crc = 0xFFFFFFFFu, i, w;
     int r = 0;
     s->writes += 1u;
+    crc_table_init();
     for (i = 0u; i < HDR_WORDS + n && r == 0; ++i) {
         w = i == 0u ? (PSTORE_MAGIC | (layout & 0xFFFFu)) : i == 1u ? s->seq + 1u : i == 2u ? n : vals[i - HDR_WORDS];
-        put32(b, w);
-        crc = pstore_crc32(crc, b, 4u);
+        crc = crc_step_word(crc, w);
         r = put_word(sec, off + 4u * i, w);
     }
     if (r == 0) {
-        r = put_word(sec, off + 4u * (HDR_WORDS + n), crc);
+        r = put_word(sec, off + 4u * (HDR_WORDS + n), ~crc);
     }
     if (r != 0) {
         s->errors += 1u;

@@ -103,6 +103,14 @@ int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n)
         return -1;
     }
     src = (const volatile uint8_t *)(BOARD_PARAM_BASE + s * BOARD_PARAM_SECTOR_BYTES + off);  /* memory mapped */
+    if (((off | n | (uint32_t)(uintptr_t)buf) & 3u) == 0u) {
+        const volatile uint32_t *sw = (const volatile uint32_t *)src;   /* aligned: one bus read a word */
+        uint32_t *dw = (uint32_t *)buf;
+        for (i = 0u; i < n / 4u; ++i) {
+            dw[i] = sw[i];
+        }
+        return 0;
+    }
     for (i = 0u; i < n; ++i) {
         dst[i] = src[i];
     }

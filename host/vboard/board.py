@@ -42,11 +42,12 @@ class VirtualBoard:
     def __init__(self, elf: str | Path = DEFAULT_ELF, water=None, sensor_model: str = "30BA",
                  lsi_hz: int = 32_000, hse_hz: int = 8_000_000, omit: tuple = (), hse_ok: bool = True,
                  hsi_hz: int = 16_000_000, hw_watchdog: bool = False, param_file=None,
-                 uid: bytes = b"ABCDEPTHVBRD"):
+                 uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1):
         from host.ms5837_model import MS5837Model
 
         self.image = load_image(elf)
         m = self.m = Machine(self.image)
+        m.set_cpi(cpi)                            # cycles per instruction (core.py Machine.set_cpi)
         self.scs = SCS(m)
         m.map_periph(0xE000E000, 0x1000, self.scs)
         self.dbgmcu = DBGMCU(m)

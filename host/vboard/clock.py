@@ -225,6 +225,8 @@ class FlashIface(Reg):
         self.sr = 0
         self._key = 0                   # KEYR sequence: 0 none, 1 KEY1 seen, -1 locked until reset
         self.erases = self.programs = 0
+        self.cache_resets = []          # (t_ps, "I" or "D"): ICRST/DCRST set with the cache off
+        self.m.set_cpi(ws=0)
 
     def read(self, off, size):
         if off == 0x14:
@@ -274,7 +276,20 @@ class FlashIface(Reg):
             return
         if off != 0:
             self.bad("write", off, value)
-        self.acr = value & 0x70F
+        old = self.acr
+        value &= 0x1F0F
+        if value & (1 << 11) and (old | value) & (1 << 9) and not (old & (1 << 11)):
+            self.note("FLASH_ACR.ICRST written with ICEN = 1 (RM0090 3.9.1: only while the I-cache is off)")
+        if value & (1 << 12) and (old | value) & (1 << 10) and not (old & (1 << 12)):
+            self.note("FLASH_ACR.DCRST written with DCEN = 1 (RM0090 3.9.1: only while the D-cache is off)")
+        if value & (1 << 9) and value & (1 << 11) or value & (1 << 10) and value & (1 << 12):
+            self.note("FLASH_ACR: a cache enabled while its reset bit is still set (RM0090 3.9.1)")
+        for bit, what in ((11, "I"), (12, "D")):
+            if value & (1 << bit) and not old & (1 << bit) and not value & (1 << (bit - 2)):
+                self.cache_resets.append((self.m.now_ps(), what))
+        self.acr = value                # ICRST/DCRST stay as written (RM0090 3.9.1): the firmware clears them
+        # the wait states count on every instruction while the ART instruction cache is off
+        self.m.set_cpi(ws=0 if value & (1 << 9) else value & 0xF)
 
     def program(self, addr_off: int, size: int, value: int) -> None:
         """A write of `size` bytes at `addr_off` into the parameter sectors (ParamFlash forwards it)."""

@@ -95,6 +95,13 @@ class Machine:
         # time
         self.skipped = 0
         self.cyc0 = 0
+        # cycles per instruction: `cpi` (1 unless a test asks for more: silicon's average is above 1),
+        # plus the flash wait states while the ART instruction cache is off (FlashIface sets `ws`)
+        self.cpi = 1
+        self.ws = 0
+        self._cpi_eff = 1
+        self._cyc_base = 0               # cycles of the instructions counted before the last CPI change
+        self._cnt_base = 0
         self.base_ps = 0
         self.hclk = 16_000_000
         self.events: list = []
@@ -238,7 +245,27 @@ class Machine:
     # ---- time --------------------------------------------------------------------------------
     @property
     def cycles(self) -> int:
-        return self.counter.count + self.skipped
+        return self._cyc_base + (self.counter.count - self._cnt_base) * self._cpi_eff + self.skipped
+
+    def set_cpi(self, cpi: int | None = None, ws: int | None = None) -> None:
+        """Cycles per instruction: `cpi` (the core's average), `ws` flash wait states added to every
+        instruction while the ART cache is off (RM0090 3.5.2: with ICEN and PRFTEN the fetches from
+        flash hit the cache and the prefetch buffer; this model takes them as hits)."""
+        if cpi is not None:
+            if int(cpi) != cpi or not 1 <= cpi <= 16:
+                raise VBoardError(f"cpi: a whole number of cycles per instruction, 1..16 (got {cpi})")
+            self.cpi = int(cpi)
+        if ws is not None:
+            self.ws = int(ws)
+        eff = self.cpi + self.ws
+        if eff != self._cpi_eff:
+            cyc = self.cycles
+            self._cnt_base, self._cyc_base = self.counter.count, cyc - self.skipped
+            self._cpi_eff = eff
+
+    def _instr(self, n_cycles: int) -> int:
+        """Instructions that take at least n_cycles (the counter's limit is in instructions)."""
+        return -(-n_cycles // self._cpi_eff)
 
     @property
     def instructions(self) -> int:
@@ -273,7 +300,7 @@ class Machine:
         self._seq += 1
         heapq.heappush(self.events, (ev.t, self._seq, ev))
         if self.events[0][2] is ev:
-            self.counter.limit = min(self.counter.limit, self.counter.count + max(1, self.cycles_until(ev.t)))
+            self.counter.limit = min(self.counter.limit, self.counter.count + max(1, self._instr(self.cycles_until(ev.t))))
         return ev
 
     def after_us(self, us: float, fn) -> Event:
@@ -446,7 +473,7 @@ class Machine:
                 else:
                     self.skip_to(t_next)
                     continue
-            n = max(1, self.cycles_until(t_next))
+            n = max(1, self._instr(self.cycles_until(t_next)))
             if held:
                 n = min(n, 64)
             self.counter.limit = self.counter.count + n

@@ -331,6 +331,7 @@ class IWDG(Reg):
         self._rcc = rcc
         self.hw = hw
         self.expiries = 0
+        self.min_slack_ps = None        # the least time left before expiry seen at a reload (a test's margin)
         self.reset("power-on")
 
     def reset(self, cause):
@@ -350,7 +351,11 @@ class IWDG(Reg):
         return 4 * (1 << self.pr_a) * (self.rlr_a + 1) * PS // self.lsi_hz
 
     def _reload(self):
-        self.deadline = self.m.now_ps() + self.timeout_ps()
+        now = self.m.now_ps()
+        if self.deadline is not None:
+            slack = self.deadline - now
+            self.min_slack_ps = slack if self.min_slack_ps is None else min(self.min_slack_ps, slack)
+        self.deadline = now + self.timeout_ps()
         if self.ev is None:
             self.ev = self.m.at(self.deadline, self._check)
 
