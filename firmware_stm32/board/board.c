@@ -148,6 +148,7 @@ static void read_reset_log(uint32_t reset_flags)
 void board_fault_reset(uint32_t cause)
 {
     board_pwm_failsafe();
+    board_pwm_quiet();        /* the pulse in progress ends before the reset (at most 1.6 ms), the pin low */
     if (s_reset_log.magic == RESET_LOG_MAGIC && s_reset_log.check == reset_log_check()) {
         s_reset_log.fault_resets += 1u;
     } else {

@@ -132,6 +132,10 @@ void board_pwm_failsafe(void);
  * clock failure. Uses no RAM. */
 void board_pwm_hold_low(void);
 
+/* Before a reset: wait (bounded, at most 1.6 ms) until the pulse in progress has ended, then
+ * board_pwm_hold_low, so a reset never cuts a pulse short. Registers only (fault handlers). */
+void board_pwm_quiet(void);
+
 /* ---- I2C master (i2c.c) --------------------------------------------------------------------- */
 
 /* Configure the pins and the I2C peripheral at BOARD_I2C_SPEED_HZ, recovering a stuck bus

@@ -223,9 +223,12 @@ static void clear_addr(void)
     (void)I2C_SR2(I2C_DEV);
 }
 
-/* Wait for a free bus (recovering once if BUSY stays set), send START and the address byte,
- * wait for ADDR. ADDR is left set for the caller. */
-static int begin(uint8_t addr_byte)
+/* Wait for a free bus (recovering once if BUSY stays set), set ACK and POS as the transfer needs
+ * (ack_pos: I2C_CR1_ACK and/or I2C_CR1_POS, the others cleared), send START and the address byte,
+ * wait for ADDR. ADDR is left set for the caller. ACK/POS are set here, after the recovery: its
+ * SWRST leaves CR1 = PE, and a read started with ACK = 0 NACKs its first byte while the peripheral
+ * goes on clocking until STOP (RM0090 27.3.3), so the next bytes would read 0xFF (issue 24). */
+static int begin(uint8_t addr_byte, uint32_t ack_pos)
 {
     int rc;
 
@@ -236,6 +239,8 @@ static int begin(uint8_t addr_byte)
             return ABC_BUS_EBUS;
         }
     }
+    cr1_clear(~ack_pos & (I2C_CR1_ACK | I2C_CR1_POS));
+    cr1_set(ack_pos);
     cr1_set(I2C_CR1_START);
     rc = wait_sr1(I2C_SR1_SB);
     if (rc != ABC_BUS_OK) {
@@ -288,8 +293,7 @@ int board_i2c_write(void *ctx, uint8_t addr7, const uint8_t *buf, size_t n)
     if (ctx != (void *)&s_i2c || !s_i2c.configured || buf == NULL || n == 0u || addr7 > 0x7Fu) {
         return ABC_BUS_EBUS;
     }
-    cr1_clear(I2C_CR1_POS);
-    rc = begin((uint8_t)(addr7 << 1));
+    rc = begin((uint8_t)(addr7 << 1), 0u);
     if (rc != ABC_BUS_OK) {
         return fail(rc);
     }
@@ -321,15 +325,9 @@ int board_i2c_read(void *ctx, uint8_t addr7, uint8_t *buf, size_t n)
         return ABC_BUS_EBUS;
     }
 
-    if (n == 1u) {
-        cr1_clear(I2C_CR1_ACK | I2C_CR1_POS);
-    } else if (n == 2u) {
-        cr1_set(I2C_CR1_ACK | I2C_CR1_POS);      /* NACK goes to the byte after the next */
-    } else {
-        cr1_clear(I2C_CR1_POS);
-        cr1_set(I2C_CR1_ACK);
-    }
-    rc = begin((uint8_t)((addr7 << 1) | 1u));
+    /* 1 byte: ACK = POS = 0; 2 bytes: ACK and POS (the NACK goes to the byte after the next); more: ACK */
+    rc = begin((uint8_t)((addr7 << 1) | 1u),
+               n == 1u ? 0u : n == 2u ? (I2C_CR1_ACK | I2C_CR1_POS) : I2C_CR1_ACK);
     if (rc != ABC_BUS_OK) {
         return fail(rc);
     }

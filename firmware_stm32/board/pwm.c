@@ -131,3 +131,31 @@ void board_pwm_failsafe(void)
 {
     PWM_CCR = BOARD_PWM_NEUTRAL_US;
 }
+
+/* Before a reset: let the pulse in progress end, then the pin as a GPIO driven low (board_pwm_hold_low), so
+ * that the reset never cuts a pulse short: a 1500 us pulse cut at 1200 us is a valid reverse command for
+ * a bidirectional ESC, outside the clamp (issue 24). Any pulse has ended once CNT >= BOARD_PWM_MAX_US (the
+ * clamp: no CCR is larger); close to the end of the frame it waits for the next pulse to end instead, so
+ * the pin is taken between two pulses. The wait is at most PWM_QUIET_GUARD + BOARD_PWM_MAX_US ticks
+ * (1.55 ms at the 1 MHz tick), bounded by a poll count as well; no wait when the pin is not the timer's
+ * (before board_pwm_init, on HSI) or the counter is stopped. Register accesses only: fault handlers. */
+#define PWM_QUIET_GUARD_TICKS 20u        /* the pin is switched at least this long before the next pulse */
+#define PWM_QUIET_POLLS_MAX 400000u      /* > 1.6 ms at 180 MHz with a poll of 2 cycles */
+
+void board_pwm_quiet(void)
+{
+    uint32_t base = GPIO_BASE(BOARD_PWM_PORT);
+    uint32_t polls, cnt, arr;
+
+    if (((GPIO_MODER(base) >> (2u * BOARD_PWM_PIN)) & 3u) == GPIO_MODE_AF &&
+        (TIM_CR1(PWM_TIM) & TIM_CR1_CEN) != 0u) {
+        arr = TIM_ARR(PWM_TIM);
+        for (polls = 0u; polls < PWM_QUIET_POLLS_MAX; ++polls) {
+            cnt = TIM_CNT(PWM_TIM);
+            if (cnt >= BOARD_PWM_MAX_US && cnt + PWM_QUIET_GUARD_TICKS <= arr) {
+                break;
+            }
+        }
+    }
+    board_pwm_hold_low();
+}

@@ -90,6 +90,7 @@ class VirtualBoard:
         gb.listeners.append(self.i2c.on_gpio)
         ga = self.gpio[0]
         self.tim[3].pin_ok = lambda: ga.mode(6) == 2 and ga.af(6) == 2
+        ga.on_config.append(lambda: (self.tim[3].sync(), self.tim[3]._record()))   # PA6 taken from (or given to) the timer
         self.t_main = None
         self.loop_entries = 0
         self.hang_next = False

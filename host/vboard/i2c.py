@@ -97,6 +97,7 @@ class I2C(Reg):
         self.slave, self.faults = slave, slave.f
         self.transfers = 0
         self.bytes = 0
+        self.after_nack = 0          # bytes clocked in after the master had NACKed one (each reads 0xFF)
         self._scl_clocks = 0
         self.reset("power-on")
 
@@ -117,6 +118,7 @@ class I2C(Reg):
         self.rx_nacked = False
         self.stop_pending = False
         self.sr1_read = False
+        self.sb_seen = False
         self.ack_at_start = True
         self.ev = None
         self.polls = 0
@@ -180,6 +182,7 @@ class I2C(Reg):
             return
         self.cr1 &= ~(1 << 8)
         self.sr1 |= 1                                     # SB
+        self.rx_nacked = False
         self.msl = self.busy_xfer = True
         self.state = "sb"
         self.transfers += 1
@@ -245,14 +248,20 @@ class I2C(Reg):
             self.state = "stalled"
             return
         ack = self.ack_at_start if self.cr1 & (1 << 11) else bool(self.cr1 & (1 << 10))
-        b = self.slave.read_byte()
+        b = 0xFF if self.rx_nacked else self.slave.read_byte()   # after a NACK the slave has let SDA go
         self.bytes += 1
         self.rx_busy = False
-        self.rx_nacked = not ack
+        if self.rx_nacked:
+            self.after_nack += 1
+        if not ack and not self.rx_nacked:
+            self.slave._rx = b""                           # the slave's transfer ends with the NACK
+        self.rx_nacked = self.rx_nacked or not ack
         if self.dr is None:
             self.dr = b
             self.sr1 |= 1 << 6                             # RXNE
-            if ack and not self.stop_pending:
+            # RM0090 27.3.3: the master goes on clocking bytes in until STOP (or a repeated START) is
+            # set, NACKed or not; a byte after a NACK reads 0xFF (SDA released)
+            if not self.stop_pending:
                 self._rx_begin()
         else:
             self.shift, self.shift_ack = b, ack
@@ -265,6 +274,7 @@ class I2C(Reg):
         self.cr1 &= ~(1 << 9)
         self.msl = self.busy_xfer = self.tra = False
         self.stop_pending = False
+        self.rx_nacked = False
         self.state = "idle"
         self.sr1 &= ~((1 << 1) | (1 << 2) | (1 << 7))
         self.slave._rx = b""
@@ -281,7 +291,9 @@ class I2C(Reg):
     def _status_poll(self):
         """A poll of a status register: after a few in a row, let time pass to the next bus event."""
         self.polls += 1
-        if self.polls >= 3:
+        if self.polls >= 3 and not self.m._rd_mask.read()[0] & 1:
+            # not inside an IRQ-masked window: there the silicon runs the few instructions at core speed,
+            # and skipping time would let bus events land inside a window that is short on the chip
             t_next = self.m.next_event_t()
             limit = self.m.now_ps() + 20_000_000              # 20 µs when no bus event is coming
             if self.ev is not None and not self.ev.cancelled:
@@ -308,6 +320,7 @@ class I2C(Reg):
         if off == 0x14:
             self._status_poll()
             self.sr1_read = True
+            self.sb_seen = bool(self.sr1 & 1)          # the read that SB's clearing needs (RM0090 27.6.6)
             return self.sr1
         if off == 0x18:
             self._status_poll()
@@ -333,8 +346,8 @@ class I2C(Reg):
         if self.shift is not None and not self.tra:
             self.dr, self.shift = self.shift, None
             self.sr1 &= ~(1 << 2)
-            if self.shift_ack and not self.stop_pending and self.state == "rx":
-                self._rx_begin()
+            if not self.stop_pending and self.state == "rx":
+                self._rx_begin()                       # on clocking, NACKed or not (see _rx_done)
         else:
             self.dr = None
             self.sr1 &= ~(1 << 6)
@@ -397,6 +410,11 @@ class I2C(Reg):
 
     def _write_dr(self, b):
         if self.state == "sb" and self.sr1 & 1:
+            if not self.sb_seen:
+                # RM0090 27.6.6: SB is cleared by reading SR1 and then writing DR; without the read SB stays
+                self.note("I2C_DR written with SB set but no SR1 read first (RM0090 27.6.6): no address sent")
+                return
+            self.sb_seen = False
             self.sr1 &= ~1
             self.state = "address"
             self._later(9, lambda: self._addr_done(b))

@@ -52,6 +52,7 @@ class GPIO(Reg):
         self.name = f"GPIO{'ABCDEFGHIJK'[port]}"
         self.lines = {}                 # pin -> callable giving False while something external holds it low
         self.listeners = []             # fn(port, pin, level) on a change of a driven level
+        self.on_config = []             # fn() after a write of MODER or AFRL/AFRH (a pin changes function)
         self.reset("power-on")
 
     def reset(self, cause):
@@ -107,6 +108,9 @@ class GPIO(Reg):
             self.r[0x14] = odr
         else:
             self.r[off] = value
+        if off in (0x00, 0x20, 0x24):
+            for fn in self.on_config:
+                fn()
         if before is not None:
             for p in range(16):
                 lv = self.level(p)
@@ -132,9 +136,15 @@ class TIM(Reg):
         self.trace: list = []            # (t_ps, (period_us, pulse_us) or None): changes of the CH1 output
         self.pin_ok = lambda: True
         self.on_ccr1 = []                # fn(value) on each CCR1 write
+        # (t_ps, high_us, pulse_us): CH1 pulses cut short on the pin -- the output stopped (a reset, the pin
+        # taken from the timer, the counter stopped) while the pin was high, after high_us of pulse_us
+        self.cut_pulses: list = []
         self.reset("power-on")
 
     def reset(self, cause):
+        if getattr(self, "trace", None):
+            self.sync()
+            self._cut_check(self.m.now_ps(), self.trace[-1][1], None)
         self.cr1 = self.dier = self.sr = self.ccmr1 = self.ccmr2 = self.ccer = 0
         self.psc = self.psc_a = 0
         self.arr = self.arr_a = 0xFFFFFFFF if self.bits32 else 0xFFFF
@@ -177,6 +187,7 @@ class TIM(Reg):
             self.sr |= 1
             self.t0, self.cnt0 = t_ov, 0
             self._update()
+            self._last_update_t = t_ov
             self._record(t_ov)
             top = self.arr_a + 1
             n = self._ticks(t)
@@ -216,7 +227,23 @@ class TIM(Reg):
     def _record(self, t=None):
         o = self.output()
         if not self.trace or self.trace[-1][1] != o:
-            self.trace.append((self.m.now_ps() if t is None else t, o))
+            t = self.m.now_ps() if t is None else t
+            if self.trace:
+                self._cut_check(t, self.trace[-1][1], o)
+            self.trace.append((t, o))
+
+    def _cut_check(self, t, old, new):
+        """The output changes from `old` to `new` at t: was a pulse in progress cut short?"""
+        if old is None or self.halted or not self.f:
+            return
+        if t == getattr(self, "_last_update_t", None):
+            return                                      # at an update event: the new frame starts with its pulse
+        tick_us = (self.psc_a + 1) * 1e6 / self.f
+        tps = (self.psc_a + 1) * PS / self.f
+        high_us = int((t - self.t0) // tps + self.cnt0) % (self.arr_a + 1) * tick_us if self.cr1 & 1 else \
+            self.cnt0 * tick_us
+        if high_us < old[1] and (new is None or new[1] <= high_us):
+            self.cut_pulses.append((t, high_us, old[1]))
 
     OFFS = {0x00: "cr1", 0x04: "cr2", 0x08: "smcr", 0x0C: "dier", 0x10: "sr", 0x14: "egr", 0x18: "ccmr1",
             0x1C: "ccmr2", 0x20: "ccer", 0x24: "cnt", 0x28: "psc", 0x2C: "arr", 0x34: "ccr1", 0x38: "ccr2",

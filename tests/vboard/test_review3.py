@@ -115,3 +115,171 @@ def test_cpi_setting_slows_the_core(elf):
     assert abs(t_sw[3] / t_sw[1] - 3.0) < 0.01, t_sw
     with pytest.raises(VBoardError, match="cpi"):
         VirtualBoard(elf, cpi=0)
+
+
+# ---- bug 2: an I2C read right after a bus recovery ------------------------------------------------------
+
+def _inject_busy_before_d1_read(b):
+    """When the driver commands the ADC read of a D1 conversion, the sensor holds SDA low for 3 SCL clocks:
+    the read's begin() sees BUSY, runs the bus recovery (which frees it) and then reads. Returns a dict that
+    gets 'want' (the 24-bit D1 the sensor sent) and 't' (when it was read)."""
+    bridge, faults = b.i2c.slave, b.bus_faults
+    orig_write, orig_addr = bridge.write_byte, bridge.address
+    st = {"conv": None, "armed": False, "done": False}
+
+    def write_byte(v):
+        r = orig_write(v)
+        if 0x40 <= v <= 0x58:
+            st["conv"] = v
+        elif v == 0x00 and st["conv"] is not None and st["conv"] <= 0x48 and not st["done"] and st.get("go"):
+            faults.sda_low_clocks = 3
+            st["armed"], st["done"] = True, True
+        return r
+
+    def address(addr7, read):
+        r = orig_addr(addr7, read)
+        if read and st["armed"] and r == "ack":
+            st["armed"] = False
+            st["want"] = int.from_bytes(bridge._rx, "big")
+            st["t"] = b.m.now_ps()
+        return r
+
+    bridge.write_byte, bridge.address = write_byte, address
+    return st
+
+
+def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
+    """BUSY stays set before an ADC read: begin() recovers the bus (SWRST leaves CR1 = PE), and the read
+    must still ACK its first two bytes. Before the fix ACK/POS were set before begin(), so byte 1 was NACKed,
+    the peripheral clocked in two 0xFF bytes (the model now does, as the silicon) and the driver took
+    (b1 << 16) | 0xFFFF as D1 with an OK status."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    assert b.sample_count() > 0
+    st = _inject_busy_before_d1_read(b)
+    rec0 = b.board_diag()["i2c_recoveries"]
+    st["go"] = True
+    b.run_us(b.t_us + 100_000)
+    assert st["done"] and "want" in st
+    d = b.board_diag()
+    assert d["i2c_recoveries"] == rec0 + 1
+    assert b.i2c.after_nack == 0, "bytes clocked in after a NACK (0xFF filler)"
+    sens = b.image.struct_offsets("app")["sensor"]
+    off = b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
+    got = b.m.read_u32(b.image.sym("g_app") + sens + off)
+    assert got == st["want"], (hex(got), hex(st["want"]))
+    assert b.m.fault is None
+
+
+def test_i2c_model_keeps_clocking_after_a_nack(elf):
+    """The model change on its own: a 3-byte read whose first byte is NACKed (ACK = 0) is clocked to the end
+    by the peripheral (bytes 2 and 3 read 0xFF) instead of stopping after byte 1, so the old driver's
+    read after a recovery returns filler bytes with an OK status rather than a timeout."""
+    from host.vboard.board import VirtualBoard
+    from host.vboard.i2c import I2C
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    i2c: I2C = b.i2c
+    n0 = i2c.after_nack
+    # the peripheral by itself: a read with ACK = 0 after the driver's last transfer
+    while i2c.state != "idle":
+        b.run_us(b.t_us + 100)
+    m = b.m
+    m.uc.mem_write(0x2002FF00, b"\xfe\xe7")          # park the core in `b .` with interrupts masked
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, 0x2002FF00 | 1)
+    i2c.slave.model._pending = 0x00                  # the ADC read command was the last
+    i2c.write(0x00, 4, 1 | 1 << 8)                   # PE, START (ACK = 0, POS = 0)
+    b.run_us(b.t_us + 200)
+    i2c.read(0x14, 4)
+    i2c.write(0x10, 4, (0x76 << 1) | 1)              # address, read
+    b.run_us(b.t_us + 200)
+    i2c.read(0x14, 4), i2c.read(0x18, 4)             # clear ADDR: byte 1 starts, NACKed at its end
+    b.run_us(b.t_us + 300)                           # byte 1 (NACKed) in DR, byte 2 in the shift register
+    assert i2c.sr1 & (1 << 2)                        # BTF: byte 2 was clocked in after the NACK
+    got = [i2c.read(0x10, 4)]                        # byte 1; byte 3 follows
+    b.run_us(b.t_us + 300)
+    assert i2c.sr1 & (1 << 2)
+    i2c.write(0x00, 4, 1 | 1 << 9)                   # STOP, then the last two
+    got += [i2c.read(0x10, 4), i2c.read(0x10, 4)]
+    b.run_us(b.t_us + 300)
+    assert got[1:] == [0xFF, 0xFF] and i2c.after_nack - n0 == 2 and i2c.state == "idle"
+
+
+def _park(b):
+    """Wait for the driver's transfer to end, then park the core in `b .` with interrupts masked."""
+    while b.i2c.state != "idle":
+        b.run_us(b.t_us + 100)
+    m = b.m
+    m.uc.mem_write(0x2002FF00, b"\xfe\xe7")
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, 0x2002FF00 | 1)
+
+
+def test_i2c_model_sb_needs_an_sr1_read_then_a_dr_write(elf):
+    """SB is cleared only by an SR1 read (with SB set) followed by the DR write: a driver that writes the
+    address without reading SR1 gets no address on the bus and a note."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    _park(b)
+    i2c = b.i2c
+    i2c.write(0x00, 4, 1 | 1 << 8)                   # START
+    b.run_us(b.t_us + 200)
+    assert i2c.sr1 & 1 and i2c.state == "sb"
+    i2c.write(0x10, 4, 0x76 << 1)                    # DR without the SR1 read
+    b.run_us(b.t_us + 200)
+    assert i2c.sr1 & 1 and i2c.state == "sb" and any("no SR1 read" in n for n in i2c.notes)
+    i2c.read(0x14, 4)
+    i2c.write(0x10, 4, 0x76 << 1)                    # now as RM0090 asks
+    b.run_us(b.t_us + 200)
+    assert not i2c.sr1 & 1 and i2c.sr1 & (1 << 1)     # ADDR
+
+
+# ---- risk 3: a fault reset at any phase of the ESC pulse -----------------------------------------------
+
+FAULTS = 1000
+
+
+def test_fault_reset_never_cuts_a_pulse(elf):
+    """board_fault_reset entered at 1,000 random phases of the 20 ms frame (seeded): no pulse on PA6 ends
+    shorter than the clamp's minimum (neutral minus the clamp margin); the wait before the reset is at most
+    1.6 ms. Before the fix the reset cut every pulse it landed in (about 7.5 % of the phases)."""
+    import random
+
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    # the image's clamp (abc_build_settings: layout, neutral, min, max, frame, baud)
+    pwm_min = b.m.read_u32(b.image.sym("abc_build_settings") + 8)
+    assert 1000 < pwm_min < 1500
+    rng = random.Random(24)
+    tim3, m = b.tim[3], b.m
+    entry = b.image.func_range("board_fault_reset")[0]
+    in_pulse, waits = 0, []
+    for k in range(FAULTS):
+        while tim3.output() is None:
+            b.run_us(b.t_us + 200)
+        b.run_us(b.t_us + rng.uniform(0.0, tim3.output()[0]))
+        out = tim3.output()
+        if out is not None and tim3.cnt() * (tim3.psc_a + 1) * 1e6 / tim3.f < out[1]:
+            in_pulse += 1
+        n_resets, t_inj = len(m.reset_log), m.now_ps()
+        m.uc.reg_write(m.A.UC_ARM_REG_R0, 1)
+        m.uc.reg_write(m.A.UC_ARM_REG_PC, entry | 1)
+        m.sleeping = False                           # a core in WFI runs the fault path at once
+        while len(m.reset_log) == n_resets:
+            b.run_us(b.t_us + 200)
+        waits.append((m.reset_log[-1][0] - t_inj) / PS_PER_US)
+    assert m.fault is None
+    short = [c for c in tim3.cut_pulses if c[1] < pwm_min]
+    print(f"\n{FAULTS} fault resets, {in_pulse} inside a pulse; pulses cut short: {len(tim3.cut_pulses)} "
+          f"({len(short)} below {pwm_min} us); wait before the reset: max {max(waits):.1f} us, "
+          f"mean {sum(waits) / len(waits):.1f} us")
+    assert in_pulse > FAULTS * 0.04                 # the phases did land inside pulses
+    assert short == [], short[:5]
+    assert max(waits) <= 1600.0

@@ -142,7 +142,8 @@ def test_stack_overflow_hits_the_guard(elf):
     (t_reset, cause), = b.m.reset_log
     assert cause == "software"
     trip_us, reset_us = (t_hit - t_inj) / PS_PER_US, (t_reset - t_hit) / PS_PER_US
-    assert reset_us < 20.0, reset_us                      # handler: neutral, record, SYSRESETREQ
+    # handler: neutral, the pulse in progress ends (board_pwm_quiet: at most 1.6 ms), record, SYSRESETREQ
+    assert reset_us < 1620.0, reset_us
     # between the fault and the reset the pulse was set to neutral; after it, no pulses, then neutral
     assert all(o is None or o[1] == 1500.0 for t, o in lp.tim3.trace if t >= t_reset)
     lp.run_until_us(b.t_us + 4_500_000)
