@@ -49,6 +49,19 @@ static void lock(void)
     FLASH_CR = (FLASH_CR & ~(FLASH_CR_PG | FLASH_CR_SER | FLASH_CR_SNB_MASK)) | FLASH_CR_LOCK;
 }
 
+/* After an erase the ART caches may hold lines of the erased sector (RM0090 3.5.2: "the instruction and
+ * data caches should be flushed"; ST's HAL resets them after every erase): both caches off, ICRST and
+ * DCRST set and cleared (only allowed with the cache off, RM0090 3.9.1), then on again as they were. */
+static void cache_reset(void)
+{
+    uint32_t acr = FLASH_ACR & ~(FLASH_ACR_ICRST | FLASH_ACR_DCRST);
+    uint32_t off = acr & ~(FLASH_ACR_ICEN | FLASH_ACR_DCEN);
+    FLASH_ACR = off;
+    FLASH_ACR = off | FLASH_ACR_ICRST | FLASH_ACR_DCRST;
+    FLASH_ACR = off;
+    FLASH_ACR = acr;
+}
+
 int board_flash_erase_sector(uint32_t snb)
 {
     int r;
@@ -64,6 +77,7 @@ int board_flash_erase_sector(uint32_t snb)
     FLASH_CR |= FLASH_CR_STRT;
     r = wait_idle();
     lock();
+    cache_reset();
     (void)board_watchdog_start();                /* the profile's timeout again */
     return r;
 }

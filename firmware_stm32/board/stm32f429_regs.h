@@ -179,6 +179,8 @@
 #define FLASH_ACR_PRFTEN         (1u << 8)
 #define FLASH_ACR_ICEN           (1u << 9)
 #define FLASH_ACR_DCEN           (1u << 10)
+#define FLASH_ACR_ICRST          (1u << 11)   /* write only while ICEN = 0 (RM0090 3.9.1) */
+#define FLASH_ACR_DCRST          (1u << 12)   /* write only while DCEN = 0 */
 #define FLASH_OPTCR              MMIO32(FLASH_R_BASE + 0x14u)
 #define FLASH_OPTCR_WDG_SW       (1u << 5)    /* option byte: 0 = hardware watchdog (IWDG on from reset) */
 #define FLASH_KEYR               MMIO32(FLASH_R_BASE + 0x04u)

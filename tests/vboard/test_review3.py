@@ -283,3 +283,29 @@ def test_fault_reset_never_cuts_a_pulse(elf):
     assert in_pulse > FAULTS * 0.04                 # the phases did land inside pulses
     assert short == [], short[:5]
     assert max(waits) <= 1600.0
+
+
+# ---- item 7: the cache reset after an erase ------------------------------------------------------------
+
+def test_sector_erase_resets_the_caches(elf, tmp_path):
+    """A PARAM_SET that needs a sector erase (sector 0 full, sector 1 not blank): after the erase the image
+    resets the I- and D-cache (ICRST/DCRST with ICEN/DCEN off, RM0090 3.5.2, 3.9.1), clears the reset bits
+    and turns the caches on again; the FLASH model notes a reset bit written with its cache on."""
+    from pymavlink.dialects.v20 import common as m2
+    from host.vboard.clock import ParamFlash
+    from tests.vboard.test_param_flash import session
+
+    f = tmp_path / "flash.bin"
+    full_log(f, 1)
+    data = bytearray(f.read_bytes())
+    data[ParamFlash.SECTOR:ParamFlash.SECTOR + 8] = b"\x00" * 8
+    f.write_bytes(bytes(data))
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    lp, out = session(elf, f, disarm, m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9),
+                      until_us=5_000_000)
+    fl = lp.board.flash
+    assert fl.erases == 1
+    kinds = sorted(k for _, k in fl.cache_resets)
+    assert kinds == ["D", "I"], fl.cache_resets
+    assert fl.acr & 0x700 == 0x700 and not fl.acr & 0x1800          # PRFTEN, ICEN, DCEN on; resets cleared
+    assert not [n for n in fl.notes if "ICRST" in n or "DCRST" in n or "reset bit" in n]
