@@ -209,11 +209,21 @@ class FlashIface(Reg):
 
     name = "FLASH"
     KEY1, KEY2 = 0x45670123, 0xCDEF89AB
+    # DS9405 table "Flash memory programming", parallelism x32 (2.7-3.6 V): word program 16 us typical,
+    # 100 us maximum; 128 KB sector erase 1 s typical, 2 s maximum (docs/board.md)
+    TIMING = {"typ": {"program_us": 16.0, "erase_128k_us": 1_000_000.0},
+              "max": {"program_us": 100.0, "erase_128k_us": 2_000_000.0}}
 
-    def __init__(self, m, rcc, hw_watchdog=False, param=None):
+    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ"):
         super().__init__(m)
         rcc.flash = self
         self.param = param
+        if isinstance(timing, str):
+            if timing not in self.TIMING:
+                raise ValueError(f"flash_timing: 'typ', 'max' or a dict of program_us, erase_128k_us (got {timing!r})")
+            timing = self.TIMING[timing]
+        self.program_us, self.erase_us = float(timing["program_us"]), float(timing["erase_128k_us"])
+        self.busy = []                  # (t_start_ps, t_end_ps, what) of every operation: BSY set in between
         # OPTCR as loaded from the option bytes (RM0090 3.9.10): reset value 0x0FFFAAED, WDG_SW
         # (bit 5) 0 when the hardware watchdog option is programmed
         self.optcr = 0x0FFFAAED & ~(0x20 if hw_watchdog else 0)
@@ -225,6 +235,7 @@ class FlashIface(Reg):
         self.sr = 0
         self._key = 0                   # KEYR sequence: 0 none, 1 KEY1 seen, -1 locked until reset
         self.erases = self.programs = 0
+        self.bsy_until = 0              # ps: BSY reads 1 until then
         self.cache_resets = []          # (t_ps, "I" or "D"): ICRST/DCRST set with the cache off
         self.m.set_cpi(ws=0)
 
@@ -232,7 +243,13 @@ class FlashIface(Reg):
         if off == 0x14:
             return self.optcr
         if off == 0x0C:
-            return self.sr
+            now = self.m.now_ps()
+            if now < self.bsy_until and self.m.mmio_repeat >= 2:
+                # a loop polling BSY (code outside the busy bank): let time pass to the end or the next event
+                t_ev = self.m.next_event_t()
+                self.m.skip_to(min(self.bsy_until, t_ev) if t_ev is not None else self.bsy_until)
+                now = self.m.now_ps()
+            return self.sr | ((now < self.bsy_until) << 16)
         if off == 0x10:
             return self.cr
         if off != 0:
@@ -272,7 +289,7 @@ class FlashIface(Reg):
                                    m.image.symbolize(m.pc), f"SNB {snb}")
                     self.param.erase(snb - 10)
                     self.erases += 1
-                    self.sr |= 0x1       # EOP
+                    self._operation(self.erase_us, f"erase sector {snb}")
             return
         if off != 0:
             self.bad("write", off, value)
@@ -302,7 +319,23 @@ class FlashIface(Reg):
             return
         self.param.program(addr_off, size, value)
         self.programs += 1
-        self.sr |= 0x1
+        self._operation(self.program_us, "program")
+
+    def _operation(self, dur_us, what):
+        """An erase or program of dur_us: BSY set meanwhile (RM0090 3.9.5); EOP at the end only with EOPIE
+        (RM0090 3.9.5: "set only if the end of operation interrupts are enabled"). The core stalls on every
+        fetch from the bank being written (RM0090 3.5.3, 3.5.4): the parameter sectors are in bank 1 with the
+        code on the 1 MB single-bank part, so no instruction runs until the operation ends."""
+        m = self.m
+        t0 = max(m.now_ps(), self.bsy_until)
+        self.bsy_until = t0 + int(dur_us * 1e6)
+        self.busy.append((t0, self.bsy_until, what))
+        if self.cr & (1 << 24):
+            m.at(self.bsy_until, lambda: setattr(self, "sr", self.sr | 0x1))
+        if self.same_bank_as_code:
+            m.stall_until(self.bsy_until)
+
+    same_bank_as_code = True            # the 1 MB single-bank map (DB1M = 0): sectors 10, 11 share bank 1
 
 
 class ParamFlash:

@@ -114,7 +114,9 @@ class Machine:
         self.resets = 0
         self.on_reset = []
         self._reset_req = None
+        self._stall_until = None         # ps: the core fetches nothing until then (a flash operation)
         self.reset_log: list = []          # (t_ps, cause)
+        self.stalls: list = []             # (t_from_ps, t_to_ps) of core stalls (flash operations)
         self._wfi_hit = False
         # counter
         self._lib = hook_lib()
@@ -425,6 +427,7 @@ class Machine:
         self.pending.clear()
         self.active.clear()
         self.sleeping = False
+        self._stall_until = None
         for p in self.periphs:
             if hasattr(p, "reset"):
                 p.reset(cause)
@@ -440,6 +443,15 @@ class Machine:
         if cause != "power-on":
             self.resets += 1
         self.counter.limit = self.counter.count
+
+    def stall_until(self, t_ps: int) -> None:
+        """The core stalls until t_ps (an instruction fetch from a flash bank that is being written): no
+        instruction and no exception entry (its vector fetch stalls too); time and the peripherals go on."""
+        self._stall_until = max(self._stall_until or 0, int(t_ps))
+        self.stalls.append((self.now_ps(), int(t_ps)))
+        # at the end of this translated block (a few instructions at most): uc.emu_stop() inside an MMIO
+        # write makes Unicorn execute the store again when it resumes
+        self.counter.limit = min(self.counter.limit, self.counter.count)
 
     def request_reset(self, cause: str) -> None:
         """A reset from a peripheral (watchdog) or SYSRESETREQ: taken at the next stop."""
@@ -459,6 +471,15 @@ class Machine:
                 continue
             if self.fault:
                 raise self.fault
+            if self._stall_until is not None:
+                now = self.now_ps()
+                if now < self._stall_until:
+                    t_next = self._next_event_t()
+                    self.skip_to(min(x for x in (t_next, self._stall_until, t_end_ps) if x is not None))
+                    if self.now_ps() >= t_end_ps:
+                        return
+                    continue
+                self._stall_until = None
             held = self._take_exception()
             if self.fault:
                 raise self.fault

@@ -309,3 +309,52 @@ def test_sector_erase_resets_the_caches(elf, tmp_path):
     assert kinds == ["D", "I"], fl.cache_resets
     assert fl.acr & 0x700 == 0x700 and not fl.acr & 0x1800          # PRFTEN, ICEN, DCEN on; resets cleared
     assert not [n for n in fl.notes if "ICRST" in n or "DCRST" in n or "reset bit" in n]
+
+
+# ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
+
+def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_counted(elf, tmp_path):
+    """A PARAM_SET that needs a sector erase, with the flash at DS9405's maximum times (2 s a 128 KB sector,
+    100 us a word) and the LSI at 47 kHz: BSY is set for 2 s and the core (fetching from the same bank on
+    the 1 MB single-bank map) runs nothing meanwhile; the stretched watchdog does not fire; uplink bytes
+    that arrive during the stall overrun the USART, and the image counts them (uart_rx_dropped): the loss is
+    reported, not silent. The old model finished every operation at once, which hid all of it."""
+    from pymavlink.dialects.v20 import common as m2
+    from host.plant import load_plant
+    from host.vboard.clock import ParamFlash
+    from host.vboard.loop import ElfLoop
+
+    f = tmp_path / "flash.bin"
+    full_log(f, 1)
+    data = bytearray(f.read_bytes())
+    data[ParamFlash.SECTOR:ParamFlash.SECTOR + 8] = b"\x00" * 8
+    f.write_bytes(bytes(data))
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf,
+                 board_args={"param_file": f, "flash_timing": "max", "lsi_hz": LSI_MAX_HZ})
+    lp.boot()
+    lp.run_until_us(4_000_000)
+    b = lp.board
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    b.usart.give(disarm.pack(gcs) + m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9).pack(gcs))
+    t = b.t_us
+    while not [x for x in b.flash.busy if x[2].startswith("erase")] and b.t_us < t + 1_000_000:
+        lp.run_until_us(b.t_us + 1000)
+    (t0, t1, what), = [x for x in b.flash.busy if x[2].startswith("erase")]
+    assert what == "erase sector 11" and (t1 - t0) / PS_PER_MS == 2000.0
+    i0, err0, ore0 = b.m.instructions, b.board_diag()["uart_rx_dropped"], b.usart.rx_overruns
+    burst = b"".join(m2.MAVLink_param_request_read_message(1, 1, b"GATE_NOISE_M", -1).pack(gcs) for _ in range(4))
+    b.usart.give(burst)                          # arrives while the core is stalled
+    lp.run_until_us(t1 / PS_PER_US - 10)
+    assert b.m.instructions - i0 < 50            # stalled: at most the rest of a translated block ran
+    lp.run_until_us(t1 / PS_PER_US + 1_000_000)
+    d = b.board_diag()
+    assert b.m.reset_log == [] and b.iwdg.expiries == 0
+    assert any((s1 - s0) / PS_PER_MS == 2000.0 for s0, s1 in b.m.stalls)
+    lost, ore = d["uart_rx_dropped"] - err0, b.usart.rx_overruns - ore0
+    print(f"\nerase 2000 ms (BSY, core stalled), {len(burst)} uplink bytes sent during it: {ore} lost to "
+          f"overrun in the USART, {lost} overrun(s) counted by the image (uart_rx_dropped); "
+          f"watchdog slack {b.iwdg.min_slack_ps / PS_PER_MS:.0f} ms")
+    assert ore == len(burst) - 1 and lost >= 1       # one byte waits in DR, the rest overrun
+    raw = f.read_bytes()[ParamFlash.SECTOR:]
+    assert struct.unpack("<I", raw[:4])[0] >> 16 == 0xA5C0   # the record went to sector 11 after the erase
