@@ -77,6 +77,8 @@ class RCC(Reg):
     def _retree(self):
         t = self.tree()
         self.m.set_hclk(t["hclk_hz"])
+        for tim in getattr(self, "timers", ()):
+            tim.clock_changed(t["tim_apb1_hz"])
 
     def _check_switch(self):
         """Limits of RM0090 sections 3.5.1, 5.1.4 and 6.3.2 at the moment SYSCLK comes from the PLL."""

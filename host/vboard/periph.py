@@ -126,7 +126,7 @@ class TIM(Reg):
     loads PSC always, ARR when ARPE = 1 and CCRx when OCxPE = 1 from their preload registers
     (section 18.3.2, 18.3.9), otherwise writes take effect at once. Channel 1 in PWM mode 1
     (OC1M = 110) with CC1E drives its pin high while CNT < CCR1: pulse = CCR1 ticks, period =
-    ARR + 1 ticks. The timer clock is RCC's tim_apb1_hz at the time the counter starts."""
+    ARR + 1 ticks. The timer clock is RCC's tim_apb1_hz, followed when it changes (clock_changed)."""
 
     def __init__(self, m, rcc, n, enbit):
         super().__init__(m, rcc, 0x40, enbit)
@@ -139,7 +139,22 @@ class TIM(Reg):
         # (t_ps, high_us, pulse_us): CH1 pulses cut short on the pin -- the output stopped (a reset, the pin
         # taken from the timer, the counter stopped) while the pin was high, after high_us of pulse_us
         self.cut_pulses: list = []
+        if not hasattr(rcc, "timers"):
+            rcc.timers = []
+        rcc.timers.append(self)
         self.reset("power-on")
+
+    def clock_changed(self, f_new):
+        """The timer clock changed (a switch of SYSCLK, e.g. to HSI by the clock security system, with the APB1
+        prescaler kept): a running counter goes on from its count at the new rate (RM0090 6.2: the timers are
+        clocked from the APB1 timer clock; nothing latches it at CEN)."""
+        if not (self.cr1 & 1) or not self.f or f_new == self.f or not f_new:
+            return
+        now = self.m.now_ps()
+        self.sync(now)
+        self.cnt0, self.t0 = self.cnt(now), now
+        self.f = f_new
+        self._record(now)
 
     def reset(self, cause):
         if getattr(self, "trace", None):

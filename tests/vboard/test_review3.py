@@ -358,3 +358,26 @@ def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_c
     assert ore == len(burst) - 1 and lost >= 1       # one byte waits in DR, the rest overrun
     raw = f.read_bytes()[ParamFlash.SECTOR:]
     assert struct.unpack("<I", raw[:4])[0] >> 16 == 0xA5C0   # the record went to sector 11 after the erase
+
+
+def test_tim3_counts_at_the_clock_it_has_after_css(elf):
+    """The model change: after the clock security system switches SYSCLK to HSI (APB1 prescaler kept), TIM3
+    counts at 8 MHz (HSI 16 MHz / 4 x 2), not at the 90 MHz latched when its counter started; the same image
+    before the switch counts at 90 MHz. A board that left the pin on the timer would now put out 16.9 ms
+    "pulses" (1500 counts of 90/8 us), which the model shows (the image takes the pin first)."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(100_000)
+    tim3 = b.tim[3]
+    assert tim3.f == 90_000_000
+    assert b.rcc.tree()["tim_apb1_hz"] == 90_000_000
+    # the switch by hand as the CSS makes it (RM0090 6.2.7), without the NMI
+    b.rcc.regs[8] &= ~0xF
+    b.rcc.regs[0] &= ~(1 << 24)
+    b.rcc._retree()
+    assert b.rcc.tree()["tim_apb1_hz"] == 8_000_000 and tim3.f == 8_000_000
+    tick_us = (tim3.psc_a + 1) * 1e6 / tim3.f
+    assert abs(tick_us - 90 / 8) < 1e-9
+    out = tim3.output()
+    assert out is not None and abs(out[1] - 1500 * 90 / 8) < 1e-6      # what the pin would make now

@@ -88,8 +88,11 @@ def test_css_hse_failure_to_neutral_and_reset(elf):
     lp.run_until_us(t_fail + 20_000)
     (t_css, _), = b.rcc.css_events
     after = [(t, o) for t, o in lp.tim3.trace if t >= t_fail * PS_PER_US]
-    assert after and after[0][1] is None                  # pulses stop: the ESC line goes low
-    t_low_us = (after[0][0] - t_css) / PS_PER_US
+    # at the switch TIM3 counts at 8 MHz (HSI / 4 x 2: the timer follows its clock), then the NMI takes the
+    # pin: pulses stop, the ESC line goes low
+    low = [k for k, (t, o) in enumerate(after) if o is None]
+    assert low and all(o[0] > 100_000 for _, o in after[:low[0]]), after[:3]
+    t_low_us = (after[low[0]][0] - t_css) / PS_PER_US
     assert t_low_us < 20.0, t_low_us                      # NMI entry + a few register writes on HSI
     (t_reset, cause), = b.m.reset_log
     assert cause == "software" and (t_reset - t_css) / PS_PER_US < 100.0
@@ -97,7 +100,8 @@ def test_css_hse_failure_to_neutral_and_reset(elf):
     d = b.board_diag()
     assert d["fault_cause"] == FAULT_CSS and d["fault_resets"] == 1
     assert d["clock_status"] == -2 and d["init_errors"] & BOARD_INIT_ERR_CLOCK
-    assert all(o is None for t, o in lp.tim3.trace if t >= t_css)     # never a pulse again on HSI
+    t_low = after[low[0]][0]
+    assert all(o is None for t, o in lp.tim3.trace if t >= t_low)     # never a pulse again on HSI
     assert _pa6_low_output(b) and lp.field("fault_flags") & APP_FAULT_HAL
     test_css_hse_failure_to_neutral_and_reset.measured = (t_low_us, (t_reset - t_css) / PS_PER_US)
 
