@@ -12,6 +12,7 @@ from codegen.resources import firmware_dir
 
 from .core import PS, Machine, Stop
 from .elf import VBoardError, load_image
+from .af_table import af_for
 from .i2c import I2C, BusFaults, SensorBridge
 from .clock import PWR, RCC, FlashIface, ParamFlash
 from .core import PARAM
@@ -89,7 +90,8 @@ class VirtualBoard:
         gb.lines[9] = self.i2c.sda_level
         gb.listeners.append(self.i2c.on_gpio)
         ga = self.gpio[0]
-        self.tim[3].pin_ok = lambda: ga.mode(6) == 2 and ga.af(6) == 2
+        tim3_af = af_for("PA6", "TIM3_CH1")           # DS9405 table 12 (af_table.py)
+        self.tim[3].pin_ok = lambda: ga.mode(6) == 2 and ga.af(6) == tim3_af
         ga.on_config.append(lambda: (self.tim[3].sync(), self.tim[3]._record()))   # PA6 taken from (or given to) the timer
         self.t_main = None
         self.loop_entries = 0
@@ -222,18 +224,22 @@ class VirtualBoard:
                 "first_sample_ms": first}
 
     def pins(self) -> dict:
-        """(mode, otype, af) of each pin of board_config.h's table, as the image set them."""
+        """(mode, otype, af) of each pin of board_config.h's table, as the image set them, against what the pin
+        needs: the alternate function, open-drain for I2C, and the AF number that DS9405 table 12 gives the pin
+        for its function (af_table.py; None when the pin has no such function)."""
         cfg = board_config()
-        pins = {"PWM": ("BOARD_PWM_PORT", "BOARD_PWM_PIN", "BOARD_PWM_AF", 0),
-                "I2C_SCL": ("BOARD_I2C_SCL_PORT", "BOARD_I2C_SCL_PIN", "BOARD_I2C_AF", 1),
-                "I2C_SDA": ("BOARD_I2C_SDA_PORT", "BOARD_I2C_SDA_PIN", "BOARD_I2C_AF", 1),
-                "UART_TX": ("BOARD_UART_TX_PORT", "BOARD_UART_TX_PIN", "BOARD_UART_AF", 0),
-                "UART_RX": ("BOARD_UART_RX_PORT", "BOARD_UART_RX_PIN", "BOARD_UART_AF", 0)}
+        pwm_fn = f"TIM{cfg['BOARD_PWM_TIMER']}_CH{cfg['BOARD_PWM_CHANNEL']}"
+        pins = {"PWM": ("BOARD_PWM_PORT", "BOARD_PWM_PIN", pwm_fn, 0),
+                "I2C_SCL": ("BOARD_I2C_SCL_PORT", "BOARD_I2C_SCL_PIN", "I2C1_SCL", 1),
+                "I2C_SDA": ("BOARD_I2C_SDA_PORT", "BOARD_I2C_SDA_PIN", "I2C1_SDA", 1),
+                "UART_TX": ("BOARD_UART_TX_PORT", "BOARD_UART_TX_PIN", "USART1_TX", 0),
+                "UART_RX": ("BOARD_UART_RX_PORT", "BOARD_UART_RX_PIN", "USART1_RX", 0)}
         out = {}
-        for name, (port, pin, af, od) in pins.items():
+        for name, (port, pin, fn, od) in pins.items():
             g, p = self.gpio[cfg[port]], cfg[pin]
             got = (g.mode(p), g.otype(p), g.af(p))
-            out[name] = {"pin": f"P{'ABCDE'[cfg[port]]}{p}", "want": (2, od, cfg[af]), "got": got}
+            label = f"P{'ABCDE'[cfg[port]]}{p}"
+            out[name] = {"pin": label, "function": fn, "want": (2, od, af_for(label, fn)), "got": got}
         return out
 
 
@@ -261,6 +267,10 @@ def check_problems(fig: dict, profile, board: VirtualBoard | None = None) -> lis
     if board is not None:
         for name, p in board.pins().items():
             if tuple(p["want"]) != tuple(p["got"]):
-                bad.append(f"pin {name} {p['pin']}: (mode, otype, af) = {p['got']} (want {p['want']})")
+                if p["want"][2] is None:
+                    bad.append(f"pin {name} {p['pin']}: has no {p['function']} (DS9405 table 12)")
+                else:
+                    bad.append(f"pin {name} {p['pin']}: (mode, otype, af) = {p['got']} (want {p['want']}: "
+                               f"{p['function']} is AF{p['want'][2]}, DS9405 table 12)")
         bad.extend(f"note: {n}" for n in board.notes() if "clock off" not in n)
     return bad

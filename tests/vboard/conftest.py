@@ -20,6 +20,7 @@ BROKEN = {
     "pll": "-DBOARD_SYSCLK_HZ=168000000u",   # PLLN 336 instead of 360: SYSCLK 168 MHz
     "brr": {"telemetry": {"baud": 57600}},   # BRR for 57600 baud on the default profile's 9600 baud radio
     "psc": "-DBOARD_PWM_TICK_HZ=500000u",    # PSC 179: a 2 us tick, CCR 1500 = 3 ms
+    "af": "-DBOARD_PWM_PORT=BOARD_PORT_A -DBOARD_PWM_PIN=6 -DBOARD_PWM_AF=1",  # PA6 in AF1 (TIM1_BKIN), not AF2 (TIM3_CH1): no pulses on the pin
 }
 
 

@@ -381,3 +381,27 @@ def test_tim3_counts_at_the_clock_it_has_after_css(elf):
     assert abs(tick_us - 90 / 8) < 1e-9
     out = tim3.output()
     assert out is not None and abs(out[1] - 1500 * 90 / 8) < 1e-6      # what the pin would make now
+
+
+# ---- pins: the AF numbers from the datasheet, not from board_config.h ------------------------------------
+
+def test_wrong_af_number_is_caught_from_the_datasheet_table(images, monkeypatch):
+    """An image whose PWM pin gets AF1 (PA6's TIM1_BKIN) instead of AF2 (TIM3_CH1): the check wants the AF
+    that DS9405 table 12 gives PA6 for TIM3_CH1 and reports the pin, and the TIM3 model puts out no pulses
+    there. The old check took the wanted AF from board_config.h, so the same mistake made in board_config.h
+    itself compared with itself and passed: shown with board_config.h's value replaced by the wrong one."""
+    from host.vboard import board as vb
+    from host.vboard.af_table import af_for
+
+    b = vb.VirtualBoard(images["af"])
+    b.run_us(100_000)
+    assert b.tim[3].output() is None                        # the ESC sees no pulses
+    pwm = b.pins()["PWM"]
+    assert pwm["got"] == (2, 0, 1) and pwm["want"] == (2, 0, af_for("PA6", "TIM3_CH1")) == (2, 0, 2)
+    cfg = vb.board_config()
+    monkeypatch.setattr(vb, "board_config", lambda path=None: {**cfg, "BOARD_PWM_AF": 1})
+    assert vb.board_config()["BOARD_PWM_AF"] == pwm["got"][2]   # what the old check compared with: equal
+    bad = vb.check_problems(b.check(), load_profile(), b)
+    assert [ln for ln in bad if ln.startswith("pin PWM PA6")] == \
+        ["pin PWM PA6: (mode, otype, af) = (2, 0, 1) (want (2, 0, 2): TIM3_CH1 is AF2, DS9405 table 12)"]
+    assert af_for("PA5", "TIM3_CH1") is None and af_for("PB8", "I2C1_SCL") == 4 and af_for("PA9", "USART1_TX") == 7
