@@ -274,7 +274,8 @@ class Machine:
         return self.counter.count
 
     def now_ps(self) -> int:
-        return self.base_ps + (self.cycles - self.cyc0) * PS // self.hclk
+        cyc = self._cyc_base + (self.counter.count - self._cnt_base) * self._cpi_eff + self.skipped
+        return self.base_ps + (cyc - self.cyc0) * PS // self.hclk
 
     def now_us(self) -> float:
         return self.now_ps() / 1e6
@@ -428,6 +429,9 @@ class Machine:
         self.active.clear()
         self.sleeping = False
         self._stall_until = None
+        for p in self.periphs:
+            if hasattr(p, "pre_reset"):
+                p.pre_reset()
         for p in self.periphs:
             if hasattr(p, "reset"):
                 p.reset(cause)

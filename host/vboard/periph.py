@@ -156,10 +156,13 @@ class TIM(Reg):
         self.f = f_new
         self._record(now)
 
-    def reset(self, cause):
-        if getattr(self, "trace", None):
-            self.sync()
+    def pre_reset(self):
+        """Just before a reset (every model still as it was): the overflows up to now, and a pulse the reset cuts."""
+        self.sync()
+        if self.trace:
             self._cut_check(self.m.now_ps(), self.trace[-1][1], None)
+
+    def reset(self, cause):
         self.cr1 = self.dier = self.sr = self.ccmr1 = self.ccmr2 = self.ccer = 0
         self.psc = self.psc_a = 0
         self.arr = self.arr_a = 0xFFFFFFFF if self.bits32 else 0xFFFF

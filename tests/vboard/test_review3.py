@@ -302,7 +302,7 @@ def test_sector_erase_resets_the_caches(elf, tmp_path):
     f.write_bytes(bytes(data))
     disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
     lp, out = session(elf, f, disarm, m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9),
-                      until_us=5_000_000)
+                      until_us=6_500_000)                # the erase stalls the core for 1 s (DS9405 typical)
     fl = lp.board.flash
     assert fl.erases == 1
     kinds = sorted(k for _, k in fl.cache_resets)
