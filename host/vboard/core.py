@@ -95,6 +95,13 @@ class Machine:
         # time
         self.skipped = 0
         self.cyc0 = 0
+        # cycles per instruction: `cpi` (1 unless a test asks for more: silicon's average is above 1),
+        # plus the flash wait states while the ART instruction cache is off (FlashIface sets `ws`)
+        self.cpi = 1
+        self.ws = 0
+        self._cpi_eff = 1
+        self._cyc_base = 0               # cycles of the instructions counted before the last CPI change
+        self._cnt_base = 0
         self.base_ps = 0
         self.hclk = 16_000_000
         self.events: list = []
@@ -107,7 +114,9 @@ class Machine:
         self.resets = 0
         self.on_reset = []
         self._reset_req = None
+        self._stall_until = None         # ps: the core fetches nothing until then (a flash operation)
         self.reset_log: list = []          # (t_ps, cause)
+        self.stalls: list = []             # (t_from_ps, t_to_ps) of core stalls (flash operations)
         self._wfi_hit = False
         # counter
         self._lib = hook_lib()
@@ -238,14 +247,35 @@ class Machine:
     # ---- time --------------------------------------------------------------------------------
     @property
     def cycles(self) -> int:
-        return self.counter.count + self.skipped
+        return self._cyc_base + (self.counter.count - self._cnt_base) * self._cpi_eff + self.skipped
+
+    def set_cpi(self, cpi: int | None = None, ws: int | None = None) -> None:
+        """Cycles per instruction: `cpi` (the core's average), `ws` flash wait states added to every
+        instruction while the ART cache is off (RM0090 3.5.2: with ICEN and PRFTEN the fetches from
+        flash hit the cache and the prefetch buffer; this model takes them as hits)."""
+        if cpi is not None:
+            if int(cpi) != cpi or not 1 <= cpi <= 16:
+                raise VBoardError(f"cpi: a whole number of cycles per instruction, 1..16 (got {cpi})")
+            self.cpi = int(cpi)
+        if ws is not None:
+            self.ws = int(ws)
+        eff = self.cpi + self.ws
+        if eff != self._cpi_eff:
+            cyc = self.cycles
+            self._cnt_base, self._cyc_base = self.counter.count, cyc - self.skipped
+            self._cpi_eff = eff
+
+    def _instr(self, n_cycles: int) -> int:
+        """Instructions that take at least n_cycles (the counter's limit is in instructions)."""
+        return -(-n_cycles // self._cpi_eff)
 
     @property
     def instructions(self) -> int:
         return self.counter.count
 
     def now_ps(self) -> int:
-        return self.base_ps + (self.cycles - self.cyc0) * PS // self.hclk
+        cyc = self._cyc_base + (self.counter.count - self._cnt_base) * self._cpi_eff + self.skipped
+        return self.base_ps + (cyc - self.cyc0) * PS // self.hclk
 
     def now_us(self) -> float:
         return self.now_ps() / 1e6
@@ -273,7 +303,7 @@ class Machine:
         self._seq += 1
         heapq.heappush(self.events, (ev.t, self._seq, ev))
         if self.events[0][2] is ev:
-            self.counter.limit = min(self.counter.limit, self.counter.count + max(1, self.cycles_until(ev.t)))
+            self.counter.limit = min(self.counter.limit, self.counter.count + max(1, self._instr(self.cycles_until(ev.t))))
         return ev
 
     def after_us(self, us: float, fn) -> Event:
@@ -398,6 +428,10 @@ class Machine:
         self.pending.clear()
         self.active.clear()
         self.sleeping = False
+        self._stall_until = None
+        for p in self.periphs:
+            if hasattr(p, "pre_reset"):
+                p.pre_reset()
         for p in self.periphs:
             if hasattr(p, "reset"):
                 p.reset(cause)
@@ -413,6 +447,15 @@ class Machine:
         if cause != "power-on":
             self.resets += 1
         self.counter.limit = self.counter.count
+
+    def stall_until(self, t_ps: int) -> None:
+        """The core stalls until t_ps (an instruction fetch from a flash bank that is being written): no
+        instruction and no exception entry (its vector fetch stalls too); time and the peripherals go on."""
+        self._stall_until = max(self._stall_until or 0, int(t_ps))
+        self.stalls.append((self.now_ps(), int(t_ps)))
+        # at the end of this translated block (a few instructions at most): uc.emu_stop() inside an MMIO
+        # write makes Unicorn execute the store again when it resumes
+        self.counter.limit = min(self.counter.limit, self.counter.count)
 
     def request_reset(self, cause: str) -> None:
         """A reset from a peripheral (watchdog) or SYSRESETREQ: taken at the next stop."""
@@ -432,6 +475,15 @@ class Machine:
                 continue
             if self.fault:
                 raise self.fault
+            if self._stall_until is not None:
+                now = self.now_ps()
+                if now < self._stall_until:
+                    t_next = self._next_event_t()
+                    self.skip_to(min(x for x in (t_next, self._stall_until, t_end_ps) if x is not None))
+                    if self.now_ps() >= t_end_ps:
+                        return
+                    continue
+                self._stall_until = None
             held = self._take_exception()
             if self.fault:
                 raise self.fault
@@ -446,7 +498,7 @@ class Machine:
                 else:
                     self.skip_to(t_next)
                     continue
-            n = max(1, self.cycles_until(t_next))
+            n = max(1, self._instr(self.cycles_until(t_next)))
             if held:
                 n = min(n, 64)
             self.counter.limit = self.counter.count + n

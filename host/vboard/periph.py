@@ -52,6 +52,7 @@ class GPIO(Reg):
         self.name = f"GPIO{'ABCDEFGHIJK'[port]}"
         self.lines = {}                 # pin -> callable giving False while something external holds it low
         self.listeners = []             # fn(port, pin, level) on a change of a driven level
+        self.on_config = []             # fn() after a write of MODER or AFRL/AFRH (a pin changes function)
         self.reset("power-on")
 
     def reset(self, cause):
@@ -107,6 +108,9 @@ class GPIO(Reg):
             self.r[0x14] = odr
         else:
             self.r[off] = value
+        if off in (0x00, 0x20, 0x24):
+            for fn in self.on_config:
+                fn()
         if before is not None:
             for p in range(16):
                 lv = self.level(p)
@@ -122,7 +126,7 @@ class TIM(Reg):
     loads PSC always, ARR when ARPE = 1 and CCRx when OCxPE = 1 from their preload registers
     (section 18.3.2, 18.3.9), otherwise writes take effect at once. Channel 1 in PWM mode 1
     (OC1M = 110) with CC1E drives its pin high while CNT < CCR1: pulse = CCR1 ticks, period =
-    ARR + 1 ticks. The timer clock is RCC's tim_apb1_hz at the time the counter starts."""
+    ARR + 1 ticks. The timer clock is RCC's tim_apb1_hz, followed when it changes (clock_changed)."""
 
     def __init__(self, m, rcc, n, enbit):
         super().__init__(m, rcc, 0x40, enbit)
@@ -132,7 +136,31 @@ class TIM(Reg):
         self.trace: list = []            # (t_ps, (period_us, pulse_us) or None): changes of the CH1 output
         self.pin_ok = lambda: True
         self.on_ccr1 = []                # fn(value) on each CCR1 write
+        # (t_ps, high_us, pulse_us): CH1 pulses cut short on the pin -- the output stopped (a reset, the pin
+        # taken from the timer, the counter stopped) while the pin was high, after high_us of pulse_us
+        self.cut_pulses: list = []
+        if not hasattr(rcc, "timers"):
+            rcc.timers = []
+        rcc.timers.append(self)
         self.reset("power-on")
+
+    def clock_changed(self, f_new):
+        """The timer clock changed (a switch of SYSCLK, e.g. to HSI by the clock security system, with the APB1
+        prescaler kept): a running counter goes on from its count at the new rate (RM0090 6.2: the timers are
+        clocked from the APB1 timer clock; nothing latches it at CEN)."""
+        if not (self.cr1 & 1) or not self.f or f_new == self.f or not f_new:
+            return
+        now = self.m.now_ps()
+        self.sync(now)
+        self.cnt0, self.t0 = self.cnt(now), now
+        self.f = f_new
+        self._record(now)
+
+    def pre_reset(self):
+        """Just before a reset (every model still as it was): the overflows up to now, and a pulse the reset cuts."""
+        self.sync()
+        if self.trace:
+            self._cut_check(self.m.now_ps(), self.trace[-1][1], None)
 
     def reset(self, cause):
         self.cr1 = self.dier = self.sr = self.ccmr1 = self.ccmr2 = self.ccer = 0
@@ -177,6 +205,7 @@ class TIM(Reg):
             self.sr |= 1
             self.t0, self.cnt0 = t_ov, 0
             self._update()
+            self._last_update_t = t_ov
             self._record(t_ov)
             top = self.arr_a + 1
             n = self._ticks(t)
@@ -216,7 +245,23 @@ class TIM(Reg):
     def _record(self, t=None):
         o = self.output()
         if not self.trace or self.trace[-1][1] != o:
-            self.trace.append((self.m.now_ps() if t is None else t, o))
+            t = self.m.now_ps() if t is None else t
+            if self.trace:
+                self._cut_check(t, self.trace[-1][1], o)
+            self.trace.append((t, o))
+
+    def _cut_check(self, t, old, new):
+        """The output changes from `old` to `new` at t: was a pulse in progress cut short?"""
+        if old is None or self.halted or not self.f:
+            return
+        if t == getattr(self, "_last_update_t", None):
+            return                                      # at an update event: the new frame starts with its pulse
+        tick_us = (self.psc_a + 1) * 1e6 / self.f
+        tps = (self.psc_a + 1) * PS / self.f
+        high_us = int((t - self.t0) // tps + self.cnt0) % (self.arr_a + 1) * tick_us if self.cr1 & 1 else \
+            self.cnt0 * tick_us
+        if high_us < old[1] and (new is None or new[1] <= high_us):
+            self.cut_pulses.append((t, high_us, old[1]))
 
     OFFS = {0x00: "cr1", 0x04: "cr2", 0x08: "smcr", 0x0C: "dier", 0x10: "sr", 0x14: "egr", 0x18: "ccmr1",
             0x1C: "ccmr2", 0x20: "ccer", 0x24: "cnt", 0x28: "psc", 0x2C: "arr", 0x34: "ccr1", 0x38: "ccr2",
@@ -331,6 +376,7 @@ class IWDG(Reg):
         self._rcc = rcc
         self.hw = hw
         self.expiries = 0
+        self.min_slack_ps = None        # the least time left before expiry seen at a reload (a test's margin)
         self.reset("power-on")
 
     def reset(self, cause):
@@ -350,7 +396,11 @@ class IWDG(Reg):
         return 4 * (1 << self.pr_a) * (self.rlr_a + 1) * PS // self.lsi_hz
 
     def _reload(self):
-        self.deadline = self.m.now_ps() + self.timeout_ps()
+        now = self.m.now_ps()
+        if self.deadline is not None:
+            slack = self.deadline - now
+            self.min_slack_ps = slack if self.min_slack_ps is None else min(self.min_slack_ps, slack)
+        self.deadline = now + self.timeout_ps()
         if self.ev is None:
             self.ev = self.m.at(self.deadline, self._check)
 

@@ -1,0 +1,407 @@
+"""The board-layer review of issue 24 on the virtual board: each finding shown fixed, and each model change
+that made it visible shown to catch the old behaviour.
+
+Boot under the watchdog with a full parameter log at CPI 3 (bug 1); an I2C read right after a bus recovery
+(bug 2; the model keeps clocking after a NACK, as the silicon does); a fault reset at any phase of the ESC
+pulse (risk 3); the cache reset after a sector erase (item 7).
+"""
+import struct
+import zlib
+
+import pytest
+
+from codegen.contract import PARAMS, params_layout
+from codegen.profile import load_profile
+
+PS_PER_MS = 10**9
+PS_PER_US = 10**6
+LSI_MAX_HZ = 47_000            # DS9405 table 35 (LSI): 17..47 kHz
+
+
+def _layout_and_defaults():
+    prof = load_profile()
+    tun = list(getattr(prof, "tunable", ()) or ())
+    n = len(PARAMS) + len(tun)
+    layout = (params_layout() ^ ((n - len(PARAMS)) << 8)) & 0xFFFF
+    return layout, n, [q.default_in(prof) for q in PARAMS] + [t.default for t in tun]
+
+
+def full_log(path, sectors=2, last_value=None):
+    """Both parameter sectors (or the first `sectors`) full of good records, sequence numbers rising across
+    them; the last record's GATE_NOISE_M is last_value when given. Returns records per sector."""
+    from host.vboard.clock import ParamFlash
+
+    layout, n, vals = _layout_and_defaults()
+    words = 3 + n + 1
+    per = ParamFlash.SECTOR // (4 * words)
+    data = bytearray(b"\xff" * (2 * ParamFlash.SECTOR))
+    seq = 1
+    i_noise = [q.name for q in PARAMS].index("GATE_NOISE_M")
+    for s in range(sectors):
+        for k in range(per):
+            v = list(vals)
+            if last_value is not None and s == sectors - 1 and k == per - 1:
+                v[i_noise] = last_value
+            body = struct.pack("<3I", 0xA5C00000 | layout, seq, n) + struct.pack(f"<{n}f", *v)
+            o = s * ParamFlash.SECTOR + k * 4 * words
+            data[o:o + 4 * words] = body + struct.pack("<I", zlib.crc32(body))
+            seq += 1
+    path.write_bytes(bytes(data))
+    return per
+
+
+# ---- bug 1: the boot scan of the parameter log under the watchdog --------------------------------------
+
+@pytest.mark.parametrize("sectors", [1, 2])
+def test_full_log_boots_on_hsi_at_the_fastest_lsi_and_cpi_3(elf, tmp_path, sectors):
+    """A full log (one sector, and both), no crystal (HSI), the LSI at its datasheet maximum (the watchdog's
+    shortest timeout) and 3 cycles per instruction: the image reaches the superloop without a watchdog
+    reset; the least time the watchdog had left at a reload is the margin (printed)."""
+    from host.vboard.board import VirtualBoard
+
+    f = tmp_path / "flash.bin"
+    full_log(f, sectors)
+    b = VirtualBoard(elf, hse_ok=False, lsi_hz=LSI_MAX_HZ, cpi=3, param_file=f)
+    t = 0
+    while b.t_main is None and t < 4000:
+        t += 100
+        b.run_us(t * 1000)
+    b.run_us(b.t_us + 50_000)                   # some superloop passes: reloads every pass
+    assert b.t_main is not None and b.m.reset_log == [] and b.iwdg.expiries == 0
+    timeout_ms = b.iwdg.timeout_ps() / PS_PER_MS
+    margin_ms = b.iwdg.min_slack_ps / PS_PER_MS
+    print(f"\nlog of {sectors} full sector(s), HSI, LSI {LSI_MAX_HZ} Hz, CPI 3: watchdog {timeout_ms:.1f} ms, "
+          f"least time left at a reload {margin_ms:.1f} ms ({100 * margin_ms / timeout_ms:.0f} %), "
+          f"superloop at {b.t_main / PS_PER_MS:.1f} ms")
+    assert margin_ms > 0.25 * timeout_ms       # a quarter of the timeout to spare at CPI 3
+    assert b.board_diag()["clock_status"] == -2
+
+
+def test_the_scan_finds_the_newest_record_of_a_full_log(elf, tmp_path):
+    """Both sectors full, the newest record (the last of sector 1) has GATE_NOISE_M 0.007: that is what the
+    image loads (the scan starts at the newer sector and need not read the older one)."""
+    from host.vboard.loop import ElfLoop
+    from host.plant import load_plant
+    from pymavlink.dialects.v20 import common as m2
+
+    f = tmp_path / "flash.bin"
+    full_log(f, 2, last_value=0.007)
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf, board_args={"param_file": f})
+    lp.boot()
+    lp.run_until_us(1_000_000)
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    lp.board.usart.give(m2.MAVLink_param_request_read_message(1, 1, b"GATE_NOISE_M", -1).pack(gcs))
+    lp.run_until_us(1_500_000)
+    rx = m2.MAVLink(None)
+    rx.robust_parsing = True
+    got = [m.param_value for m in rx.parse_buffer(bytes(lp.board.usart.tx_bytes)) or []
+           if m.get_type() == "PARAM_VALUE" and m.param_id == "GATE_NOISE_M"]
+    assert got and abs(got[-1] - 0.007) < 1e-7
+
+
+def test_cpi_setting_slows_the_core(elf):
+    """The model change: at CPI 3 the HSE time-out (a poll count) lasts three times as long as at CPI 1."""
+    from host.vboard.board import VirtualBoard
+    from host.vboard.elf import VBoardError
+
+    t_sw = {}
+    for cpi in (1, 3):
+        b = VirtualBoard(elf, hse_ok=False, cpi=cpi)
+        hit = []
+        b.m.add_code_hook(b.image.func_range("board_time_init")[0], lambda: hit.append(b.m.now_ps()))
+        while not hit:
+            b.run_us(b.t_us + 50_000)
+        t_sw[cpi] = hit[0]
+    assert abs(t_sw[3] / t_sw[1] - 3.0) < 0.01, t_sw
+    with pytest.raises(VBoardError, match="cpi"):
+        VirtualBoard(elf, cpi=0)
+
+
+# ---- bug 2: an I2C read right after a bus recovery ------------------------------------------------------
+
+def _inject_busy_before_d1_read(b):
+    """When the driver commands the ADC read of a D1 conversion, the sensor holds SDA low for 3 SCL clocks:
+    the read's begin() sees BUSY, runs the bus recovery (which frees it) and then reads. Returns a dict that
+    gets 'want' (the 24-bit D1 the sensor sent) and 't' (when it was read)."""
+    bridge, faults = b.i2c.slave, b.bus_faults
+    orig_write, orig_addr = bridge.write_byte, bridge.address
+    st = {"conv": None, "armed": False, "done": False}
+
+    def write_byte(v):
+        r = orig_write(v)
+        if 0x40 <= v <= 0x58:
+            st["conv"] = v
+        elif v == 0x00 and st["conv"] is not None and st["conv"] <= 0x48 and not st["done"] and st.get("go"):
+            faults.sda_low_clocks = 3
+            st["armed"], st["done"] = True, True
+        return r
+
+    def address(addr7, read):
+        r = orig_addr(addr7, read)
+        if read and st["armed"] and r == "ack":
+            st["armed"] = False
+            st["want"] = int.from_bytes(bridge._rx, "big")
+            st["t"] = b.m.now_ps()
+        return r
+
+    bridge.write_byte, bridge.address = write_byte, address
+    return st
+
+
+def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
+    """BUSY stays set before an ADC read: begin() recovers the bus (SWRST leaves CR1 = PE), and the read
+    must still ACK its first two bytes. Before the fix ACK/POS were set before begin(), so byte 1 was NACKed,
+    the peripheral clocked in two 0xFF bytes (the model now does, as the silicon) and the driver took
+    (b1 << 16) | 0xFFFF as D1 with an OK status."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    assert b.sample_count() > 0
+    st = _inject_busy_before_d1_read(b)
+    rec0 = b.board_diag()["i2c_recoveries"]
+    st["go"] = True
+    b.run_us(b.t_us + 100_000)
+    assert st["done"] and "want" in st
+    d = b.board_diag()
+    assert d["i2c_recoveries"] == rec0 + 1
+    assert b.i2c.after_nack == 0, "bytes clocked in after a NACK (0xFF filler)"
+    sens = b.image.struct_offsets("app")["sensor"]
+    off = b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
+    got = b.m.read_u32(b.image.sym("g_app") + sens + off)
+    assert got == st["want"], (hex(got), hex(st["want"]))
+    assert b.m.fault is None
+
+
+def test_i2c_model_keeps_clocking_after_a_nack(elf):
+    """The model change on its own: a 3-byte read whose first byte is NACKed (ACK = 0) is clocked to the end
+    by the peripheral (bytes 2 and 3 read 0xFF) instead of stopping after byte 1, so the old driver's
+    read after a recovery returns filler bytes with an OK status rather than a timeout."""
+    from host.vboard.board import VirtualBoard
+    from host.vboard.i2c import I2C
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    i2c: I2C = b.i2c
+    n0 = i2c.after_nack
+    # the peripheral by itself: a read with ACK = 0 after the driver's last transfer
+    while i2c.state != "idle":
+        b.run_us(b.t_us + 100)
+    m = b.m
+    m.uc.mem_write(0x2002FF00, b"\xfe\xe7")          # park the core in `b .` with interrupts masked
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, 0x2002FF00 | 1)
+    i2c.slave.model._pending = 0x00                  # the ADC read command was the last
+    i2c.write(0x00, 4, 1 | 1 << 8)                   # PE, START (ACK = 0, POS = 0)
+    b.run_us(b.t_us + 200)
+    i2c.read(0x14, 4)
+    i2c.write(0x10, 4, (0x76 << 1) | 1)              # address, read
+    b.run_us(b.t_us + 200)
+    i2c.read(0x14, 4), i2c.read(0x18, 4)             # clear ADDR: byte 1 starts, NACKed at its end
+    b.run_us(b.t_us + 300)                           # byte 1 (NACKed) in DR, byte 2 in the shift register
+    assert i2c.sr1 & (1 << 2)                        # BTF: byte 2 was clocked in after the NACK
+    got = [i2c.read(0x10, 4)]                        # byte 1; byte 3 follows
+    b.run_us(b.t_us + 300)
+    assert i2c.sr1 & (1 << 2)
+    i2c.write(0x00, 4, 1 | 1 << 9)                   # STOP, then the last two
+    got += [i2c.read(0x10, 4), i2c.read(0x10, 4)]
+    b.run_us(b.t_us + 300)
+    assert got[1:] == [0xFF, 0xFF] and i2c.after_nack - n0 == 2 and i2c.state == "idle"
+
+
+def _park(b):
+    """Wait for the driver's transfer to end, then park the core in `b .` with interrupts masked."""
+    while b.i2c.state != "idle":
+        b.run_us(b.t_us + 100)
+    m = b.m
+    m.uc.mem_write(0x2002FF00, b"\xfe\xe7")
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, 0x2002FF00 | 1)
+
+
+def test_i2c_model_sb_needs_an_sr1_read_then_a_dr_write(elf):
+    """SB is cleared only by an SR1 read (with SB set) followed by the DR write: a driver that writes the
+    address without reading SR1 gets no address on the bus and a note."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    _park(b)
+    i2c = b.i2c
+    i2c.write(0x00, 4, 1 | 1 << 8)                   # START
+    b.run_us(b.t_us + 200)
+    assert i2c.sr1 & 1 and i2c.state == "sb"
+    i2c.write(0x10, 4, 0x76 << 1)                    # DR without the SR1 read
+    b.run_us(b.t_us + 200)
+    assert i2c.sr1 & 1 and i2c.state == "sb" and any("no SR1 read" in n for n in i2c.notes)
+    i2c.read(0x14, 4)
+    i2c.write(0x10, 4, 0x76 << 1)                    # now as RM0090 asks
+    b.run_us(b.t_us + 200)
+    assert not i2c.sr1 & 1 and i2c.sr1 & (1 << 1)     # ADDR
+
+
+# ---- risk 3: a fault reset at any phase of the ESC pulse -----------------------------------------------
+
+FAULTS = 1000
+
+
+def test_fault_reset_never_cuts_a_pulse(elf):
+    """board_fault_reset entered at 1,000 random phases of the 20 ms frame (seeded): no pulse on PA6 ends
+    shorter than the clamp's minimum (neutral minus the clamp margin); the wait before the reset is at most
+    1.6 ms. Before the fix the reset cut every pulse it landed in (about 7.5 % of the phases)."""
+    import random
+
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    # the image's clamp (abc_build_settings: layout, neutral, min, max, frame, baud)
+    pwm_min = b.m.read_u32(b.image.sym("abc_build_settings") + 8)
+    assert 1000 < pwm_min < 1500
+    rng = random.Random(24)
+    tim3, m = b.tim[3], b.m
+    entry = b.image.func_range("board_fault_reset")[0]
+    in_pulse, waits = 0, []
+    for k in range(FAULTS):
+        while tim3.output() is None:
+            b.run_us(b.t_us + 200)
+        b.run_us(b.t_us + rng.uniform(0.0, tim3.output()[0]))
+        out = tim3.output()
+        if out is not None and tim3.cnt() * (tim3.psc_a + 1) * 1e6 / tim3.f < out[1]:
+            in_pulse += 1
+        n_resets, t_inj = len(m.reset_log), m.now_ps()
+        m.uc.reg_write(m.A.UC_ARM_REG_R0, 1)
+        m.uc.reg_write(m.A.UC_ARM_REG_PC, entry | 1)
+        m.sleeping = False                           # a core in WFI runs the fault path at once
+        while len(m.reset_log) == n_resets:
+            b.run_us(b.t_us + 200)
+        waits.append((m.reset_log[-1][0] - t_inj) / PS_PER_US)
+    assert m.fault is None
+    short = [c for c in tim3.cut_pulses if c[1] < pwm_min]
+    print(f"\n{FAULTS} fault resets, {in_pulse} inside a pulse; pulses cut short: {len(tim3.cut_pulses)} "
+          f"({len(short)} below {pwm_min} us); wait before the reset: max {max(waits):.1f} us, "
+          f"mean {sum(waits) / len(waits):.1f} us")
+    assert in_pulse > FAULTS * 0.04                 # the phases did land inside pulses
+    assert short == [], short[:5]
+    assert max(waits) <= 1600.0
+
+
+# ---- item 7: the cache reset after an erase ------------------------------------------------------------
+
+def test_sector_erase_resets_the_caches(elf, tmp_path):
+    """A PARAM_SET that needs a sector erase (sector 0 full, sector 1 not blank): after the erase the image
+    resets the I- and D-cache (ICRST/DCRST with ICEN/DCEN off, RM0090 3.5.2, 3.9.1), clears the reset bits
+    and turns the caches on again; the FLASH model notes a reset bit written with its cache on."""
+    from pymavlink.dialects.v20 import common as m2
+    from host.vboard.clock import ParamFlash
+    from tests.vboard.test_param_flash import session
+
+    f = tmp_path / "flash.bin"
+    full_log(f, 1)
+    data = bytearray(f.read_bytes())
+    data[ParamFlash.SECTOR:ParamFlash.SECTOR + 8] = b"\x00" * 8
+    f.write_bytes(bytes(data))
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    lp, out = session(elf, f, disarm, m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9),
+                      until_us=6_500_000)                # the erase stalls the core for 1 s (DS9405 typical)
+    fl = lp.board.flash
+    assert fl.erases == 1
+    kinds = sorted(k for _, k in fl.cache_resets)
+    assert kinds == ["D", "I"], fl.cache_resets
+    assert fl.acr & 0x700 == 0x700 and not fl.acr & 0x1800          # PRFTEN, ICEN, DCEN on; resets cleared
+    assert not [n for n in fl.notes if "ICRST" in n or "DCRST" in n or "reset bit" in n]
+
+
+# ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
+
+def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_counted(elf, tmp_path):
+    """A PARAM_SET that needs a sector erase, with the flash at DS9405's maximum times (2 s a 128 KB sector,
+    100 us a word) and the LSI at 47 kHz: BSY is set for 2 s and the core (fetching from the same bank on
+    the 1 MB single-bank map) runs nothing meanwhile; the stretched watchdog does not fire; uplink bytes
+    that arrive during the stall overrun the USART, and the image counts them (uart_rx_dropped): the loss is
+    reported, not silent. The old model finished every operation at once, which hid all of it."""
+    from pymavlink.dialects.v20 import common as m2
+    from host.plant import load_plant
+    from host.vboard.clock import ParamFlash
+    from host.vboard.loop import ElfLoop
+
+    f = tmp_path / "flash.bin"
+    full_log(f, 1)
+    data = bytearray(f.read_bytes())
+    data[ParamFlash.SECTOR:ParamFlash.SECTOR + 8] = b"\x00" * 8
+    f.write_bytes(bytes(data))
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf,
+                 board_args={"param_file": f, "flash_timing": "max", "lsi_hz": LSI_MAX_HZ})
+    lp.boot()
+    lp.run_until_us(4_000_000)
+    b = lp.board
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    b.usart.give(disarm.pack(gcs) + m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9).pack(gcs))
+    t = b.t_us
+    while not [x for x in b.flash.busy if x[2].startswith("erase")] and b.t_us < t + 1_000_000:
+        lp.run_until_us(b.t_us + 1000)
+    (t0, t1, what), = [x for x in b.flash.busy if x[2].startswith("erase")]
+    assert what == "erase sector 11" and (t1 - t0) / PS_PER_MS == 2000.0
+    i0, err0, ore0 = b.m.instructions, b.board_diag()["uart_rx_dropped"], b.usart.rx_overruns
+    burst = b"".join(m2.MAVLink_param_request_read_message(1, 1, b"GATE_NOISE_M", -1).pack(gcs) for _ in range(4))
+    b.usart.give(burst)                          # arrives while the core is stalled
+    lp.run_until_us(t1 / PS_PER_US - 10)
+    assert b.m.instructions - i0 < 50            # stalled: at most the rest of a translated block ran
+    lp.run_until_us(t1 / PS_PER_US + 1_000_000)
+    d = b.board_diag()
+    assert b.m.reset_log == [] and b.iwdg.expiries == 0
+    assert any((s1 - s0) / PS_PER_MS == 2000.0 for s0, s1 in b.m.stalls)
+    lost, ore = d["uart_rx_dropped"] - err0, b.usart.rx_overruns - ore0
+    print(f"\nerase 2000 ms (BSY, core stalled), {len(burst)} uplink bytes sent during it: {ore} lost to "
+          f"overrun in the USART, {lost} overrun(s) counted by the image (uart_rx_dropped); "
+          f"watchdog slack {b.iwdg.min_slack_ps / PS_PER_MS:.0f} ms")
+    assert ore == len(burst) - 1 and lost >= 1       # one byte waits in DR, the rest overrun
+    raw = f.read_bytes()[ParamFlash.SECTOR:]
+    assert struct.unpack("<I", raw[:4])[0] >> 16 == 0xA5C0   # the record went to sector 11 after the erase
+
+
+def test_tim3_counts_at_the_clock_it_has_after_css(elf):
+    """The model change: after the clock security system switches SYSCLK to HSI (APB1 prescaler kept), TIM3
+    counts at 8 MHz (HSI 16 MHz / 4 x 2), not at the 90 MHz latched when its counter started; the same image
+    before the switch counts at 90 MHz. A board that left the pin on the timer would now put out 16.9 ms
+    "pulses" (1500 counts of 90/8 us), which the model shows (the image takes the pin first)."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(100_000)
+    tim3 = b.tim[3]
+    assert tim3.f == 90_000_000
+    assert b.rcc.tree()["tim_apb1_hz"] == 90_000_000
+    # the switch by hand as the CSS makes it (RM0090 6.2.7), without the NMI
+    b.rcc.regs[8] &= ~0xF
+    b.rcc.regs[0] &= ~(1 << 24)
+    b.rcc._retree()
+    assert b.rcc.tree()["tim_apb1_hz"] == 8_000_000 and tim3.f == 8_000_000
+    tick_us = (tim3.psc_a + 1) * 1e6 / tim3.f
+    assert abs(tick_us - 90 / 8) < 1e-9
+    out = tim3.output()
+    assert out is not None and abs(out[1] - 1500 * 90 / 8) < 1e-6      # what the pin would make now
+
+
+# ---- pins: the AF numbers from the datasheet, not from board_config.h ------------------------------------
+
+def test_wrong_af_number_is_caught_from_the_datasheet_table(images, monkeypatch):
+    """An image whose PWM pin gets AF1 (PA6's TIM1_BKIN) instead of AF2 (TIM3_CH1): the check wants the AF
+    that DS9405 table 12 gives PA6 for TIM3_CH1 and reports the pin, and the TIM3 model puts out no pulses
+    there. The old check took the wanted AF from board_config.h, so the same mistake made in board_config.h
+    itself compared with itself and passed: shown with board_config.h's value replaced by the wrong one."""
+    from host.vboard import board as vb
+    from host.vboard.af_table import af_for
+
+    b = vb.VirtualBoard(images["af"])
+    b.run_us(100_000)
+    assert b.tim[3].output() is None                        # the ESC sees no pulses
+    pwm = b.pins()["PWM"]
+    assert pwm["got"] == (2, 0, 1) and pwm["want"] == (2, 0, af_for("PA6", "TIM3_CH1")) == (2, 0, 2)
+    cfg = vb.board_config()
+    monkeypatch.setattr(vb, "board_config", lambda path=None: {**cfg, "BOARD_PWM_AF": 1})
+    assert vb.board_config()["BOARD_PWM_AF"] == pwm["got"][2]   # what the old check compared with: equal
+    bad = vb.check_problems(b.check(), load_profile(), b)
+    assert [ln for ln in bad if ln.startswith("pin PWM PA6")] == \
+        ["pin PWM PA6: (mode, otype, af) = (2, 0, 1) (want (2, 0, 2): TIM3_CH1 is AF2, DS9405 table 12)"]
+    assert af_for("PA5", "TIM3_CH1") is None and af_for("PB8", "I2C1_SCL") == 4 and af_for("PA9", "USART1_TX") == 7
