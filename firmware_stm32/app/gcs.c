@@ -24,7 +24,7 @@
 
 /* the last COMMAND_LONG acted on, to answer its retries without acting again */
 static struct {
-    uint8_t valid, sysid, compid, result;
+    uint8_t valid, sysid, compid, result, target;
     uint16_t command;
     float param[7];
 } g_last_cmd;
@@ -263,6 +263,22 @@ static int same_floats(const float *a, const float *b, uint32_t n)
     return memcmp(a, b, n * sizeof(float)) == 0;  /* bit for bit: a retry carries the same bytes */
 }
 
+/* a command that changes the vehicle's state: refused (DENIED) when broadcast (target system 0), so that a
+ * command signed for one vehicle of a fleet is not taken by all of them (docs/telemetry.md, "Uplink policy") */
+static int changes_state(uint16_t cmd)
+{
+    return cmd == MAV_CMD_COMPONENT_ARM_DISARM || cmd == CAL_MAV_CMD || cmd == MAV_CMD_DO_SET_MODE;
+}
+
+static uint8_t command_to(app_t *app, uint8_t target, uint16_t cmd, const float *p, uint32_t *after)
+{
+    if (target == 0u && changes_state(cmd)) {
+        *after = 0xFFFFFFFFu;
+        return MAV_RESULT_DENIED;
+    }
+    return command(app, cmd, p, after);
+}
+
 static int32_t arm_tag(uint16_t cmd, float p1)
 {
     return ((cmd == MAV_CMD_COMPONENT_ARM_DISARM || cmd == CAL_MAV_CMD) && (p1 == 1.0f || p1 == 0.0f)) ?
@@ -296,16 +312,18 @@ static __attribute__((noinline)) void handle_command_long(telem_t *t, app_t *app
     param[4] = c.param5; param[5] = c.param6; param[6] = c.param7;
     /* a retransmission (confirmation > 0) of the command acted on last: the same answer, no action */
     if (c.confirmation > 0u && g_last_cmd.valid && g_last_cmd.sysid == msg->sysid && g_last_cmd.compid == msg->compid &&
-        g_last_cmd.command == c.command && same_floats(g_last_cmd.param, param, 7u)) {
+        g_last_cmd.command == c.command && g_last_cmd.target == c.target_system &&
+        same_floats(g_last_cmd.param, param, 7u)) {
         t->rx_duplicates += 1u;
         telem_ack(t, c.command, g_last_cmd.result, arm_tag(c.command, c.param1), msg->sysid, msg->compid);
         return;
     }
-    result = command(app, c.command, param, &after);
+    result = command_to(app, c.target_system, c.command, param, &after);
     g_last_cmd.valid = 1u;
     g_last_cmd.sysid = msg->sysid;
     g_last_cmd.compid = msg->compid;
     g_last_cmd.command = c.command;
+    g_last_cmd.target = c.target_system;
     g_last_cmd.result = result;
     memcpy(g_last_cmd.param, param, sizeof(param));
     finish(t, app, msg, c.command, result, arm_tag(c.command, c.param1), after);
@@ -323,7 +341,7 @@ static __attribute__((noinline)) void handle_command_int(telem_t *t, app_t *app,
     }
     param[0] = c.param1; param[1] = c.param2; param[2] = c.param3; param[3] = c.param4;
     param[4] = (float)c.x; param[5] = (float)c.y; param[6] = c.z;
-    result = command(app, c.command, param, &after);
+    result = command_to(app, c.target_system, c.command, param, &after);
     finish(t, app, msg, c.command, result, arm_tag(c.command, c.param1), after);
 }
 

@@ -20,5 +20,11 @@ void param_proto_init(void);
 int param_proto_handle(telem_t *t, app_t *app, const mavlink_message_t *msg);
 /* The paced PARAM_VALUE stream and a deferred flash write; call every pass. */
 void param_proto_poll(telem_t *t, app_t *app, uint32_t now);
+/* A new SYSID_MYGCS waits for a frame from its system id at most this long, then the old value stays. */
+#define PARAM_GCS_CONFIRM_S 30u
+/* The system id a new SYSID_MYGCS waits to hear (taken as a ground station meanwhile), or 0. */
+uint8_t param_proto_gcs_pending(void);
+/* A frame from sysid passed the uplink policy: a pending SYSID_MYGCS of that id takes effect. */
+void param_proto_heard(app_t *app, uint8_t sysid);
 
 #endif /* GCS_LINK_H */

@@ -70,6 +70,11 @@ static float dflt(uint32_t idx)
 static int in_range(uint32_t idx, float v)
 {
     float lo, hi;
+    uint32_t bits;
+    memcpy(&bits, &v, sizeof(bits));
+    if (bits == 0x80000000u || ((bits & 0x7F800000u) == 0u && bits != 0u)) {
+        return 0;   /* -0.0 and subnormals (what an integer's bits read as a float look like) */
+    }
 #if PARAMS_N_TUNABLE > 0
     if (idx >= APP_PARAM_N) {
         lo = abc_tunables[idx - APP_PARAM_N].lo;
@@ -166,6 +171,14 @@ static void store(int may_erase)
     }
     r = pstore_save(&g_store, PARAMS_LAYOUT, raw, PARAMS_COUNT, may_erase);
     g_pending = r == 1 ? 1u : 0u;
+}
+
+int params_check(uint32_t idx, float value)
+{
+    if (idx >= PARAMS_COUNT || !in_range(idx, value)) {
+        return -1;
+    }
+    return (idx < APP_PARAM_N && !rules_ok(idx, value)) ? -1 : 0;
 }
 
 int params_set(abc_state_t *ctl, uint32_t idx, float value, int may_erase)

@@ -50,8 +50,12 @@ params_origin_t params_boot(void);
 void params_apply_controller(abc_state_t *ctl);
 
 /* Set parameter idx to value: 0 accepted (applied at once, stored in flash), -1 refused (out of its
- * range, not finite, not whole where it must be, breaking an order pair; nothing changes). */
+ * range, not finite, -0.0 or subnormal, not whole where it must be, breaking an order pair; nothing changes). */
 int params_set(abc_state_t *ctl, uint32_t idx, float value, int may_erase);
+
+/* 0 when params_set would take value for idx (an application parameter; a gain: its box only), -1 when not;
+ * nothing changes. */
+int params_check(uint32_t idx, float value);
 
 /* The value in force of parameter idx (a tunable gain: as the controller has it). */
 float params_get(const abc_state_t *ctl, uint32_t idx);

@@ -3,11 +3,15 @@
  *
  * Signing (ABC_SIGNING, key from the generated abc_signing_key.h in the build directory) uses the
  * MAVLink C library's own implementation: mavlink_signing_t on channel 0 signs every frame packed
- * for it and checks every frame parsed on it (SHA-256 from the library's mavlink_sha256.h).
+ * for it, and the library's mavlink_signature_check compares the signature of every frame parsed
+ * (SHA-256 from the library's mavlink_sha256.h). The streams and the clock are kept here
+ * (sign_verdict), not by the library: only the profile's ground-station ids hold a stream slot, the
+ * least recently used slot is taken for a new stream, and one frame moves the clock at most TELEM_SIGN_AHEAD_MAX_S
+ * ahead once it is set, never to SIGN_TS_MAX or beyond (docs/telemetry.md, "Signing").
  * The signing clock (10 us units since 2015-01-01) starts at 0 at boot, advances with
- * abc_hal_micros() and jumps to any newer timestamp of an accepted frame (the library does that):
- * the newest accepted timestamp plus the time since, as the standard asks of a system without
- * a real-time clock. The ground station's signed heartbeats set it within a second of boot.
+ * abc_hal_micros() and jumps to any newer timestamp of an accepted frame: the newest accepted
+ * timestamp plus the time since, as the standard asks of a system without a real-time clock. The
+ * ground station's signed heartbeats set it within a second of boot.
  */
 #include "telemetry.h"
 
@@ -35,7 +39,28 @@ static const uint8_t k_signing_key[32] = ABC_SIGNING_KEY_BYTES;
 
 static const uint8_t k_gcs_sysids[APP_GCS_SYSID_N] = APP_GCS_SYSIDS;
 static mavlink_signing_t g_signing;          /* used only with a key */
-static mavlink_signing_streams_t g_streams;
+/* The parser's own status, without signing: the library parses every frame and hands over signed ones
+ * with their signature block; sign_verdict judges them. The channel's status (telem_status()) packs. */
+static mavlink_status_t g_rx_status;
+MAVLINK_HELPER mavlink_message_t *mavlink_get_channel_buffer(uint8_t chan);
+
+#ifdef ABC_SIGNING
+/* the library's signature comparison (abc_mavlink.c): with no stream table it stops after the signature,
+ * last_status BAD_SIGNATURE or NO_STREAMS (the signature matched) */
+MAVLINK_HELPER bool mavlink_signature_check(mavlink_signing_t *signing, mavlink_signing_streams_t *signing_streams,
+                                            const mavlink_message_t *msg);
+#define SIGN_STREAMS 8u                                   /* stream slots, ground-station ids only */
+#define SIGN_TS_MAX ((uint64_t)1 << 47)                   /* 2059: no accepted timestamp at or past it */
+#define SIGN_AHEAD_MAX ((uint64_t)TELEM_SIGN_AHEAD_MAX_S * (1000000u / SIGN_TICK_US))
+#define SIGN_STALE_MAX ((uint64_t)TELEM_SIGN_STALE_MAX_S * (1000000u / SIGN_TICK_US))
+static struct {
+    uint64_t ts;          /* the newest accepted timestamp of the stream */
+    uint32_t used;        /* g_sign_uses at its last accepted frame: the least recently used goes first */
+    uint8_t sysid, compid, link_id, valid;
+} g_sstream[SIGN_STREAMS];
+static uint32_t g_sign_uses;
+static uint8_t g_sign_clock_set; /* a ground-station frame has set the clock since boot */
+#endif
 static telem_t *g_telem_last;                /* for telem_count() */
 
 /* the last set-point acted on, to answer its retries without acting again (commands: gcs.c) */
@@ -156,8 +181,8 @@ int telem_for_us(uint8_t sys, uint8_t comp)
 static int from_gcs(uint8_t sysid)
 {
     uint32_t i;
-    if (sysid == APP_RT(gcs_sysid)) {   /* the first ground station: parameter SYSID_MYGCS */
-        return 1;
+    if (sysid == APP_RT(gcs_sysid) || (sysid != 0u && sysid == param_proto_gcs_pending())) {
+        return 1;   /* the first ground station: parameter SYSID_MYGCS (and a new value until it is heard) */
     }
     for (i = 1u; i < (uint32_t)APP_GCS_SYSID_N; ++i) {
         if (k_gcs_sysids[i] == sysid) {
@@ -179,6 +204,12 @@ static void handle_setpoint(telem_t *t, app_t *app, const mavlink_message_t *msg
     uint8_t result;
     mavlink_msg_set_position_target_local_ned_decode(msg, &p);
     if (!telem_for_us(p.target_system, p.target_component)) {
+        return;
+    }
+    if (p.target_system == 0u) {   /* broadcast: a set-point names the vehicle it is for */
+        t->rx_refused += 1u;
+        t->cmds_applied += 1u;
+        telem_ack(t, ACK_SETPOINT_CMD, MAV_RESULT_DENIED, (int32_t)p.time_boot_ms, msg->sysid, msg->compid);
         return;
     }
     /* a resend of the last set-point (the sender keeps time_boot_ms across its retries) */
@@ -225,54 +256,125 @@ static int is_command(uint32_t msgid)
     }
 }
 
-/* The uplink policy: a command is acted on only if it passes every check, in this order (a refused
- * one is counted once, under the first check it fails, and not answered). */
-static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg, uint8_t framing)
+/* what a frame that passed its CRC is, under the uplink policy: 0 accepted, else the counter it is refused under */
+enum rx_verdict { RXV_OK = 0, RXV_MAVLINK1, RXV_OVERSIZE, RXV_UNSIGNED, RXV_BAD_SIGNATURE, RXV_FUTURE, RXV_REPLAYED,
+                  RXV_STALE, RXV_SIGNED_NO_KEY, RXV_NOT_GCS };
+
+#ifdef ABC_SIGNING
+/* The signature, then (ground-station ids only) the timestamp against the frame's stream and the clock. */
+static int sign_verdict(const mavlink_message_t *msg)
 {
-    int signed_frame = msg->magic == MAVLINK_STX && (msg->incompat_flags & MAVLINK_IFLAG_SIGNED) != 0u;
-    if (framing == MAVLINK_FRAMING_OK) {
-        t->rx_frames += 1u;
+    const uint8_t *sig = msg->signature;   /* link id, timestamp (6 bytes, little endian), signature */
+    uint64_t ts = 0u;
+    uint32_t i, k = SIGN_STREAMS;
+    if ((msg->incompat_flags & MAVLINK_IFLAG_SIGNED) == 0u) {
+        return RXV_UNSIGNED;
     }
-    /* ---- calibration (calib.h): the ground station's HEARTBEAT is its dead-man's switch; it counts
-     * only as MAVLink 2 from a ground-station id, with a key only signed with it, without one unsigned ---- */
-    if (msg->msgid == MAVLINK_MSG_ID_HEARTBEAT && framing == MAVLINK_FRAMING_OK && msg->magic == MAVLINK_STX &&
-        from_gcs(msg->sysid)) {
-#ifndef ABC_SIGNING
-        if (!signed_frame)
-#endif
-        {
-            calib_gcs_heartbeat(&app->cal, abc_hal_micros());
+    g_signing.last_status = MAVLINK_SIGNING_STATUS_NONE;
+    (void)mavlink_signature_check(&g_signing, (mavlink_signing_streams_t *)0, msg);
+    if (g_signing.last_status != MAVLINK_SIGNING_STATUS_NO_STREAMS) {
+        return RXV_BAD_SIGNATURE;
+    }
+    if (!from_gcs(msg->sysid)) {
+        return RXV_NOT_GCS;        /* another system with the key: it takes no slot and moves no clock */
+    }
+    for (i = 6u; i > 0u; --i) {
+        ts = (ts << 8) | sig[i];
+    }
+    if (ts >= SIGN_TS_MAX || (g_sign_clock_set && ts > g_signing.timestamp + SIGN_AHEAD_MAX)) {
+        return RXV_FUTURE;
+    }
+    for (i = 0u; i < SIGN_STREAMS; ++i) {
+        if (g_sstream[i].valid && g_sstream[i].sysid == msg->sysid && g_sstream[i].compid == msg->compid &&
+            g_sstream[i].link_id == sig[0]) {
+            k = i;
+            break;
         }
     }
-    /* ---- end calibration ---- */
+    if (k < SIGN_STREAMS) {
+        if (ts <= g_sstream[k].ts) {
+            return RXV_REPLAYED;
+        }
+    } else {
+        uint32_t age = 0u;
+        if (ts + SIGN_STALE_MAX < g_signing.timestamp) {
+            return RXV_STALE;
+        }
+        for (i = 0u; i < SIGN_STREAMS; ++i) {   /* a free slot, else the least recently used */
+            if (!g_sstream[i].valid) {
+                k = i;
+                break;
+            }
+            if ((uint32_t)(g_sign_uses - g_sstream[i].used) >= age) {
+                age = g_sign_uses - g_sstream[i].used;
+                k = i;
+            }
+        }
+        g_sstream[k].valid = 1u;
+        g_sstream[k].sysid = msg->sysid;
+        g_sstream[k].compid = msg->compid;
+        g_sstream[k].link_id = sig[0];
+    }
+    g_sstream[k].ts = ts;
+    g_sstream[k].used = ++g_sign_uses;
+    if (ts > g_signing.timestamp) {
+        g_signing.timestamp = ts;
+    }
+    g_sign_clock_set = 1u;
+    return RXV_OK;
+}
+#endif
+
+static int verdict(const mavlink_message_t *msg)
+{
+    const mavlink_msg_entry_t *e;
+    if (msg->magic != MAVLINK_STX) {
+        return RXV_MAVLINK1;
+    }
+    /* a payload longer than the message's (the library's MAVLINK_CHECK_MESSAGE_LENGTH would also refuse the
+     * shorter ones MAVLink 2 makes by trimming trailing zeros) */
+    e = mavlink_get_msg_entry(msg->msgid);
+    if (e == 0 || msg->len > e->max_msg_len) {
+        return RXV_OVERSIZE;
+    }
+#ifdef ABC_SIGNING
+    return sign_verdict(msg);
+#else
+    if ((msg->incompat_flags & MAVLINK_IFLAG_SIGNED) != 0u) {
+        return RXV_SIGNED_NO_KEY;   /* no key to check it with: a signature nobody can verify is no better than none */
+    }
+    return from_gcs(msg->sysid) ? RXV_OK : RXV_NOT_GCS;
+#endif
+}
+
+/* The uplink policy: a command is acted on only if it passes every check, in this order (a refused
+ * one is counted once, under the first check it fails, and not answered). */
+static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
+{
+    int v = verdict(msg);   /* for every frame: with a key, a ground station's valid one moves the clock */
+    if (v == RXV_OK) {
+        t->rx_frames += 1u;
+        param_proto_heard(app, msg->sysid);   /* a new SYSID_MYGCS takes effect once its station is heard */
+        /* ---- calibration (calib.h): the ground station's HEARTBEAT is its dead-man's switch ---- */
+        if (msg->msgid == MAVLINK_MSG_ID_HEARTBEAT) {
+            calib_gcs_heartbeat(&app->cal, abc_hal_micros());
+        }
+        /* ---- end calibration ---- */
+    }
     if (!is_command(msg->msgid)) {
         return;
     }
-    if (msg->magic != MAVLINK_STX) {
-        t->rx_mavlink1 += 1u;
-        return;
-    }
-    if (framing != MAVLINK_FRAMING_OK) {  /* only with a key: the library refused its signature */
-        if (!signed_frame) {
-            t->rx_unsigned += 1u;
-        } else if (g_signing.last_status == MAVLINK_SIGNING_STATUS_REPLAY) {
-            t->rx_replayed += 1u;
-        } else if (g_signing.last_status == MAVLINK_SIGNING_STATUS_BAD_SIGNATURE) {
-            t->rx_bad_signature += 1u;
-        } else {
-            t->rx_stale += 1u;  /* OLD_TIMESTAMP, or no stream slot left for a new stream */
-        }
-        return;
-    }
-#ifndef ABC_SIGNING
-    if (signed_frame) {  /* no key to check it with: a signature nobody can verify is no better than none */
-        t->rx_signed_no_key += 1u;
-        return;
-    }
-#endif
-    if (!from_gcs(msg->sysid)) {
-        t->rx_not_gcs += 1u;
-        return;
+    switch (v) {
+    case RXV_OK: break;
+    case RXV_MAVLINK1: t->rx_mavlink1 += 1u; return;
+    case RXV_OVERSIZE: t->rx_oversize += 1u; return;
+    case RXV_UNSIGNED: t->rx_unsigned += 1u; return;
+    case RXV_BAD_SIGNATURE: t->rx_bad_signature += 1u; return;
+    case RXV_FUTURE: t->rx_future += 1u; return;
+    case RXV_REPLAYED: t->rx_replayed += 1u; return;
+    case RXV_STALE: t->rx_stale += 1u; return;
+    case RXV_SIGNED_NO_KEY: t->rx_signed_no_key += 1u; return;
+    default: t->rx_not_gcs += 1u; return;
     }
     if (msg->msgid == MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED) {
         handle_setpoint(t, app, msg);
@@ -303,6 +405,8 @@ uint32_t telem_count(int what)
 #endif
     case TELEM_COUNT_SIGN_TIMESTAMP_LO: return (uint32_t)(g_signing.timestamp & 0xFFFFFFFFu);
     case TELEM_COUNT_SIGN_TIMESTAMP_HI: return (uint32_t)(g_signing.timestamp >> 32);
+    case TELEM_COUNT_RX_FUTURE: return t->rx_future;
+    case TELEM_COUNT_RX_OVERSIZE: return t->rx_oversize;
     default: return 0u;
     }
 }
@@ -316,15 +420,17 @@ void telem_init(telem_t *t)
     param_proto_init();
     memset(&g_last_sp, 0, sizeof(g_last_sp));
     memset(&g_signing, 0, sizeof(g_signing));
-    memset(&g_streams, 0, sizeof(g_streams));
+    memset(&g_rx_status, 0, sizeof(g_rx_status));   /* no signing: sign_verdict judges signed frames */
 #ifdef ABC_SIGNING
+    memset(g_sstream, 0, sizeof(g_sstream));
+    g_sign_uses = 0u;
+    g_sign_clock_set = 0u;
     memcpy(g_signing.secret_key, k_signing_key, sizeof(g_signing.secret_key));
     g_signing.flags = MAVLINK_SIGNING_FLAG_SIGN_OUTGOING;
     g_signing.link_id = 0u;
     g_signing.timestamp = 0u;            /* no clock: the first accepted ground-station frame sets it */
-    g_signing.accept_unsigned_callback = 0;  /* nothing unsigned is taken */
-    st->signing = &g_signing;
-    st->signing_streams = &g_streams;
+    g_signing.accept_unsigned_callback = 0;
+    st->signing = &g_signing;                /* signs what is packed; nothing unsigned is taken (sign_verdict) */
 #endif
     g_telem_last = t;
     t->text_tokens = APP_TEXT_BURST;
@@ -483,13 +589,13 @@ void telem_poll(telem_t *t, app_t *app)
     }
     while ((n = abc_hal_uart_read(rx, sizeof(rx))) > 0u) {
         if ((uint32_t)(now - t->t_rx_us) > RX_GAP_US) {
-            mavlink_reset_channel_status(MAVLINK_COMM_0);  /* idle: wait for a frame start */
+            g_rx_status.parse_state = MAVLINK_PARSE_STATE_IDLE;  /* idle: wait for a frame start */
         }
         t->t_rx_us = now;
         for (i = 0u; i < n; ++i) {
-            uint8_t r = mavlink_frame_char(MAVLINK_COMM_0, rx[i], &msg, &status);
-            if (r == MAVLINK_FRAMING_OK || r == MAVLINK_FRAMING_BAD_SIGNATURE) {
-                handle(t, app, &msg, r);
+            if (mavlink_frame_char_buffer(mavlink_get_channel_buffer(MAVLINK_COMM_0), &g_rx_status, rx[i], &msg,
+                                          &status) == MAVLINK_FRAMING_OK) {
+                handle(t, app, &msg);
             }
         }
     }

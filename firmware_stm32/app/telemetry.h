@@ -50,8 +50,10 @@ typedef struct {
     uint32_t rx_unsigned;      /* unsigned, while a key is built in */
     uint32_t rx_bad_signature; /* signed with another key (or damaged after the CRC) */
     uint32_t rx_replayed;      /* timestamp not newer than the last accepted of its stream */
-    uint32_t rx_stale;         /* a new stream whose timestamp is over 1 min behind ours (or no stream slot left) */
+    uint32_t rx_stale;         /* a new stream over TELEM_SIGN_STALE_MAX_S behind our clock */
     uint32_t rx_signed_no_key; /* signed, but no key is built in to check it */
+    uint32_t rx_future;        /* a timestamp too far ahead of the vehicle's clock (TELEM_SIGN_AHEAD_MAX_S) */
+    uint32_t rx_oversize;      /* a payload longer than its message's, or a message id the vehicle does not parse */
     uint32_t rx_duplicates;    /* retries of the last command: acked again, not applied again */
     uint32_t cmds_applied;     /* commands acted on (accepted or refused on their content) */
     uint32_t t_sign_us;        /* time of the last signing-clock update */
@@ -70,8 +72,16 @@ typedef struct {
 enum telem_count_id {
     TELEM_COUNT_RX_NOT_GCS = 0, TELEM_COUNT_RX_MAVLINK1, TELEM_COUNT_RX_UNSIGNED, TELEM_COUNT_RX_BAD_SIGNATURE,
     TELEM_COUNT_RX_REPLAYED, TELEM_COUNT_RX_STALE, TELEM_COUNT_RX_SIGNED_NO_KEY, TELEM_COUNT_RX_DUPLICATES,
-    TELEM_COUNT_CMDS_APPLIED, TELEM_COUNT_SIGNING, TELEM_COUNT_SIGN_TIMESTAMP_LO, TELEM_COUNT_SIGN_TIMESTAMP_HI
+    TELEM_COUNT_CMDS_APPLIED, TELEM_COUNT_SIGNING, TELEM_COUNT_SIGN_TIMESTAMP_LO, TELEM_COUNT_SIGN_TIMESTAMP_HI,
+    TELEM_COUNT_RX_FUTURE, TELEM_COUNT_RX_OVERSIZE
 };
+
+/* The signing clock's windows (docs/telemetry.md, "Signing"): once a ground-station frame has set the clock, a
+ * frame more than TELEM_SIGN_AHEAD_MAX_S ahead of it is refused (RX_FUTURE); a new stream more than
+ * TELEM_SIGN_STALE_MAX_S behind it is refused (RX_STALE). The first is below the second, so that a ground station
+ * joining after one frame jumped the clock as far as allowed is still taken. */
+#define TELEM_SIGN_AHEAD_MAX_S 30u
+#define TELEM_SIGN_STALE_MAX_S 60u
 
 /* Reset the telemetry state (call after app_init). */
 void telem_init(telem_t *t);
