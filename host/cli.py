@@ -370,9 +370,92 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def check_elf(path: str) -> None:
+    """--elf: a file pyelftools reads through (sections, their data, segments, symbols), or one line.
+
+    A file that is not an ELF, or an ELF header followed by garbage, would otherwise end in a pyelftools
+    traceback somewhere inside the virtual board's loader."""
+    from codegen.errors import require_extra
+
+    require_extra("pil", "elftools", what="--elf")
+    from elftools.elf.elffile import ELFFile
+    from elftools.elf.sections import SymbolTableSection
+
+    p = Path(path)
+    if not p.is_file():
+        return   # the loader's own message (no firmware image; run make firmware)
+    try:
+        with open(p, "rb") as f:
+            elf = ELFFile(f)
+            for sec in elf.iter_sections():
+                if sec["sh_type"] != "SHT_NOBITS":
+                    sec.data()
+                if isinstance(sec, SymbolTableSection):
+                    for _ in sec.iter_symbols():
+                        pass
+            for seg in elf.iter_segments():
+                seg.data()
+    except Exception as exc:   # ELFError, ELFParseError, struct.error, ...: all mean "not a readable image"
+        raise ProfileError(f"--elf {path}: not a readable ELF image ({type(exc).__name__}: {exc})") from None
+
+
+def _uses_elf(a) -> bool:
+    return bool(getattr(a, "elf", None)) and (getattr(a, "func", None).__name__ == "cmd_board" or
+                                              getattr(a, "controller", None) == "elf" or
+                                              getattr(a, "board", None) == "elf")
+
+
+def _run_json(a) -> int:
+    """--json: stdout holds the command's one JSON document (on failure that, or nothing); every other
+    line the command writes to stdout goes to stderr, so that `abcdepth ... --json | jq` always parses."""
+    import io
+    import json
+    from contextlib import redirect_stdout
+
+    buf = io.StringIO()
+    try:
+        with redirect_stdout(buf):
+            rc = run_command(a)
+    finally:
+        text = buf.getvalue()
+        doc, rest, pos = None, [], 0
+        dec = json.JSONDecoder()
+        while pos < len(text):
+            nl = text.find("\n", pos)
+            end = len(text) if nl < 0 else nl + 1
+            if doc is None and text[pos:end].lstrip()[:1] in ("{", "["):
+                try:
+                    obj, stop = dec.raw_decode(text, pos + len(text[pos:end]) - len(text[pos:end].lstrip()))
+                    doc = text[pos:stop]
+                    nl = text.find("\n", stop)
+                    end = len(text) if nl < 0 else nl + 1
+                    if text[stop:end].strip():
+                        rest.append(text[stop:end])
+                    pos = end
+                    continue
+                except ValueError:
+                    pass
+            rest.append(text[pos:end])
+            pos = end
+        for line in rest:
+            sys.stderr.write(line if line.endswith("\n") else line + "\n")
+        if doc is not None:
+            sys.stdout.write(doc + "\n")
+        sys.stdout.flush()
+    return rc
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
+    if _uses_elf(a):
+        try:
+            check_elf(a.elf)
+        except ValueError as exc:
+            print(f"abcdepth: error: {exc}", file=sys.stderr)
+            return 2
+    if getattr(a, "json", False):
+        return _run_json(a)
     return run_command(a)     # ProfileError is a ValueError: one line, exit 2
 
 

@@ -55,6 +55,17 @@ def build_spec(a):
                      profile=a.profile, chunk=a.chunk)
 
 
+def _remove_started(out: Path, fresh: bool) -> None:
+    """Remove what a failed new sweep wrote: the directory it made, or what it put into the empty one given."""
+    import shutil
+
+    if fresh:
+        shutil.rmtree(out, ignore_errors=True)
+    elif out.is_dir():
+        for p in out.iterdir():
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
 def run(a) -> int:
     from codegen.errors import require_extra
 
@@ -85,11 +96,23 @@ def run(a) -> int:
             import distributed  # noqa: F401
         except ImportError:
             raise ProfileError("--dask needs dask[distributed]: pip install 'abc-depth[sweep]'") from None
+    spec.dist.plant_dict(spec.seed, 0)   # ranges that give no valid plant: one line before any output
+    if a.dask and a.dask not in ("local", "local-threads"):
+        from .runner import check_scheduler
+
+        check_scheduler(a.dask)
     import signal
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    summ, interrupted = run_sweep(spec, Path(a.out), workers=workers, dask=a.dask, resume=a.resume,
-                                  progress=True, report=not a.no_report)
+    out = Path(a.out)
+    fresh = not a.resume and not out.exists()
+    try:
+        summ, interrupted = run_sweep(spec, out, workers=workers, dask=a.dask, resume=a.resume,
+                                      progress=True, report=not a.no_report)
+    except Exception:
+        if not a.resume:
+            _remove_started(out, fresh)   # a sweep that failed before any result leaves nothing behind
+        raise
     if a.json:
         print(json.dumps(summ, indent=1, allow_nan=False))
     if interrupted:

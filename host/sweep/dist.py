@@ -135,6 +135,9 @@ class Distribution:
                     raise ProfileError(f"{src}: {where} cannot be drawn; remove it from the distribution")
         self.leaves.sort(key=lambda lf: (list(PLANT_SCHEMA).index(lf.section), list(PLANT_SCHEMA[lf.section]).index(lf.key),
                                          lf.index or 0))
+        if not self.leaves:
+            raise ProfileError(f"{src}: no plant quantities (only a name, or nothing): nothing to sweep; give at least "
+                               "one, e.g. [vehicle] mass_kg = {uniform = [5.0, 9.0]} (docs/sweep.md)")
 
     def columns(self) -> list[str]:
         """CSV column names of the drawn (non-fixed) quantities, in schema order."""

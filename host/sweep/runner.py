@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codegen.profile import load_profile
+from codegen.profile import ProfileError, load_profile
 
 from .dist import Distribution
 from .engine import Experiment, draws_needed, run_lanes
@@ -199,6 +199,20 @@ def _local(spec, todo, workers, on_done, retries=2):
             suspects.append(c)
 
 
+DASK_CONNECT_S = 5   # how long a scheduler address may take to answer
+
+
+def check_scheduler(address: str) -> None:
+    """A scheduler answers at `address` (before any output is made), or one line."""
+    from dask.distributed import Client
+
+    try:
+        Client(address, timeout=DASK_CONNECT_S).close()
+    except (OSError, TimeoutError) as exc:
+        raise ProfileError(f"--dask {address}: no scheduler answered within {DASK_CONNECT_S} s "
+                           f"({type(exc).__name__}); start one (dask scheduler) or give 'local'") from None
+
+
 def _dask(spec, todo, address, workers, on_done, retries=2):
     from dask.distributed import Client, LocalCluster, as_completed
 
@@ -210,7 +224,11 @@ def _dask(spec, todo, address, workers, on_done, retries=2):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=False, dashboard_address=None)
         client = Client(cluster)
     else:
-        client = Client(address)
+        try:
+            client = Client(address, timeout=DASK_CONNECT_S)
+        except (OSError, TimeoutError) as exc:
+            raise ProfileError(f"--dask {address}: no scheduler answered within {DASK_CONNECT_S} s "
+                               f"({type(exc).__name__}); start one (dask scheduler) or give 'local'") from None
     try:
         futs = [client.submit(run_chunk, spec, c, retries=retries, pure=False, key=f"sweep-chunk-{c}-{os.getpid()}")
                 for c in todo]
