@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: setup demo test bench firmware flash clean goldens
+.PHONY: setup demo test bench firmware flash clean goldens fuzz
 
 setup: $(VENV)/.installed
 
@@ -50,6 +50,10 @@ flash: firmware
 
 test: setup
 	$(PY) -m pytest
+
+# the uplink fuzzer (fuzz/): libFuzzer + ASan + UBSan on the host port, unsigned and signed, SECONDS each
+fuzz: setup
+	$(PY) fuzz/run.py --seconds $(or $(SECONDS),60)
 
 # rewrite the generated-C goldens of the bundled profiles (after an intended template or profile change)
 goldens: setup

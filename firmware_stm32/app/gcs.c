@@ -342,6 +342,9 @@ static __attribute__((noinline)) void handle_command_int(telem_t *t, app_t *app,
     param[0] = c.param1; param[1] = c.param2; param[2] = c.param3; param[3] = c.param4;
     param[4] = (float)c.x; param[5] = (float)c.y; param[6] = c.z;
     result = command_to(app, c.target_system, c.command, param, &after);
+    /* acted on: the COMMAND_LONG remembered is no longer the last command, so that a late retry of it (a disarm,
+     * say) is not answered ACCEPTED without acting after this one changed the state again */
+    g_last_cmd.valid = 0u;
     finish(t, app, msg, c.command, result, arm_tag(c.command, c.param1), after);
 }
 
@@ -355,6 +358,7 @@ static __attribute__((noinline)) void handle_set_mode(telem_t *t, app_t *app, co
     }
     result = (m.base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) != 0u ? gcs_set_mode(app, m.custom_mode)
                                                                      : MAV_RESULT_UNSUPPORTED;
+    g_last_cmd.valid = 0u;   /* as for COMMAND_INT: a later retry of the remembered COMMAND_LONG is acted on again */
     /* acknowledged as ArduPilot does: COMMAND_ACK with command = the message id of SET_MODE (11) */
     finish(t, app, msg, MAVLINK_MSG_ID_SET_MODE, result, 0, 0xFFFFFFFFu);
 }

@@ -309,6 +309,11 @@ float host_param_get(uint32_t idx)
     return params_get(&g_app.ctl, idx);
 }
 
+int host_param_ok(uint32_t idx)
+{
+    return params_check(idx, params_get(&g_app.ctl, idx)) == 0;
+}
+
 uint32_t host_param_count(void)
 {
     return PARAMS_COUNT;

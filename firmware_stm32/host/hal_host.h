@@ -53,6 +53,8 @@ void host_param_cut_after(int32_t words);
 uint32_t host_param_stat(int what);
 int host_param_set(uint32_t idx, float value);
 float host_param_get(uint32_t idx);
+/* 1 when the value in force of idx is one params_set would take (its box, the rules): the fuzzer's invariant */
+int host_param_ok(uint32_t idx);
 uint32_t host_param_count(void);
 
 #endif /* HAL_HOST_H */
