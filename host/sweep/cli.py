@@ -56,7 +56,8 @@ def build_spec(a):
 
 
 def _remove_started(out: Path, fresh: bool) -> None:
-    """Remove what a failed new sweep wrote: the directory it made, or what it put into the empty one given."""
+    """Remove what a failed new sweep wrote: the directory it made, or what it put into the empty one given
+    (never called for a directory that held anything before the sweep)."""
     import shutil
 
     if fresh:
@@ -105,13 +106,14 @@ def run(a) -> int:
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
     out = Path(a.out)
-    fresh = not a.resume and not out.exists()
+    fresh = not out.exists()
+    was_empty = out.is_dir() and not any(out.iterdir())   # only then is everything in it this sweep's
     try:
         summ, interrupted = run_sweep(spec, out, workers=workers, dask=a.dask, resume=a.resume,
                                       progress=True, report=not a.no_report)
     except Exception:
-        if not a.resume:
-            _remove_started(out, fresh)   # a sweep that failed before any result leaves nothing behind
+        if not a.resume and (fresh or was_empty):
+            _remove_started(out, fresh)   # a new sweep that failed leaves nothing behind
         raise
     if a.json:
         print(json.dumps(summ, indent=1, allow_nan=False))

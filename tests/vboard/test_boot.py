@@ -85,9 +85,10 @@ def test_broken_builds_are_caught(images, name, figures):
     r = subprocess.run([sys.executable, "-m", "host.cli", "board", "--elf", str(images[name]), "--check", "--json"],
                        capture_output=True, text=True)
     assert r.returncode == 1, r.stdout + r.stderr
-    fig = json.loads(r.stdout.splitlines()[0])
-    bad = [ln.removeprefix("board: ").split(":")[0] for ln in r.stdout.splitlines()[1:]]
-    assert bad == figures, r.stdout
+    fig = json.loads(r.stdout)   # --json: stdout is the one document; the figures outside go to stderr (issue 25)
+    bad = [ln.removeprefix("board: ").split(":")[0] for ln in r.stderr.splitlines()
+           if ln.startswith("board: ") and not ln.startswith("board: note:")]
+    assert bad == figures, r.stderr
     if name == "pll":
         assert fig["sysclk_hz"] == 168_000_000 and fig["pwm_resolution_us"] == 1.0   # the rest stays consistent
     if name == "brr":
