@@ -287,7 +287,7 @@ class Law:
         if not (0 < len(param_id) <= 16 and param_id.replace("_", "").isalnum()):
             raise LawError(f"{w}: tunable {name}: parameter id {param_id!r} must be 1-16 letters, digits, _")
         v = self._profile_value(key, w, default)
-        law_box = box
+        law_box = box(v) if callable(box) else box   # a box relative to the value: box=lambda v: (v / 2, 2 * v)
         box = next(((t.lo, t.hi) for t in self.p.tunable if t.key == name), None)
         raw_box = (self.p.raw.get("tunable") or {}).get(name)
         where = f"[tunable] {name}"

@@ -36,7 +36,7 @@ def build(L, p):
     if not (w_o > 0 and w_o * dt < 1.0 and b0_v > 0):
         raise LawError("[adrc] omega_o_rad_s must be in (0, 1/dt) and b0_m_s2_per_us > 0; fix the profile")
     wc = L.tunable("omega_c", "adrc.omega_c_rad_s", "ADRC_WC", "rad/s", "controller bandwidth", positive=True,
-                   box=(0.5 * L.p.raw["adrc"]["omega_c_rad_s"], 2.0 * L.p.raw["adrc"]["omega_c_rad_s"]))
+                   box=lambda v: (0.5 * v, 2.0 * v))
     lo_u, hi_u = p.u_cl - max(p.u_r, 0.0), p.u_cr - min(p.u_l, 0.0)
     z1 = L.state("z1", unit="µm", doc="observer: depth")
     z2 = L.state("z2", unit="µm/s", doc="observer: rate")

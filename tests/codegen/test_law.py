@@ -267,4 +267,5 @@ def test_the_equation_map_in_docs_is_current():
     """docs/model.md's law tables are generated from the labels (python -m codegen.law.eqmap docs/model.md)."""
     from codegen.law.eqmap import current
 
-    assert current(ROOT / "docs" / "model.md"), "run: python -m codegen.law.eqmap docs/model.md"
+    for doc in ("model.md", "laws.md"):
+        assert current(ROOT / "docs" / doc), "run: python -m codegen.law.eqmap"

@@ -352,7 +352,7 @@ def test_start_refused_disarmed_outside_and_from_a_non_gcs(tmp_path):
     g, rows = run_ground(tmp_path, script, z0=0.6)
     t = g.texts()
     assert t[0] == "CAL: refused: not armed", t
-    m = re.fullmatch(r"CAL: refused: depth (\d+\.\d\d) m outside 1\.00\.\.2\.50 m", t[1])
+    m = re.fullmatch(r"CAL: refused: depth (-?\d+\.\d\d) m outside 1\.00\.\.2\.50 m", t[1])   # at the surface: -0.00
     assert m and float(m.group(1)) < 1.0, t        # disarmed, it floated up from 0.6 m
     assert t[2] == "CAL: refused: no ground-station heartbeat", t
     assert len(t) == 3 and not any(r["cal"] for r in rows)

@@ -3,6 +3,7 @@ calibration table over its emulated USART1, driven by `abcdepth calibrate --port
 partial run (the start hold and the first stair, then Ctrl-C: the abort command), as a full run takes
 about 45 s of wall time at the board's ~3.5x real time (docs/calibration.md)."""
 import csv
+import re
 import os
 import select
 import signal
@@ -36,8 +37,17 @@ def test_calibration_plays_on_the_virtual_board(elf, tmp_path):
             if select.select([p.stderr], [], [], 1)[0]:
                 err += p.stderr.readline()
         assert "CAL: start" in err, err
-        # the start hold and the first stair in board time (the board runs at about 3.5x real time)
-        time.sleep((table[0][0] + table[1][0]) * 1e-3 / 3.0 + 1.0)
+        # wait (an event, not a computed time) until the calibration's progress line reports an entry past
+        # the start hold and the first stair: the board's speed depends on the machine and its load
+        t_end = time.monotonic() + 300
+        while time.monotonic() < t_end and p.poll() is None:
+            if not select.select([p.stderr], [], [], 1)[0]:
+                continue
+            line = p.stderr.readline()
+            err += line
+            m = re.search(r"entry\s+(\d+)/", line)
+            if m and int(m.group(1)) >= 3:
+                break
         p.send_signal(signal.SIGINT)
         err += p.stderr.read()
         p.wait(timeout=60)
