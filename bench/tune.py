@@ -1,7 +1,7 @@
 """Fair tuning: every controller with the same budget, the same score and the same training plants.
 
 Procedure (docs/model.md, "Tuning"): for each controller (the paper's ABC, the extended ABC of
-robust.toml, the PID, the ArduSub cascade) an exhaustive grid of the same size (BUDGET
+robust.toml, the PID, the ArduSub cascade, the ADRC of adrc.toml) an exhaustive grid of the same size (BUDGET
 candidates) over its free parameters.  Every candidate runs E1, E2 and E4 (120 s warm-up) on the
 training plants: plants drawn from the sweep distribution (host/plants/sweeps/default.toml) with
 the training seed TRAIN_SEED (never 1 or 2, the evaluation seeds), the feasible ones only.  The
@@ -10,13 +10,16 @@ bundled plants (host/plants/*.toml) are never used.  Score (lower is better, m):
     mean over feasible training plants and the three experiments of the run's RMSE (capped at 10 cm)
     + 0.10 m x (share of those runs that fail the sweep's pass test)
 
-The estimator bandwidth is in every grid (each law gets its best); robust.toml has one estimator,
-so its [pid] and [ardusub] are compared on the extended ABC's.  The runs are the sweep's own (host.sweep.runner.run_chunk: batched, exact = sim).  The ranking is
+The estimator bandwidth is in every grid (each law gets its best; ADRC's estimator is its own
+observer, so its grid has the observer bandwidth omega_o instead); robust.toml has one estimator,
+so its [pid] and [ardusub] are compared on the extended ABC's.  ADRC is scored as its float64
+reference (controller `law`), as the others are.  The runs are the sweep's own (host.sweep.runner.run_chunk: batched, exact = sim).  The ranking is
 printed with a note wherever the winner sits on its grid's edge; `--write` puts the winners'
 numbers into codegen/profiles/robust.toml (the extended ABC, and the [pid] and [ardusub] it is
-compared with).  paper.toml is never written: it stays the published law and its E1-E3 numbers.
+compared with), and ADRC's into codegen/profiles/adrc.toml ([adrc] and the [tunable] box of
+omega_c, [0.5, 2] x the winner).  paper.toml is never written: it stays the published law and its E1-E3 numbers.
 
-Run: python bench/tune.py [paper-abc|robust|pid|ardusub ...] [--n N] [--round 1|2] [--write]
+Run: python bench/tune.py [paper-abc|robust|pid|ardusub|adrc ...] [--n N] [--round 1|2] [--write]
 (round 2: the grids re-centred on round 1's winners where those sat on an edge)
 """
 from __future__ import annotations
@@ -60,6 +63,12 @@ GRIDS = {
         "ardusub.acc_i": [0.02, 0.05],
         "estimator.bandwidth_hz": [0.5, 0.7],
     }),
+    # ADRC's observer is its estimator (it does not use [estimator]): omega_o is in its grid instead
+    "adrc": ("law", "adrc", {
+        "adrc.omega_o_rad_s": [3.0, 4.5, 6.0],
+        "adrc.omega_c_rad_s": [1.2, 1.8, 2.4, 3.0],
+        "adrc.b0_m_s2_per_us": [0.004, 0.0055, 0.0075],
+    }),
 }
 #: round 2: every grid re-centred on its round-1 winner where that sat on an edge (same budget, same score)
 GRIDS_ROUND2 = {
@@ -87,6 +96,11 @@ GRIDS_ROUND2 = {
         "ardusub.acc_i": [0.01, 0.02],
         "estimator.bandwidth_hz": [0.7, 0.9],
     }),
+    "adrc": ("law", "adrc", {
+        "adrc.omega_o_rad_s": [2.25, 3.0, 3.75],
+        "adrc.omega_c_rad_s": [2.4, 3.0, 3.6, 4.2],
+        "adrc.b0_m_s2_per_us": [0.003, 0.004, 0.005],
+    }),
 }
 #: keys whose winner is shared by the profile's laws (one estimator per firmware): written from the robust ABC
 SHARED = ("estimator.bandwidth_hz",)
@@ -112,6 +126,9 @@ def apply(profile, combo: dict):
         sec, name = key.split(".")
         if key == "bounds.omega":
             sections.setdefault("bounds", {}).update({"omega1": val[0], "omega2": val[1]})
+        elif key == "adrc.omega_c_rad_s":  # the in-flight box follows the value, as the law's default does
+            sections.setdefault("adrc", {})[name] = val
+            sections.setdefault("tunable", {})["omega_c"] = [0.5 * val, 2.0 * val]
         elif key == "fuzzy.sets":  # (outer centre, sigma) for both inputs
             c, w = val
             sections.setdefault("fuzzy", {}).update({"centres": [[-c, 0.0, c]] * 2, "widths": [w, w]})
@@ -150,7 +167,8 @@ def _work(args):
         recs = [r for r in res["records"] if r["controller"] == f"cand{i}" and (r["plant"], r["experiment"]) in feas]
         rm = sum(min(r["rmse_m"], RMSE_CAP_M) for r in recs) / len(recs)
         fail = sum(not r["pass"] for r in recs) / len(recs)
-        out.append((rm + FAIL_PENALTY_M * fail, rm, fail, c))
+        osc = sum(bool(r["oscillating"]) for r in recs) / len(recs)  # printed, not scored
+        out.append((rm + FAIL_PENALTY_M * fail, rm, fail, osc, c))
     return out
 
 
@@ -164,11 +182,11 @@ def tune(name: str, n: int = N_TRAIN, seed: int = TRAIN_SEED, workers: int = 2, 
     with ProcessPoolExecutor(max_workers=workers) as ex:
         results = sorted((r for rs in ex.map(_work, [(kind, base, g, n, seed) for g in groups if g]) for r in rs),
                          key=lambda r: r[0])
-    best = results[0][3]
+    best = results[0][-1]
     print(f"# {name} (round {rnd}): {len(cs)} candidates on {n} plants of seed {seed} (feasible ones), experiments "
           f"{','.join(EXPERIMENTS)}; score = mean RMSE + {FAIL_PENALTY_M} m x fail share")
-    for s, rm, fail, c in results[:8]:
-        print(f"{s:.5f}  rmse {rm:.5f}  fail {fail:.3f}  {c}")
+    for s, rm, fail, osc, c in results[:8]:
+        print(f"{s:.5f}  rmse {rm:.5f}  fail {fail:.3f}  osc {osc:.3f}  {c}")
     for key, vals in grid.items():
         if len(vals) > 1 and best[key] in (vals[0], vals[-1]):
             print(f"note: {key} = {best[key]} sits on its grid's edge {vals}")
@@ -176,21 +194,42 @@ def tune(name: str, n: int = N_TRAIN, seed: int = TRAIN_SEED, workers: int = 2, 
     return best, results
 
 
+def _write_keys(name: str, items) -> None:
+    """Set `[sec] key = value` lines of codegen/profiles/<name>.toml (the first such key in the
+    section; comments and layout kept)."""
+    path = Path(__file__).resolve().parent.parent / "codegen" / "profiles" / f"{name}.toml"
+    text = path.read_text()
+    for key, val in items:
+        sec, k = key.split(".")
+        pat = re.compile(rf"(\[{sec}\][^\[]*?\n{re.escape(k)}\s*=\s*)(\[[^\]]*\]|[^\s#]+)", re.S)
+        rep = "[" + ", ".join(repr(float(x)) for x in val) + "]" if isinstance(val, (list, tuple)) else repr(float(val))
+        text, nsub = pat.subn(lambda m: m.group(1) + rep, text, count=1)
+        if nsub != 1:
+            raise SystemExit(f"{path.name}: [{sec}] {k} not found")
+    path.write_text(text)
+    print(f"wrote {path.name}")
+
+
 def write_robust(winners: dict) -> None:
     """Put the winners' numbers into robust.toml (key = value lines, comments kept)."""
-    path = Path(__file__).resolve().parent.parent / "codegen" / "profiles" / "robust.toml"
-    text = path.read_text()
+    items = []
     for name in ("robust", "pid", "ardusub"):
         for key, val in winners.get(name, {}).items():
             if name != "robust" and key in SHARED:
                 continue  # the profile has one estimator: the extended ABC's (the others' winners are printed)
-            sec, k = key.split(".")
-            pat = re.compile(rf"(\[{sec}\][^\[]*?\n{re.escape(k)}\s*=\s*)([^\s#]+)", re.S)
-            text, nsub = pat.subn(lambda m: m.group(1) + repr(float(val)), text, count=1)
-            if nsub != 1:
-                raise SystemExit(f"robust.toml: [{sec}] {k} not found")
-    path.write_text(text)
-    print(f"wrote {path.name}")
+            items.append((key, val))
+    if items:
+        _write_keys("robust", items)
+
+
+def write_adrc(winner: dict) -> None:
+    """Put ADRC's winner into adrc.toml, with the in-flight box of omega_c re-centred on it as
+    `apply` scored it ([0.5, 2] x the value)."""
+    items = list(winner.items())
+    if "adrc.omega_c_rad_s" in winner:
+        wc = winner["adrc.omega_c_rad_s"]
+        items.append(("tunable.omega_c", [0.5 * wc, 2.0 * wc]))
+    _write_keys("adrc", items)
 
 
 def main(argv=None) -> None:
@@ -206,6 +245,8 @@ def main(argv=None) -> None:
         winners[name], _ = tune(name, a.n, a.seed, rnd=a.round)
     if a.write:
         write_robust(winners)
+        if "adrc" in winners:
+            write_adrc(winners["adrc"])
 
 
 if __name__ == "__main__":
