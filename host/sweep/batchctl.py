@@ -230,7 +230,7 @@ class BatchC:
     def __init__(self, adapter, n: int):
         core = adapter.impl
         self.ffi, self.lib = core.ffi, core.lib
-        self.neutral = float(core.d.ints["PWM_NEUTRAL"])
+        self.neutral = float(round(core.variant_profile.neutral_us))   # ABC_PWM_NEUTRAL of every variant
         self.n = n
         self.st = self.ffi.new("abc_state_t[]", n)
         for i in range(n):
