@@ -54,7 +54,10 @@ class _Adapter:
         st = self.impl.step(st, int(round(z_meas * 1e6)), int(round(z_d * 1e6)))
         self._st = st
         s = st if isinstance(st, self.state_type) else self.impl.to_fstate(st)
-        return st, self._out(s, self.d.ints["PWM_NEUTRAL"])
+        return st, self._out(s, self._neutral())
+
+    def _neutral(self) -> int:
+        return self.d.ints["PWM_NEUTRAL"]
 
     def _out(self, s, neutral: int) -> StepOut:
         raise NotImplementedError
@@ -98,16 +101,10 @@ class LawAdapter(_Adapter):
         self.state_type = getattr(impl, "State", None) or impl._state_type
         self._rep = [(t.name, t.node.name, 2.0 ** -F.frac[g.law.decls[t.node.name].node.id] * t.scale)
                      for t in g.law.reports]
-        self._neutral = int(round(g.p.neutral_us))
+        self._pwm0 = int(round(g.p.neutral_us))
 
-    def step(self, st, z_meas: float, z_d: float):
-        if self._swap is not None and st is self._swap[0]:
-            st = self._swap[1]
-        self._swap = None
-        st = self.impl.step(st, int(round(z_meas * 1e6)), int(round(z_d * 1e6)))
-        self._st = st
-        s = st if isinstance(st, self.state_type) else self.impl.to_fstate(st)
-        return st, self._out(s, self._neutral)
+    def _neutral(self) -> int:
+        return self._pwm0
 
     def _out(self, s, neutral):
         rep = {k: getattr(s, f) * m for k, f, m in self._rep}

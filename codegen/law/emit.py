@@ -53,48 +53,30 @@ def _integer_signal(F: FixedLaw, nid: int) -> bool:
     return F.frac.get(nid) == 0
 
 
-def _py_store(F: FixedLaw) -> list[str]:
+def _stores(F: FixedLaw, c: bool) -> list[str]:
+    """The statements that store the step's results: each state's next value in the state's format,
+    each signal as it is (Python for the twin, C for abc_step)."""
     g = F.g
     lines = []
     for name, nid, frac, is_int, kind in F.stored:
-        d = g.law.decls[name]
-        if kind == "state":
-            src = d.next
-            f_src = F.frac[src.id]
-            v = F.var[src.id][0]
-            if src.id in g.const:
-                lines.append(f"N[{name!r}] = {int(round(g.const[src.id] * 2 ** frac))}")
-            elif f_src == frac:
-                lines.append(f"N[{name!r}] = {v}")
-            elif frac > f_src:
-                lines.append(f"N[{name!r}] = {v} << {frac - f_src}")
-            else:
-                lines.append(f"N[{name!r}] = _r({v}, {f_src - frac})")
+        dst = f"st->{name}" if c else f"N[{name!r}]"
+        if kind != "state":
+            v = F.var[nid][1 if c else 0]
+            lines.append(f"{dst} = (int32_t)({v});" if c else f"{dst} = int({v})")
+            continue
+        src = g.law.decls[name].next
+        f_src = F.frac[src.id]
+        v = F.var[src.id][1 if c else 0]
+        if src.id in g.const:
+            q = int(round(g.const[src.id] * 2 ** frac))
+            expr = fx_c_int(q) if c else str(q)
+        elif f_src == frac:
+            expr = v
+        elif frac > f_src:
+            expr = f"{v} * (int32_t){1 << (frac - f_src)}" if c else f"{v} << {frac - f_src}"
         else:
-            v = F.var[nid][0]
-            lines.append(f"N[{name!r}] = int({v})")
-    return lines
-
-
-def _c_store(F: FixedLaw) -> list[str]:
-    g = F.g
-    lines = []
-    for name, nid, frac, is_int, kind in F.stored:
-        d = g.law.decls[name]
-        if kind == "state":
-            src = d.next
-            f_src = F.frac[src.id]
-            v = F.var[src.id][1]
-            if src.id in g.const:
-                lines.append(f"st->{name} = {fx_c_int(int(round(g.const[src.id] * 2 ** frac)))};")
-            elif f_src == frac:
-                lines.append(f"st->{name} = {v};")
-            elif frac > f_src:
-                lines.append(f"st->{name} = {v} * (int32_t){1 << (frac - f_src)};")
-            else:
-                lines.append(f"st->{name} = abcq_shr_round32({v}, {f_src - frac});")
-        else:
-            lines.append(f"st->{name} = (int32_t)({F.var[nid][1]});")
+            expr = f"abcq_shr_round32({v}, {f_src - frac})" if c else f"_r({v}, {f_src - frac})"
+        lines.append(f"{dst} = {expr};" if c else f"{dst} = {expr}")
     return lines
 
 
@@ -110,7 +92,7 @@ def twin_source(F: FixedLaw, all_values: bool = False) -> str:
     out += ["    " + s for s in F.py]
     out.append("    N = {'started': 1, 'sat_events': S['sat_events'], 'input_clamps': S['input_clamps'] + clamps, "
                + ", ".join(f"{i!r}: {i}" for i in ins) + "}")
-    out += ["    " + s for s in _py_store(F)]
+    out += ["    " + s for s in _stores(F, c=False)]
     if all_values:
         ids = [F.where[i].id for i in range(len(F.py))]
         out.append("    return N, {" + ", ".join(f"{i}: {F.var[i][0]}" for i in ids) + "}")
@@ -251,6 +233,6 @@ def c_context(F: FixedLaw) -> dict:
         loc = n.where.rsplit("/", 1)[-1]
         body.append((line, f"{tag + ', ' if tag else ''}{loc}"))
     formats = [(f.name, f.frac, f.unit, f.doc) for f in struct_fields(F) if f.kind == "sig"]
-    return dict(body=body, stores=_c_store(F), inputs=[(d.name, int(d.lo), int(d.hi)) for d in g.inputs],
+    return dict(body=body, stores=_stores(F, c=True), inputs=[(d.name, int(d.lo), int(d.hi)) for d in g.inputs],
                 formats=formats, uses_div=any(" abcq_div_q(" in line or line.startswith("abcq_div_q") or
                                               "abcq_div_q(" in line for line in F.c))
