@@ -345,7 +345,7 @@ class LawFixed(Variant):
             tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in tun),
             gain_default_bits=", ".join(f"0x{f32_bits_of(t.default):08X}u" for t in tun),
             state_fields=self.state_fields(profile, F), state_doc="Q formats: abc_config.h.", telem=telem,
-            array=arr, init_values=init_values, **ctx)
+            array=arr, init_values=init_values, f32=False, **ctx)
 
     def extra_files(self, profile: Profile) -> dict[str, str]:
         from .resources import codegen_dir
@@ -356,6 +356,71 @@ class LawFixed(Variant):
         from .law.emit import FixedTwin
 
         return FixedTwin(design if design is not None else self.design(profile))
+
+
+class LawF32(LawFixed):
+    """A law module in float32 for the M4F's FPU (codegen/law/f32.py): the same graph in single
+    precision, twin and C bit for bit (0 ulp)."""
+
+    def design(self, profile: Profile):
+        from .law.design import f32_design
+
+        return f32_design(profile, self.law)
+
+    def templates_to_render(self) -> dict[str, str]:
+        return {"abc_config.h": "law_config_f32.h.j2", "abc_controller.h": "abc_controller.h.j2",
+                "abc_controller.c": "law_controller_f32.c.j2", "abc_app_config.h": "abc_app_config.h.j2",
+                "abc_law.h": "law_law.h.j2"}
+
+    def state_fields(self, profile: Profile, design) -> list[Field]:
+        from .law.f32 import struct_fields_f32
+
+        out = []
+        for f in struct_fields_f32(design):
+            if f.kind == "gains":
+                n = max(design.n_gains, 1)
+                out.append(Field(f.name, "float", f"[{n}]", f.doc, n))
+            else:
+                ctype = {"int": "int32_t", "uint": "uint32_t", "float": "float"}[f.kind]
+                out.append(Field(f.name, ctype, "", f.doc + (f", {f.unit}" if f.unit else ""), 0))
+        return out
+
+    def context(self, profile: Profile, D) -> dict:
+        from .generate import rate_literal
+        from .law.emit import tunables_of
+        from .law.f32 import c_context_f32, c_float
+
+        g = D.g
+        tun = tunables_of(D)
+        ctx = c_context_f32(D)
+        zd = g.law.decls[ctx["inputs"][1][0]]
+        telem = [dict(name=t.name, field=t.node.name, frac=0, scale=t.scale, scale_lit=f"{t.scale!r}f")
+                 for t in g.law.telemetry]
+        ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
+                   dflt_lit=c_float(t.default)) for t in tun]
+        return dict(
+            profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
+            neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi),
+            gain_slots=[dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun],
+            gain_defaults=", ".join(c_float(t.default) for t in tun) or "0.0f", tunables=ts, box_bits=False,
+            tunable_slots=", ".join(f"{D.slots.index(t.key)}u" for t in tun),
+            state_fields=self.state_fields(profile, D), state_doc="Units: those of the law module (float32).",
+            telem=telem, array=contract.telemetry_for(self.law), f32=True,
+            init_values=[(d.name, c_float(d.init)) for d in g.states if d.init != 0.0], **ctx)
+
+    def extra_files(self, profile: Profile) -> dict[str, str]:
+        return {}
+
+    def twin(self, profile: Profile, design=None):
+        from .law.f32 import F32Twin
+
+        return F32Twin(design if design is not None else self.design(profile))
+
+    def diff(self, a, b) -> int:
+        return F32ABC.diff(self, a, b)
+
+    def plain(self, x):
+        return F32ABC.plain(self, x)
 
 
 def _law_file(path: str) -> str:
@@ -390,7 +455,7 @@ def numerics_for(profile: Profile) -> tuple[str, ...]:
     if spec in BUNDLED or spec.endswith(".py"):
         from .law.trace import load_module
 
-        return tuple(n for n in getattr(load_module(spec), "NUMERICS", ("fixed",)) if n == "fixed")
+        return tuple(n for n in getattr(load_module(spec), "NUMERICS", ("fixed",)) if n in ("fixed", "f32"))
     return tuple(sorted({n for n, law in VARIANTS if law == profile.law}))
 
 
@@ -408,6 +473,10 @@ def variant_for(profile: Profile) -> Variant:
         if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "fixed":
             return LawFixed("fixed", spec, "", "law", (), "LSB", "python_fixed", on_arm=True,
                             title=str(mod.TITLE))
+        if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "f32":
+            return LawF32("f32", spec, "", "law", ("-ffp-contract=off", "-Wdouble-promotion"),
+                          "float32 ulp (bit-identical)", "python_f32", sig_ctype="float", on_arm=True,
+                          title=str(mod.TITLE))
         raise ProfileError(f"no generated variant for numeric = {profile.numeric!r} of law {mod.NAME!r}; "
                            f"use one of {list(getattr(mod, 'NUMERICS', ('fixed',)))}")
     try:

@@ -99,7 +99,9 @@ class LawAdapter(_Adapter):
         F = self.d
         g = F.g
         self.state_type = getattr(impl, "State", None) or impl._state_type
-        self._rep = [(t.name, t.node.name, 2.0 ** -F.frac[g.law.decls[t.node.name].node.id] * t.scale)
+        fixed = hasattr(F, "frac")   # a Q-format design; a float32 one holds the values as they are
+        self._rep = [(t.name, t.node.name,
+                      (2.0 ** -F.frac[g.law.decls[t.node.name].node.id] if fixed else 1.0) * t.scale)
                      for t in g.law.reports]
         self._pwm0 = int(round(g.p.neutral_us))
 

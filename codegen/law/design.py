@@ -51,6 +51,22 @@ def fixed_design(profile, spec: str | None = None):
     return F
 
 
+_F32: dict = {}
+
+
+def f32_design(profile, spec: str | None = None):
+    from .f32 import design_f32
+
+    spec = spec or law_spec(profile)
+    k = _key(profile, spec)
+    D = _F32.get(k)
+    if D is None:
+        if len(_F32) > 64:
+            _F32.clear()
+        D = _F32[k] = design_f32(graph(profile, spec))
+    return D
+
+
 @lru_cache(maxsize=None)
 def telemetry_layout(spec: str, base: tuple, app_fields: tuple) -> tuple:
     """(array name, array id, the whole array's value names): the application's values at their places

@@ -21,7 +21,7 @@ from . import front
 
 NAME = "adrc"
 TITLE = "ADRC"
-NUMERICS = ("fixed",)
+NUMERICS = ("fixed", "f32")
 PROFILE = "adrc"
 TELEMETRY = ("ADRCSTATE", 3, ("z1_m", "z2_m_s", "z3_m_s2", "u0_us"))
 

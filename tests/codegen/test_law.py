@@ -269,3 +269,38 @@ def test_the_equation_map_in_docs_is_current():
 
     for doc in ("model.md", "laws.md"):
         assert current(ROOT / "docs" / doc), "run: python -m codegen.law.eqmap"
+
+
+def test_the_float32_form_of_a_law_is_bit_for_bit_with_its_c_and_close_to_float64():
+    """ADRC in float32 (codegen/law/f32.py): the twin and the host C 0 ulp apart with the tunable
+    changed during the run, and the float32 step within 1 µs of the float64 law's command."""
+    from host.verify import verify
+
+    p = load_profile("adrc").with_changes(numeric="f32")
+    res = verify(p, 4000, runs=2, seed=4)
+    assert res.mismatch is None and res.max_lsb_diff == 0 and res.gain_changes > 0
+    from codegen.variants import variant_for
+
+    twin = variant_for(p).twin(p)
+    ref = FloatController(load_profile("adrc"), "adrc")
+    st, fs = twin.init(), ref.init()
+    worst = 0.0
+    rng = np.random.default_rng(0)
+    for k in range(1500):
+        z = 0.5 + 0.1 * np.sin(k / 60.0) + 0.002 * rng.standard_normal()
+        zu = int(round(z * 1e6))
+        st = twin.step(st, zu, 650_000)
+        fs, out = ref.step(fs, zu / 1e6, 0.65)
+        worst = max(worst, abs(st.u - out.u))
+    assert worst < 1.0, worst
+
+
+@pytest.mark.skipif(__import__("shutil").which("arm-none-eabi-gcc") is None, reason="arm-none-eabi-gcc not installed")
+def test_the_float32_law_on_the_emulated_cortex_m4():
+    pytest.importorskip("unicorn")
+    from host.verify import verify
+
+    p = load_profile("adrc").with_changes(numeric="f32")
+    res = verify(p, 1000, runs=2, seed=6, target="arm")
+    assert res.mismatch is None and res.max_lsb_diff == 0
+    assert 0 < res.instructions_per_step["max"] < 307      # the PID's worst 205, plus 50 %
