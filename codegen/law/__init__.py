@@ -1,9 +1,9 @@
 """The law language: a controller law written once, as a Python module, and every other form of
 it derived from one trace (docs/laws.md).
 
-    from codegen.law import select, clip, minimum, maximum, sqrt, round_int, deadzone
+    from codegen.law import select, clip, minimum, maximum, sqrt, exp_neg, round_int, deadzone
 
 A law module defines NAME, TITLE, TELEMETRY and build(L, p); `trace(spec, profile)` runs it.
 """
-from .graph import LawError, Node, clip, deadzone, maximum, minimum, round_int, select, sqrt  # noqa: F401
+from .graph import LawError, Node, clip, deadzone, exp_neg, maximum, minimum, round_int, select, sqrt  # noqa: F401
 from .trace import Graph, load_module, trace  # noqa: F401

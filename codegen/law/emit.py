@@ -118,7 +118,23 @@ def _div(num: int, den: int, n: int) -> int:
     return -q if num < 0 else q
 
 
-RUNTIME = {"_r": _r, "_clamp": _clamp, "_div": _div, "_isqrt": fx.isqrt64}
+def _interp(table: tuple, x: int, k: int) -> int:
+    """abcq_interp_u: linear interpolation in a table sampled at i 2^k."""
+    if x < 0:
+        return table[0]
+    i = x >> k
+    if i >= len(table) - 1:
+        return table[-1]
+    f = x & ((1 << k) - 1)
+    return table[i] + _r((table[i + 1] - table[i]) * f, k)
+
+
+RUNTIME = {"_r": _r, "_clamp": _clamp, "_div": _div, "_isqrt": fx.isqrt64, "_interp": _interp}
+
+
+def _namespace(F: FixedLaw) -> dict:
+    """The twin's globals: the runtime and the law's tables."""
+    return {**RUNTIME, **{name: tab for name, tab in F.tables.values()}}
 
 
 def _as_dict(self) -> dict:
@@ -148,7 +164,7 @@ class FixedTwin:
         self.F, self.g = F, F.g
         self.p = F.g.p
         self.d = F
-        ns = dict(RUNTIME)
+        ns = _namespace(F)
         exec(compile(twin_source(F), f"<law {self.g.name} fixed twin>", "exec"), ns)
         self._step = ns["step"]
         self.fields = struct_fields(F)
@@ -233,6 +249,9 @@ def c_context(F: FixedLaw) -> dict:
         loc = n.where.rsplit("/", 1)[-1]
         body.append((line, f"{tag + ', ' if tag else ''}{loc}"))
     formats = [(f.name, f.frac, f.unit, f.doc) for f in struct_fields(F) if f.kind == "sig"]
-    return dict(body=body, stores=_stores(F, c=True), inputs=[(d.name, int(d.lo), int(d.hi)) for d in g.inputs],
+    tables = [dict(name=name, n=len(tab), rows=[", ".join(str(v) for v in tab[i:i + 8]) + ","
+                                                for i in range(0, len(tab), 8)])
+              for name, tab in F.tables.values()]
+    return dict(body=body, stores=_stores(F, c=True), tables=tables, inputs=[(d.name, int(d.lo), int(d.hi)) for d in g.inputs],
                 formats=formats, uses_div=any(" abcq_div_q(" in line or line.startswith("abcq_div_q") or
                                               "abcq_div_q(" in line for line in F.c))

@@ -150,6 +150,8 @@ def design_f32(g: Graph) -> F32Law:
         elif op == "sqrt":
             pa, ca = val(args[0], True)
             emit(n, f"np.sqrt({pa})", f"sqrtf({ca})", False)
+        elif op == "expn":
+            raise LawError(f"{n.where}: exp_neg has no float32 lowering yet; use numeric = \"fixed\" for this law")
         elif op == "round":
             pa, ca = val(args[0], True)
             lo, hi = rng[n.id]

@@ -49,6 +49,7 @@ class FixedLaw:
     slots: tuple = ()                               # the tunables, st->gains[0 ..]
     stored: list = field(default_factory=list)      # (field name, node id, frac, integer) of the struct
     ops: dict = field(default_factory=dict)         # op counts (plain; saturating: 0)
+    tables: dict = field(default_factory=dict)      # (frac, k, n) -> (C name, exp(-x) table): exp_neg
 
     @property
     def n_gains(self) -> int:
@@ -293,6 +294,25 @@ def design(g: Graph) -> FixedLaw:
             px, cx = V[x.id]
             emit(n, f"_r({px}, {fx_})" if fx_ else px, f"abcq_shr_round32({cx}, {fx_})" if fx_ else cx, 0, True)
             E[n.id] = E[x.id] + 1.0   # the exact value may round the other way: |round a - round b| <= |a - b| + 1
+        elif op == "expn":
+            x = args[0]
+            lo, hi = R[x.id]
+            f = min(30, _frac(0.0, hi, x), F.frac[x.id] + 30)
+            k = max(0, f - 5)                    # breakpoints 1/32 apart in x (coarser when f < 5)
+            n_pts = int(math.ceil(hi * 2.0**f / 2**k)) + 2
+            tab = list(fx.exp_neg_table(f, k, n_pts))
+            if 0 in tab:                         # past where exp(-x) rounds to 0, the table ends
+                tab = tab[:tab.index(0) + 1]
+            key = (f, k, len(tab))
+            if key not in F.tables:
+                F.tables[key] = (f"abc_exp_tab{len(F.tables)}", tuple(tab))
+            name = F.tables[key][0]
+            px, cx = conv(x, f)
+            emit(n, f"_interp({name}, {px}, {k})", f"abcq_interp_u({name}, {len(tab)}, {cx}, {k})", f)
+            conv_err = 2.0**-(f + 1) if F.frac[x.id] > f else 0.0
+            # the table's own error (interpolation and rounding, plus one LSB: fixedpoint.exp_neg_max_error
+            # subsamples large tables), and the input's through the slope exp(-lo) <= 1
+            E[n.id] = (E[x.id] + conv_err) * math.exp(-lo) + fx.exp_neg_max_error(f, k, len(tab)) + 2.0**-f
         elif op == "sqrt":
             x = args[0]
             fx_ = F.frac[x.id]

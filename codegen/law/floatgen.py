@@ -14,12 +14,13 @@ import numpy as np
 from .trace import Graph
 
 _SCALAR = {
-    "sel": "({1} if {0} else {2})", "clip": "_clip({0}, {1}, {2})", "min": "min({0}, {1})",
+    "sel": "({1} if {0} else {2})", "clip": "_clip({0}, {1}, {2})", "min": "min({0}, {1})", "expn": "math.exp(-{0})",
     "max": "max({0}, {1})", "sqrt": "math.sqrt({0})", "round": "math.floor({0} + 0.5)", "abs": "abs({0})",
     "and": "({0} and {1})", "or": "({0} or {1})", "not": "(not {0})",
 }
 _BATCH = {
     "sel": "np.where({0}, {1}, {2})", "clip": "np.clip({0}, {1}, {2})", "min": "np.minimum({0}, {1})",
+    "expn": "np.exp(-{0})",
     "max": "np.maximum({0}, {1})", "sqrt": "np.sqrt({0})", "round": "np.floor({0} + 0.5)", "abs": "np.abs({0})",
     "and": "np.logical_and({0}, {1})", "or": "np.logical_or({0}, {1})", "not": "np.logical_not({0})",
 }

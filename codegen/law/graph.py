@@ -155,6 +155,13 @@ def sqrt(x) -> Node:
     return Node(L, "sqrt", (L.wrap(x),))
 
 
+def exp_neg(x) -> Node:
+    """exp(-x) for x >= 0 (the analysis refuses a range reaching below 0): in fixed point a table of
+    exp(-x) 1/32 apart in x, linearly interpolated (abcq_interp_u), its error in the round-off bound."""
+    L = _law_of(x)
+    return Node(L, "expn", (L.wrap(x),))
+
+
 def round_int(x) -> Node:
     """x rounded to a whole number (half up): an integer signal, e.g. a PWM pulse in µs."""
     L = _law_of(x)

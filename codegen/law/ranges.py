@@ -59,7 +59,12 @@ def interval_pass(g: Graph, env: dict, fixed: dict) -> dict:
         elif op == "neg":
             r = (-a[0][1], -a[0][0])
         elif op == "mul":
-            r = _iv_mul(a[0], a[1])
+            if n.args[0] is n.args[1]:     # x * x: a square, >= 0 (intervals alone would lose that)
+                lo, hi = a[0]
+                m = max(lo * lo, hi * hi)
+                r = (0.0 if lo <= 0.0 <= hi else min(lo * lo, hi * hi), m)
+            else:
+                r = _iv_mul(a[0], a[1])
         elif op == "div":
             lo, hi = a[1]
             if lo <= 0.0 <= hi:
@@ -80,6 +85,11 @@ def interval_pass(g: Graph, env: dict, fixed: dict) -> dict:
                 raise LawError(f"{n.where}: [eq. {n.label or '-'}] sqrt of a range reaching {a[0][0]:.6g} < 0; "
                                "make the argument provably >= 0 (a clip at 0, or a sum of squares)")
             r = (math.sqrt(a[0][0]), math.sqrt(a[0][1]))
+        elif op == "expn":
+            if a[0][0] < 0.0:
+                raise LawError(f"{n.where}: [eq. {n.label or '-'}] exp_neg of a range reaching {a[0][0]:.6g} < 0; "
+                               "make the argument provably >= 0 (a square, or a clip at 0)")
+            r = (math.exp(-a[0][1]), math.exp(-a[0][0]))
         elif op == "round":
             r = (math.floor(a[0][0] + 0.5), math.floor(a[0][1] + 0.5))
         elif op in ("lt", "le", "gt", "ge"):

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .emit import RUNTIME, twin_source
+from .emit import _namespace, twin_source
 from .fixed import FixedLaw
 from .floatgen import BatchLaw, compile_step
 
@@ -77,7 +77,7 @@ def measure(F: FixedLaw, n: int = 100_000, seed: int = 1) -> dict:
 
     g = F.g
     rng = np.random.default_rng(seed)
-    ns = dict(RUNTIME)
+    ns = _namespace(F)
     exec(compile(twin_source(F, all_values=True), "<twin values>", "exec"), ns)
     tstep = ns["step"]
     selects = {n_.id: n_.args[0].id for n_ in g.nodes if n_.op == "select" and n_.id in F.frac}

@@ -104,7 +104,7 @@ class Graph:
 _FOLD = {
     "add": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
     "div": lambda a, b: a / b, "neg": lambda a: -a, "abs": abs, "min": min, "max": max,
-    "copy": lambda a: a, "sqrt": math.sqrt,
+    "copy": lambda a: a, "sqrt": math.sqrt, "expn": lambda a: math.exp(-a),
 }
 
 

@@ -304,3 +304,47 @@ def test_the_float32_law_on_the_emulated_cortex_m4():
     res = verify(p, 1000, runs=2, seed=6, target="arm")
     assert res.mismatch is None and res.max_lsb_diff == 0
     assert 0 < res.instructions_per_step["max"] < 307      # the PID's worst 205, plus 50 %
+
+
+GAUSS = """'''A P law whose gain fades with the error through a Gaussian weight (exp_neg), for the tests.'''
+import math
+
+from codegen.law import clip, exp_neg, round_int
+
+NAME = "gauss"
+TITLE = "Gauss"
+TELEMETRY = ("GSTATE", 11, ("w",))
+
+
+def build(L, p):
+    zm = L.input("zm", 0, 10_000_000, "µm")
+    zd = L.input("zd", 0, 10_000_000, "µm")
+    kp = L.tunable("kp", "pid.kp_us_per_m", "G_KP", "µs/m", box=lambda v: (0.5 * v, 2.0 * v))
+    with L.eq("G1", "e, clamped to +-0.3 m, and its Gaussian weight"):
+        e = L.let("e", clip(zm - zd, -300_000.0, 300_000.0), "µm")
+        x = e * (1.0 / 100_000.0)
+        w = L.let("w", exp_neg(0.5 * (x * x)), "")
+    with L.eq("G2", "u = -kp e (1 + w)"):
+        u = L.let("u", clip(-((kp * 1e-6) * e) * (1.0 + w), p.u_cl, p.u_cr), "µs")
+        L.let("pwm", p.neutral_us + clip(round_int(u), math.ceil(p.u_cl), math.floor(p.u_cr)), "µs")
+    L.telemetry_value("w", w)
+"""
+
+
+def test_the_table_exponential_is_bit_for_bit_and_bounded(tmp_path, pid):
+    """exp_neg in a law of the user's: the twin and the C 0 LSB apart, the table's output within its
+    round-off bound of exp(-x) (interpolation and rounding), a square's range kept >= 0."""
+    from host.verify import verify
+
+    f = tmp_path / "gauss_law.py"
+    f.write_text(GAUSS)
+    res = verify(pid.with_changes(law=str(f)), 4000, runs=2, seed=8)
+    assert res.mismatch is None and res.max_lsb_diff == 0
+    rows = {r["field"]: r for r in report(fixed_design(pid, str(f)), n=5000, seed=3)}
+    assert all(r["holds"] for r in rows.values()), rows
+    assert 0 < rows["w"]["seen"] <= rows["w"]["bound"] < 2e-4
+    g = trace(str(f), pid)
+    q = next(n for n in g.nodes if n.op == "expn").args[0]
+    from codegen.law.ranges import analyse
+
+    assert analyse(g)[0][q.id][0] == 0.0      # x * x of one value: its range starts at 0, not below
