@@ -5,5 +5,6 @@ it derived from one trace (docs/laws.md).
 
 A law module defines NAME, TITLE, TELEMETRY and build(L, p); `trace(spec, profile)` runs it.
 """
-from .graph import LawError, Node, clip, deadzone, exp_neg, maximum, minimum, round_int, select, sqrt  # noqa: F401
+from .graph import (LawError, Node, clip, deadzone, exp_neg, maximum, minimum, project_ball, round_int,  # noqa: F401
+                    select, sqrt)
 from .trace import Graph, load_module, trace  # noqa: F401

@@ -180,7 +180,8 @@ class FixedTwin:
         F = self.F
         derived = tuple(fx.gain_q(bits[F.slots.index(G.source)], G.power, G.cq, G.fc, G.frac)
                         for G in F.gains.values())
-        return tuple(b - (1 << 32) if b & 0x80000000 else b for b in bits) + derived
+        out = tuple(b - (1 << 32) if b & 0x80000000 else b for b in bits) + derived
+        return out or (0,)   # the struct's gains array has one element at least
 
     def _k(self, gains: tuple) -> dict:
         k = self._k_cache.get(gains)

@@ -99,6 +99,9 @@ def design_f32(g: Graph) -> F32Law:
         if op == "tun":
             V[n.id], I[n.id] = (f"T[{n.name!r}]", f"st->gains[{slot[n.name]}]"), False
             continue
+        if op == "ball":
+            V[n.id], I[n.id] = V[args[0].id], False
+            continue
         if op == "copy":
             a = args[0]
             if a.id in g.const:

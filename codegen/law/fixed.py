@@ -190,6 +190,11 @@ def design(g: Graph) -> FixedLaw:
             F.frac[n.id], E[n.id] = None, 0.0
             V[n.id] = ("S['started']", "st->started")
             continue
+        if op == "ball":
+            a = args[0]
+            F.frac[n.id], integer[n.id], E[n.id] = F.frac[a.id], False, E[a.id]
+            V[n.id] = V[a.id]
+            continue
         if op == "copy":
             a = args[0]
             if a.id in g.const:

@@ -162,6 +162,22 @@ def exp_neg(x) -> Node:
     return Node(L, "expn", (L.wrap(x),))
 
 
+def project_ball(xs, radius) -> list:
+    """Gradient projection onto the ball ||x|| <= radius: xs where their norm is inside, else xs scaled
+    by radius / ||xs|| (radius known at trace time).  Each component of the result lies in
+    [-radius, radius], which the analysis takes from here (the norm bounds every component)."""
+    xs = list(xs)
+    L = _law_of(*xs)
+    r = L.wrap(radius)
+    if r.op not in ("const", "param"):
+        raise LawError(f"{_caller()}: project_ball radius must be known when the law is traced")
+    n2 = xs[0] * xs[0]
+    for x in xs[1:]:
+        n2 = n2 + x * x
+    scale = r / sqrt(maximum(n2, r * r))   # in (0, 1]: 1 inside the ball (the sqrt's argument >= R^2)
+    return [Node(L, "ball", (x * scale, r)) for x in xs]
+
+
 def round_int(x) -> Node:
     """x rounded to a whole number (half up): an integer signal, e.g. a PWM pulse in µs."""
     L = _law_of(x)

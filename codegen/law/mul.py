@@ -73,15 +73,25 @@ def lower_mul(F, g, n, op, fr, mono, tun_decl, emit, mag) -> None:
             return
         lo, hi = R[b.id]
         neg = hi < 0
-        fa, fb = F.frac[a.id], F.frac[b.id]
+        if a.id in g.const:            # a constant numerator: an int32 literal with the most bits
+            c = g.const[a.id]
+            fa = _const_frac(c, 30)
+            k = _q(c, fa)
+            pa, ca, ea, ma_ = str(k), fx_c_int(k), abs(k * 2.0**-fa - c), abs(c)
+        else:
+            fa = F.frac[a.id]
+            (pa, ca), ea, ma_ = V[a.id], E[a.id], mag(a)
+        fb = F.frac[b.id]
         sh = fr - fa + fb
         pre = 0
         if sh < 0:
             pre, sh = -sh, 0
-        if math.log2(mag(a) * 2**fa + 1) + sh > 62:
+            if ma_ / min(abs(lo), abs(hi)) * 2.0**(fa - fb) >= I31:
+                raise LawError(f"{n.where}: [eq. {n.label or '-'}] the quotient does not fit int32 at the numerator's "
+                               "format; narrow the numerator's range or raise the divisor's")
+        if math.log2(ma_ * 2**fa + 1) + sh > 62:
             raise LawError(f"{n.where}: [eq. {n.label or '-'}] the division needs more than 62 bits; narrow the "
                            "numerator's range or raise the divisor's")
-        pa, ca = V[a.id]
         pb, cb = V[b.id]
         s = "-" if neg else ""
         py = f"_div({s}{pa}, {s}{pb}, {sh})"
@@ -93,7 +103,7 @@ def lower_mul(F, g, n, op, fr, mono, tun_decl, emit, mag) -> None:
         if pre:
             F.frac[n.id] = fa - fb - pre
         dmin = min(abs(lo), abs(hi))
-        E[n.id] = E[a.id] / dmin + mag(a) * E[b.id] / (dmin * max(dmin - E[b.id], 1e-300)) + 2.0**-(F.frac[n.id] + 1) * (
+        E[n.id] = ea / dmin + ma_ * E[b.id] / (dmin * max(dmin - E[b.id], 1e-300)) + 2.0**-(F.frac[n.id] + 1) * (
             2 if pre else 1)
         return
     if a.id in g.const or b.id in g.const:

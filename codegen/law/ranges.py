@@ -92,6 +92,9 @@ def interval_pass(g: Graph, env: dict, fixed: dict) -> dict:
             r = (math.exp(-a[0][1]), math.exp(-a[0][0]))
         elif op == "round":
             r = (math.floor(a[0][0] + 0.5), math.floor(a[0][1] + 0.5))
+        elif op == "ball":                 # a component of a projection onto the ball of radius R
+            R_ = abs(a[1][0])
+            r = (max(a[0][0], -R_), min(a[0][1], R_))
         elif op in ("lt", "le", "gt", "ge"):
             (al, ah), (bl, bh) = a
             if op in ("gt", "ge"):

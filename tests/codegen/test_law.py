@@ -348,3 +348,59 @@ def test_the_table_exponential_is_bit_for_bit_and_bounded(tmp_path, pid):
     from codegen.law.ranges import analyse
 
     assert analyse(g)[0][q.id][0] == 0.0      # x * x of one value: its range starts at 0, not below
+
+
+BALL = """'''Three adapted gains on (1, e, e^2), their vector projected onto a ball (project_ball), for the tests.'''
+import math
+
+from codegen.law import clip, project_ball, round_int
+
+NAME = "ball"
+TITLE = "Ball"
+TELEMETRY = ("BSTATE", 12, ())
+R = 20.0
+
+
+def build(L, p):
+    zm = L.input("zm", 0, 10_000_000, "µm")
+    zd = L.input("zd", 0, 10_000_000, "µm")
+    th = [L.state(f"th{i}", 0.0, bound=(-R, R), unit="µs") for i in range(3)]
+    with L.eq("B1", "e in m, the basis (1, e, e^2)"):
+        e = L.let("e", clip(zm - zd, -300_000.0, 300_000.0) * 1e-6, "m")
+        basis = (L.wrap(1.0), e, e * e)
+    with L.eq("B2", "u = -theta . basis"):
+        s = th[0] * basis[0] + th[1] * basis[1] + th[2] * basis[2]
+        u = L.let("u", clip(-s, p.u_cl, p.u_cr), "µs")
+        L.let("pwm", p.neutral_us + clip(round_int(u), math.ceil(p.u_cl), math.floor(p.u_cr)), "µs")
+    with L.eq("B3", "theta += dt gamma e basis, projected onto ||theta|| <= R"):
+        new = [t + (p.dt * 50.0) * e * b for t, b in zip(th, basis)]
+        for t, v in zip(th, project_ball(new, R)):
+            L.next(t, v)
+"""
+
+
+def test_projection_onto_a_ball_keeps_the_states_bounded_bit_for_bit(tmp_path, pid):
+    """project_ball (the ABC's eq. 29 kind of projection) in a law of the user's: accepted with the states'
+    declared bound (each component of a projected vector lies in [-R, R]), twin and C 0 LSB apart, and the
+    twin's vector never leaves the ball by more than its round-off while the projection acts."""
+    from codegen.variants import variant_for
+    from host.verify import verify
+
+    f = tmp_path / "ball_law.py"
+    f.write_text(BALL)
+    prof = pid.with_changes(law=str(f))
+    res = verify(prof, 4000, runs=2, seed=9)
+    assert res.mismatch is None and res.max_lsb_diff == 0
+    F = fixed_design(pid, str(f))
+    rows = {r["field"]: r for r in report(F, n=5000, seed=4)}
+    assert all(r["holds"] for r in rows.values()), rows
+    twin = variant_for(prof).twin(prof)
+    st = twin.init()
+    frac = [F.fmt(f"th{i}") for i in range(3)]
+    worst, projected = 0.0, 0
+    for k in range(4000):          # a large error for long: the adaptation drives the vector to the ball
+        st = twin.step(st, 2_000_000, 1_700_000 if (k // 500) % 2 else 2_300_000)
+        norm = sum((getattr(st, f"th{i}") * 2.0 ** -frac[i]) ** 2 for i in range(3)) ** 0.5
+        worst = max(worst, norm)
+        projected += norm > 19.0
+    assert projected > 100 and worst <= 20.0 + 3 * max(rows[f"th{i}"]["bound"] for i in range(3)), worst
