@@ -39,6 +39,7 @@
 /* APB1 */
 #define TIM2_BASE           0x40000000u
 #define TIM3_BASE           0x40000400u
+#define TIM11_BASE          0x40014800u   /* APB2; CH1 can capture HSE_RTC (TIM11_OR, RM0090 19.6) */
 #define TIM4_BASE           0x40000800u
 #define TIM5_BASE           0x40000C00u
 #define IWDG_BASE           0x40003000u
@@ -134,6 +135,9 @@
 #define RCC_CFGR_PPRE2_MASK      (0x7u << RCC_CFGR_PPRE2_SHIFT)
 #define RCC_CFGR_PPRE2(v)        (((uint32_t)(v) << RCC_CFGR_PPRE2_SHIFT) & RCC_CFGR_PPRE2_MASK)
 #define RCC_CFGR_PPRE2_DIV2      RCC_CFGR_PPRE2(0x4u)
+#define RCC_CFGR_RTCPRE_SHIFT    16           /* HSE_RTC = HSE / RTCPRE (2..31; 0, 1: no clock) */
+#define RCC_CFGR_RTCPRE_MASK     (0x1Fu << RCC_CFGR_RTCPRE_SHIFT)
+#define RCC_CFGR_RTCPRE(v)       (((uint32_t)(v) << RCC_CFGR_RTCPRE_SHIFT) & RCC_CFGR_RTCPRE_MASK)
 
 /* RCC_AHB1ENR */
 #define RCC_AHB1ENR_GPIOEN(n)    (1u << (n))         /* GPIOAEN (bit 0) .. GPIOKEN (bit 10) */
@@ -155,6 +159,7 @@
 
 /* RCC_APB2ENR */
 #define RCC_APB2ENR_USART1EN     (1u << 4)
+#define RCC_APB2ENR_TIM11EN      (1u << 18)
 #define RCC_APB2ENR_USART6EN     (1u << 5)
 
 /* RCC_CSR */
@@ -183,6 +188,13 @@
 #define FLASH_ACR_DCRST          (1u << 12)   /* write only while DCEN = 0 */
 #define FLASH_OPTCR              MMIO32(FLASH_R_BASE + 0x14u)
 #define FLASH_OPTCR_WDG_SW       (1u << 5)    /* option byte: 0 = hardware watchdog (IWDG on from reset) */
+#define FLASH_OPTCR_OPTLOCK      (1u << 0)    /* set: OPTCR locked (reset value 1; OPTKEYR clears it, RM0090 3.7.2) */
+#define FLASH_OPTCR_OPTSTRT      (1u << 1)    /* program the option bytes from OPTCR (BSY meanwhile) */
+#define FLASH_OPTCR_BOR_LEV_MASK (3u << 2)    /* BOR_LEV: 00 level 3 (2.70-3.60 V) ... 11 off (factory) */
+#define FLASH_OPTCR_BOR_LEV3     (0u << 2)
+#define FLASH_OPTKEYR            MMIO32(FLASH_R_BASE + 0x08u)
+#define FLASH_OPTKEY1            0x08192A3Bu  /* FLASH_OPTKEYR unlock sequence (RM0090 3.7.2) */
+#define FLASH_OPTKEY2            0x4C5D6E7Fu
 #define FLASH_KEYR               MMIO32(FLASH_R_BASE + 0x04u)
 #define FLASH_SR                 MMIO32(FLASH_R_BASE + 0x0Cu)
 #define FLASH_CR                 MMIO32(FLASH_R_BASE + 0x10u)
@@ -270,6 +282,11 @@
 #define TIM_CNT(base)            MMIO32((base) + 0x24u)
 #define TIM_PSC(base)            MMIO32((base) + 0x28u)
 #define TIM_ARR(base)            MMIO32((base) + 0x2Cu)
+#define TIM_OR(base)             MMIO32((base) + 0x50u)   /* TIM11: TI1_RMP bits 1:0, 11 = HSE_RTC */
+#define TIM_SR_CC1IF             (1u << 1)
+#define TIM_CCER_CC1E            (1u << 0)
+#define TIM_CCMR1_CC1S_TI1       (1u << 0)    /* CC1 input, IC1 on TI1 */
+#define TIM_CCMR1_IC1PSC_8       (3u << 2)    /* capture every 8 events */
 #define TIM_CCR(base, ch)        MMIO32((base) + 0x34u + 4u * ((uint32_t)(ch) - 1u))  /* ch 1..4 */
 
 /* TIMx_CR1 */
