@@ -191,7 +191,7 @@ def run_vehicle(profile: Profile, plant: PlantParams, port, z0: float, schedule:
 REFUSAL_COUNTERS = {"not from a ground station": "RX_NOT_GCS", "MAVLink 1": "RX_MAVLINK1", "unsigned": "RX_UNSIGNED",
                     "bad signature": "RX_BAD_SIGNATURE", "replayed": "RX_REPLAYED", "stale": "RX_STALE",
                     "signed but no key built in": "RX_SIGNED_NO_KEY", "timestamp too far ahead": "RX_FUTURE",
-                    "oversize payload": "RX_OVERSIZE"}
+                    "oversize payload": "RX_OVERSIZE", "signed before the stored timestamp floor": "RX_BEFORE_FLOOR"}
 
 
 def uplink_refusals(fw) -> dict:

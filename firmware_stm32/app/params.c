@@ -18,16 +18,33 @@ typedef struct {
 static const param_def_t k_params[APP_PARAM_N] = APP_PARAM_TABLE;
 static const uint8_t k_order[APP_PARAM_ORDER_N > 0 ? APP_PARAM_ORDER_N : 1][2] = APP_PARAM_ORDER;
 
-typedef char params_fit_store[(PARAMS_COUNT <= PSTORE_MAX_VALUES) ? 1 : -1];
+/* signed builds: each record also holds the signing-timestamp floor (two words after the values) */
+#ifdef ABC_SIGNING
+#define PARAMS_EXTRA 2u
+#else
+#define PARAMS_EXTRA 0u
+#endif
+#define PARAMS_WORDS (PARAMS_COUNT + PARAMS_EXTRA)
+
+typedef char params_fit_store[(PARAMS_WORDS <= PSTORE_MAX_VALUES) ? 1 : -1];
 
 app_rt_t g_app_rt;
 static float g_values[PARAMS_COUNT];   /* the values in force (a gain: the one stored or accepted) */
 static pstore_t g_store;
 static uint8_t g_pending;              /* a record waits for an erase */
 static params_origin_t g_origin;
+#ifdef ABC_SIGNING
+static uint64_t g_sign_ts;             /* the signing-timestamp floor stored with the values */
+#endif
 
-/* the layout id: the application's set (from the contract) and the number of gains */
-#define PARAMS_LAYOUT ((uint32_t)(APP_PARAM_LAYOUT ^ ((uint32_t)PARAMS_N_TUNABLE << 8)) & 0xFFFFu)
+/* the layout id: the application's set (from the contract) and the number of gains; a signed build's records
+ * (with the timestamp floor) have their own, so that neither build reads the other's */
+#ifdef ABC_SIGNING
+#define PARAMS_LAYOUT_SIGNED 0x8000u
+#else
+#define PARAMS_LAYOUT_SIGNED 0u
+#endif
+#define PARAMS_LAYOUT (((uint32_t)(APP_PARAM_LAYOUT ^ ((uint32_t)PARAMS_N_TUNABLE << 8)) & 0xFFFFu) ^ PARAMS_LAYOUT_SIGNED)
 
 static int32_t round_i(float x)
 {
@@ -116,7 +133,7 @@ static int rules_ok(uint32_t idx, float v)
 
 params_origin_t params_boot(void)
 {
-    uint32_t raw[PARAMS_COUNT];
+    uint32_t raw[PARAMS_WORDS];
     uint32_t i;
     pstore_status_t st;
     for (i = 0u; i < PARAMS_COUNT; ++i) {
@@ -124,10 +141,16 @@ params_origin_t params_boot(void)
     }
     memset(&g_store, 0, sizeof(g_store));
     g_pending = 0u;
-    st = pstore_load(&g_store, PARAMS_LAYOUT, raw, PARAMS_COUNT);
+#ifdef ABC_SIGNING
+    g_sign_ts = 0u;
+#endif
+    st = pstore_load(&g_store, PARAMS_LAYOUT, raw, PARAMS_WORDS);
     g_origin = st == PSTORE_LOADED ? PARAMS_FROM_FLASH : st == PSTORE_BAD ? PARAMS_FALLBACK_CRC :
                st == PSTORE_OTHER_LAYOUT ? PARAMS_FALLBACK_LAYOUT : PARAMS_FROM_PROFILE;
     if (st == PSTORE_LOADED) {
+#ifdef ABC_SIGNING
+        g_sign_ts = (uint64_t)raw[PARAMS_COUNT] | (uint64_t)raw[PARAMS_COUNT + 1u] << 32;
+#endif
         for (i = 0u; i < PARAMS_COUNT; ++i) {
             float v;
             memcpy(&v, &raw[i], sizeof(v));
@@ -161,17 +184,35 @@ void params_apply_controller(abc_state_t *ctl)
 #endif
 }
 
-static void store(int may_erase)
+static int store(int may_erase)
 {
-    uint32_t raw[PARAMS_COUNT];
+    uint32_t raw[PARAMS_WORDS];
     uint32_t i;
     int r;
     for (i = 0u; i < PARAMS_COUNT; ++i) {
         memcpy(&raw[i], &g_values[i], sizeof(raw[i]));
     }
-    r = pstore_save(&g_store, PARAMS_LAYOUT, raw, PARAMS_COUNT, may_erase);
+#ifdef ABC_SIGNING
+    raw[PARAMS_COUNT] = (uint32_t)g_sign_ts;
+    raw[PARAMS_COUNT + 1u] = (uint32_t)(g_sign_ts >> 32);
+#endif
+    r = pstore_save(&g_store, PARAMS_LAYOUT, raw, PARAMS_WORDS, may_erase);
     g_pending = r == 1 ? 1u : 0u;
+    return r;
 }
+
+#ifdef ABC_SIGNING
+uint64_t params_sign_ts(void)
+{
+    return g_sign_ts;
+}
+
+int params_sign_store(uint64_t ts, int may_erase)
+{
+    g_sign_ts = ts;
+    return store(may_erase);
+}
+#endif
 
 int params_check(uint32_t idx, float value)
 {
@@ -202,7 +243,7 @@ int params_set(abc_state_t *ctl, uint32_t idx, float value, int may_erase)
     (void)ctl;
     if (g_values[idx] != value) {
         g_values[idx] = value;
-        store(may_erase);
+        (void)store(may_erase);
     }
     return 0;
 }
@@ -242,7 +283,7 @@ int32_t params_find(const char *id)
 void params_flush(int may_erase)
 {
     if (g_pending && may_erase) {
-        store(1);
+        (void)store(1);
     }
 }
 

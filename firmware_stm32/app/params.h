@@ -69,6 +69,16 @@ int32_t params_find(const char *id);
 /* A record that needed an erase while the thruster was running: write it now if may_erase. */
 void params_flush(int may_erase);
 
+#ifdef ABC_SIGNING
+/* The signing-timestamp floor (docs/telemetry.md, "Signing"): the value stored in the newest record loaded at
+ * boot or given to params_sign_store since (0: none). Each record of a signed build carries it. */
+uint64_t params_sign_ts(void);
+
+/* Store ts as the floor in a new record (with the values in force): 0 written, 1 waits for an erase
+ * (params_flush writes it, with the newest floor given), < 0 flash error. */
+int params_sign_store(uint64_t ts, int may_erase);
+#endif
+
 /* flash writes, erases, errors; 1 while a record waits for its erase */
 uint32_t params_stat(int what);
 enum params_stat_id { PARAMS_STAT_WRITES = 0, PARAMS_STAT_ERASES, PARAMS_STAT_ERRORS, PARAMS_STAT_PENDING,

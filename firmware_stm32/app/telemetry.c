@@ -8,8 +8,8 @@
  * (sign_verdict), not by the library: only the profile's ground-station ids hold a stream slot, the
  * least recently used slot is taken for a new stream, and one frame moves the clock at most TELEM_SIGN_AHEAD_MAX_S
  * ahead once it is set, never to SIGN_TS_MAX or beyond (docs/telemetry.md, "Signing").
- * The signing clock (10 us units since 2015-01-01) starts at 0 at boot, advances with
- * abc_hal_micros() and jumps to any newer timestamp of an accepted frame: the newest accepted
+ * The signing clock (10 us units since 2015-01-01) starts at the stored floor (sign_save; 0 when none) at boot,
+ * advances with abc_hal_micros() and jumps to any newer timestamp of an accepted frame: the newest accepted
  * timestamp plus the time since, as the standard asks of a system without a real-time clock. The
  * ground station's signed heartbeats set it within a second of boot.
  */
@@ -53,6 +53,7 @@ MAVLINK_HELPER bool mavlink_signature_check(mavlink_signing_t *signing, mavlink_
 #define SIGN_TS_MAX ((uint64_t)1 << 47)                   /* 2059: no accepted timestamp at or past it */
 #define SIGN_AHEAD_MAX ((uint64_t)TELEM_SIGN_AHEAD_MAX_S * (1000000u / SIGN_TICK_US))
 #define SIGN_STALE_MAX ((uint64_t)TELEM_SIGN_STALE_MAX_S * (1000000u / SIGN_TICK_US))
+#define SIGN_SAVE ((uint64_t)TELEM_SIGN_SAVE_S * (1000000u / SIGN_TICK_US))
 static struct {
     uint64_t ts;          /* the newest accepted timestamp of the stream */
     uint32_t used;        /* g_sign_uses at its last accepted frame: the least recently used goes first */
@@ -60,6 +61,8 @@ static struct {
 } g_sstream[SIGN_STREAMS];
 static uint32_t g_sign_uses;
 static uint8_t g_sign_clock_set; /* a ground-station frame has set the clock since boot */
+static uint64_t g_sign_floor;    /* refused at or below: the stored clock + SIGN_SAVE (0: nothing stored) */
+static uint64_t g_sign_saved;    /* the clock as last given to the parameter store */
 #endif
 static telem_t *g_telem_last;                /* for telem_count() */
 
@@ -257,8 +260,8 @@ static int is_command(uint32_t msgid)
 }
 
 /* what a frame that passed its CRC is, under the uplink policy: 0 accepted, else the counter it is refused under */
-enum rx_verdict { RXV_OK = 0, RXV_MAVLINK1, RXV_OVERSIZE, RXV_UNSIGNED, RXV_BAD_SIGNATURE, RXV_FUTURE, RXV_REPLAYED,
-                  RXV_STALE, RXV_SIGNED_NO_KEY, RXV_NOT_GCS };
+enum rx_verdict { RXV_OK = 0, RXV_MAVLINK1, RXV_OVERSIZE, RXV_UNSIGNED, RXV_BAD_SIGNATURE, RXV_FUTURE, RXV_BEFORE_FLOOR,
+                  RXV_REPLAYED, RXV_STALE, RXV_SIGNED_NO_KEY, RXV_NOT_GCS };
 
 #ifdef ABC_SIGNING
 /* The signature, then (ground-station ids only) the timestamp against the frame's stream and the clock. */
@@ -283,6 +286,9 @@ static int sign_verdict(const mavlink_message_t *msg)
     }
     if (ts >= SIGN_TS_MAX || (g_sign_clock_set && ts > g_signing.timestamp + SIGN_AHEAD_MAX)) {
         return RXV_FUTURE;
+    }
+    if (ts <= g_sign_floor) {
+        return RXV_BEFORE_FLOOR;   /* signed before the last boot, or within the interval the store may lag */
     }
     for (i = 0u; i < SIGN_STREAMS; ++i) {
         if (g_sstream[i].valid && g_sstream[i].sysid == msg->sysid && g_sstream[i].compid == msg->compid &&
@@ -323,6 +329,18 @@ static int sign_verdict(const mavlink_message_t *msg)
     g_sign_clock_set = 1u;
     return RXV_OK;
 }
+
+/* After an accepted ground-station frame, before it is acted on: the clock into the parameter store once it
+ * moved more than SIGN_SAVE since the last time, so that every timestamp accepted is at most the stored value +
+ * SIGN_SAVE (a record that waits for its erase is written by params_flush, with the newest value). */
+static void sign_save(telem_t *t, const app_t *app)
+{
+    if (g_signing.timestamp > g_sign_saved + SIGN_SAVE) {
+        g_sign_saved = g_signing.timestamp;
+        t->sign_saves += 1u;
+        (void)params_sign_store(g_sign_saved, gcs_thruster_idle(app));
+    }
+}
 #endif
 
 static int verdict(const mavlink_message_t *msg)
@@ -354,6 +372,9 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
     int v = verdict(msg);   /* for every frame: with a key, a ground station's valid one moves the clock */
     if (v == RXV_OK) {
         t->rx_frames += 1u;
+#ifdef ABC_SIGNING
+        sign_save(t, app);
+#endif
         param_proto_heard(app, msg->sysid);   /* a new SYSID_MYGCS takes effect once its station is heard */
         /* ---- calibration (calib.h): the ground station's HEARTBEAT is its dead-man's switch ---- */
         if (msg->msgid == MAVLINK_MSG_ID_HEARTBEAT) {
@@ -371,6 +392,7 @@ static void handle(telem_t *t, app_t *app, const mavlink_message_t *msg)
     case RXV_UNSIGNED: t->rx_unsigned += 1u; return;
     case RXV_BAD_SIGNATURE: t->rx_bad_signature += 1u; return;
     case RXV_FUTURE: t->rx_future += 1u; return;
+    case RXV_BEFORE_FLOOR: t->rx_before_floor += 1u; return;
     case RXV_REPLAYED: t->rx_replayed += 1u; return;
     case RXV_STALE: t->rx_stale += 1u; return;
     case RXV_SIGNED_NO_KEY: t->rx_signed_no_key += 1u; return;
@@ -407,6 +429,12 @@ uint32_t telem_count(int what)
     case TELEM_COUNT_SIGN_TIMESTAMP_HI: return (uint32_t)(g_signing.timestamp >> 32);
     case TELEM_COUNT_RX_FUTURE: return t->rx_future;
     case TELEM_COUNT_RX_OVERSIZE: return t->rx_oversize;
+#ifdef ABC_SIGNING
+    case TELEM_COUNT_RX_BEFORE_FLOOR: return t->rx_before_floor;
+    case TELEM_COUNT_SIGN_SAVES: return t->sign_saves;
+    case TELEM_COUNT_SIGN_FLOOR_LO: return (uint32_t)(g_sign_floor & 0xFFFFFFFFu);
+    case TELEM_COUNT_SIGN_FLOOR_HI: return (uint32_t)(g_sign_floor >> 32);
+#endif
     default: return 0u;
     }
 }
@@ -428,7 +456,14 @@ void telem_init(telem_t *t)
     memcpy(g_signing.secret_key, k_signing_key, sizeof(g_signing.secret_key));
     g_signing.flags = MAVLINK_SIGNING_FLAG_SIGN_OUTGOING;
     g_signing.link_id = 0u;
-    g_signing.timestamp = 0u;            /* no clock: the first accepted ground-station frame sets it */
+    /* no clock: it starts at the stored floor (nothing stored: 0) and the first accepted ground-station frame
+     * sets it; not further, or the ground station's first frames after a long power-off would be stale */
+    g_sign_saved = params_sign_ts();
+    if (g_sign_saved >= SIGN_TS_MAX) {
+        g_sign_saved = 0u;               /* no accepted timestamp is that high: not ours */
+    }
+    g_sign_floor = g_sign_saved != 0u ? g_sign_saved + SIGN_SAVE : 0u;
+    g_signing.timestamp = g_sign_floor;
     g_signing.accept_unsigned_callback = 0;
     st->signing = &g_signing;                /* signs what is packed; nothing unsigned is taken (sign_verdict) */
 #endif

@@ -54,6 +54,8 @@ typedef struct {
     uint32_t rx_signed_no_key; /* signed, but no key is built in to check it */
     uint32_t rx_future;        /* a timestamp too far ahead of the vehicle's clock (TELEM_SIGN_AHEAD_MAX_S) */
     uint32_t rx_oversize;      /* a payload longer than its message's, or a message id the vehicle does not parse */
+    uint32_t rx_before_floor;  /* signed at or below the timestamp floor stored before this boot (a replay) */
+    uint32_t sign_saves;       /* the signing-timestamp floor given to the parameter store */
     uint32_t rx_duplicates;    /* retries of the last command: acked again, not applied again */
     uint32_t cmds_applied;     /* commands acted on (accepted or refused on their content) */
     uint32_t t_sign_us;        /* time of the last signing-clock update */
@@ -73,7 +75,8 @@ enum telem_count_id {
     TELEM_COUNT_RX_NOT_GCS = 0, TELEM_COUNT_RX_MAVLINK1, TELEM_COUNT_RX_UNSIGNED, TELEM_COUNT_RX_BAD_SIGNATURE,
     TELEM_COUNT_RX_REPLAYED, TELEM_COUNT_RX_STALE, TELEM_COUNT_RX_SIGNED_NO_KEY, TELEM_COUNT_RX_DUPLICATES,
     TELEM_COUNT_CMDS_APPLIED, TELEM_COUNT_SIGNING, TELEM_COUNT_SIGN_TIMESTAMP_LO, TELEM_COUNT_SIGN_TIMESTAMP_HI,
-    TELEM_COUNT_RX_FUTURE, TELEM_COUNT_RX_OVERSIZE
+    TELEM_COUNT_RX_FUTURE, TELEM_COUNT_RX_OVERSIZE, TELEM_COUNT_RX_BEFORE_FLOOR, TELEM_COUNT_SIGN_SAVES,
+    TELEM_COUNT_SIGN_FLOOR_LO, TELEM_COUNT_SIGN_FLOOR_HI
 };
 
 /* The signing clock's windows (docs/telemetry.md, "Signing"): once a ground-station frame has set the clock, a
@@ -82,6 +85,11 @@ enum telem_count_id {
  * joining after one frame jumped the clock as far as allowed is still taken. */
 #define TELEM_SIGN_AHEAD_MAX_S 30u
 #define TELEM_SIGN_STALE_MAX_S 60u
+/* The timestamp floor (a replay after a reboot): the signing clock is stored in the parameter flash when an
+ * accepted ground-station frame finds it moved more than TELEM_SIGN_SAVE_S since the last store (before the
+ * frame is acted on); at boot every frame at or below the stored value + TELEM_SIGN_SAVE_S is refused
+ * (RX_BEFORE_FLOOR) and the clock starts there. */
+#define TELEM_SIGN_SAVE_S 60u
 
 /* Reset the telemetry state (call after app_init). */
 void telem_init(telem_t *t);

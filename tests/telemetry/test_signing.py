@@ -243,12 +243,16 @@ def test_a_reboot_restarts_the_sequence_and_the_signing_clock(signed_fw_build):
     t_before = count(fw, "SIGN_TIMESTAMP_LO") | count(fw, "SIGN_TIMESTAMP_HI") << 32
     assert t_before >= gcs.mav.signing.timestamp - 1
     fw.lib.host_boot(fw.t_us & 0xFFFFFFFF)
-    assert count(fw, "SIGN_TIMESTAMP_LO") == count(fw, "SIGN_TIMESTAMP_HI") == 0 and count(fw, "CMDS_APPLIED") == 0
+    # the clock restarts at the floor stored before (issue 25: above every frame accepted), not at what it was
+    floor = count(fw, "SIGN_FLOOR_LO") | count(fw, "SIGN_FLOOR_HI") << 32
+    assert t_before < floor and count(fw, "CMDS_APPLIED") == 0
+    assert (count(fw, "SIGN_TIMESTAMP_LO") | count(fw, "SIGN_TIMESTAMP_HI") << 32) == floor
     fw.run_until(fw.t_us + 20_000)
     _, msgs = decode_all(drain(fw))
     assert msgs[0].get_type() == "HEARTBEAT" and msgs[0].get_seq() == 0
     assert msgs[0].system_status == m2.MAV_STATE_BOOT
-    # the ground station's next signed frame sets the clock again: the stream's timestamps go on
+    # the ground station's next signed frame above the floor sets the clock again: the stream's timestamps go on
+    gcs.mav.signing.timestamp = max(gcs.mav.signing.timestamp, floor + 1)
     give(fw, gcs.pack(m2.MAVLink_heartbeat_message(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)), key=KEY)
     assert (count(fw, "SIGN_TIMESTAMP_LO") | count(fw, "SIGN_TIMESTAMP_HI") << 32) >= gcs.mav.signing.timestamp - 1
 

@@ -34,6 +34,7 @@ def c_define(rel: str, name: str) -> int:
 
 AHEAD_S = c_define("app/telemetry.h", "TELEM_SIGN_AHEAD_MAX_S")
 STALE_S = c_define("app/telemetry.h", "TELEM_SIGN_STALE_MAX_S")
+SAVE_S = c_define("app/telemetry.h", "TELEM_SIGN_SAVE_S")
 CONFIRM_S = c_define("app/gcs_link.h", "PARAM_GCS_CONFIRM_S")
 
 
@@ -177,6 +178,69 @@ def test_a_first_frame_near_2_48_is_refused_and_every_downlink_frame_stays_valid
     # the real ground station afterwards
     gcs = Peer(KEY)
     assert acks(give(fw, gcs.pack(arm(False)))) == [(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_ACCEPTED)]
+
+
+# ------------------------------------------------------------------------------ Finding 1: replay after a reboot
+
+
+def floor_ts(fw) -> int:
+    return count(fw, "SIGN_FLOOR_LO") | count(fw, "SIGN_FLOOR_HI") << 32
+
+
+def test_a_frame_signed_before_a_reboot_is_refused_after_it_and_the_ground_station_goes_on(tmp_path, signed_build):
+    fw = new_fw(param_file=tmp_path / "params.bin")
+    assert floor_ts(fw) == 0 and clock(fw) < 10 * TICKS_PER_S          # nothing stored: as before
+    gcs = Peer(KEY)
+    t0 = gcs.ts - fw.t_us // 10
+
+    def send(msg, us=30_000):
+        """The ground station's clock runs with the vehicle's time (both are real time)."""
+        gcs.mav.signing.timestamp = max(gcs.ts, t0 + fw.t_us // 10)
+        raw = gcs.pack(msg)
+        return raw, give(fw, raw, us)
+
+    # 150 s of a ground station: one HEARTBEAT a second; then a set-point and a disarm, recorded by a listener
+    first = None
+    for _ in range(150):
+        raw, _ = send(heartbeat(), 1_000_000)
+        first = first if first is not None else gcs.ts - 1
+    sp, msgs = send(setpoint(0.9, t_ms=10))
+    assert acks(msgs) == [(84, m2.MAV_RESULT_ACCEPTED)] and fw.get("SETPOINT_UM") == 900_000
+    dis, msgs = send(arm(False))
+    assert acks(msgs) == [(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_ACCEPTED)] and fw.telem("ARMED") == 0
+    last = gcs.ts - 1
+    # the clock was stored when an accepted frame found it moved more than SAVE_S: at the first frame, then
+    # once per SAVE_S (+ up to a second: the heartbeats' spacing) of the ground station's time
+    span_s = (last - first) / TICKS_PER_S
+    saves = count(fw, "SIGN_SAVES")
+    assert int(span_s // (SAVE_S + 1)) + 1 <= saves <= int(span_s // SAVE_S) + 1
+    assert fw.lib.host_param_stat(fw.lib.PARAMS_STAT_WRITES) == saves
+    # a reset (a watchdog, a power cut); the arming time: armed again, the profile's set-point
+    fw.power_cycle()
+    fw.run_until(fw.t_us + 3_500_000)
+    drain(fw)
+    sp0 = fw.get("SETPOINT_UM")
+    assert fw.telem("ARMED") == 1 and sp0 != 900_000
+    floor = floor_ts(fw)
+    assert last < floor <= last + SAVE_S * TICKS_PER_S             # every frame before the reset is under it
+    assert floor <= clock(fw) < floor + 10 * TICKS_PER_S           # the clock starts there, no further
+    # the recorded frames, replayed before the ground station's first new one: refused, nothing changes
+    assert acks(give(fw, sp)) == [] and fw.get("SETPOINT_UM") == sp0
+    assert acks(give(fw, dis)) == [] and fw.telem("ARMED") == 1
+    assert count(fw, "RX_BEFORE_FLOOR") == 2 and count(fw, "CMDS_APPLIED") == 0
+    # the ground station goes on: its frames under the floor are refused too, until its clock passes it
+    t_new, refused = t0 + fw.t_us // 10, count(fw, "RX_BEFORE_FLOOR")  # its clock at its first new frame
+    while True:
+        _, msgs = send(arm(False), 1_000_000)
+        if acks(msgs):
+            break
+        assert count(fw, "RX_BEFORE_FLOOR") == refused + 1 and fw.telem("ARMED") == 1
+        refused += 1
+    assert acks(msgs) == [(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_ACCEPTED)] and fw.telem("ARMED") == 0
+    assert gcs.ts - 1 > floor and (gcs.ts - 1 - t_new) / TICKS_PER_S <= SAVE_S   # locked out at most SAVE_S
+    assert refused - 2 == (floor - t_new) // TICKS_PER_S + 1          # each of its frames a second apart under it
+    assert acks(send(setpoint(0.7, t_ms=11))[1]) == [(84, m2.MAV_RESULT_ACCEPTED)]
+    assert fw.get("SETPOINT_UM") == 700_000
 
 
 # ------------------------------------------------------------------------------ Finding 3: stream slots
