@@ -14,7 +14,8 @@ from codegen.contract import TELEMETRY_BY_LAW, law_of_array
 from .protocol import VEHICLE_SYSID
 
 # the ABC's own values (s ... d_m_us) are empty in a row from another law; `law` names the law that flew;
-# `law_values` holds the law's own values of its array, name=value;name=value (any law, a user's too)
+# `law_values` holds the law's own values of its array that have no column here, name=value;name=value
+# (any law, a user's too; empty for the ABC, whose values are the columns s ... d_m_us)
 CSV_COLUMNS = ("time_s", "depth_m", "setpoint_m", "error_m", "pwm_us", "pressure_mbar", "temperature_c",
                "fault", "mode", "armed", "s", "s_eps", "u_us", "theta_norm_us", "d_m_us", "sat_events", "seq",
                "host_time_s", "servo1_raw_us", "law", "law_values")
@@ -112,8 +113,9 @@ class StateRows:
         self.last = d
         from codegen.contract import TELEMETRY_APP_FIELDS
 
-        own = ";".join(f"{k}={_f32(d[k])}" for k in arr.fields
-                       if k not in TELEMETRY_APP_FIELDS and k in d and not k.startswith("spare_"))
+        own = ";".join(f"{k}={_f32(d[k])}" for k in arr.fields      # what has no column of its own
+                       if k not in TELEMETRY_APP_FIELDS and k not in CSV_COLUMNS and k in d
+                       and not k.startswith("spare_"))
 
         def f(key):
             return _f32(d[key]) if key in d else ""
