@@ -108,3 +108,38 @@ def test_a_bad_law_file_is_refused_by_the_cli(tmp_path, case):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and f"{f}:{here}:" in lines[0], r.stderr
     assert not out.exists()
+
+
+def test_a_profile_names_its_law_file_relative_to_itself(tmp_path):
+    """`law = "my_law.py"` in a profile (relative to the profile's file) flies that law: the same C as
+    --law; a path with no file there is one line naming the key."""
+    from codegen.generate import render
+    from codegen.profile import ProfileError, load_profile
+
+    law, _ = _tutorial()
+    (tmp_path / "laws").mkdir()
+    (tmp_path / "laws" / "my_law.py").write_text(law)
+    text = (ROOT / "codegen" / "profiles" / "pid.toml").read_text()
+    prof_file = tmp_path / "mine.toml"
+    prof_file.write_text('law = "laws/my_law.py"\n' + text.replace('name = "pid"', 'name = "mine"'))
+    p = load_profile(prof_file)
+    assert p.law_path == str((tmp_path / "laws" / "my_law.py").resolve())
+    via_flag = load_profile("pid").with_changes(law=str(tmp_path / "laws" / "my_law.py"))
+    a, b = render(p)["abc_controller.c"], render(via_flag)["abc_controller.c"]
+    strip = lambda s: "\n".join(ln for ln in s.splitlines() if "sha256" not in ln and "profile '" not in ln)  # noqa: E731
+    assert strip(a) == strip(b) and "PI3" in a
+    prof_file.write_text('law = "nowhere.py"\n' + text)
+    with pytest.raises(ProfileError, match=r"law = 'nowhere.py': no law file there") as e:
+        load_profile(prof_file)
+    assert "\n" not in str(e.value)
+
+
+def test_the_whole_firmware_on_the_host_port_flies_a_law_file(tmp_path):
+    law, _ = _tutorial()
+    (tmp_path / "my_law.py").write_text(law)
+    r = subprocess.run([str(BIN / "abcdepth"), "sim", "--profile", "pid", "--law", str(tmp_path / "my_law.py"),
+                        "--controller", "firmware", "--duration", "85", "--json"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout.strip().splitlines()[-1])
+    assert m["last20s_max_abs_error_m"] <= 0.04, m
