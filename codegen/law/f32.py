@@ -163,6 +163,9 @@ def design_f32(g: Graph) -> F32Law:
             emit(n, f"math.floor({pa} + F(0.5))", f"abc_floor_i32({ca} + 0.5f)", True)
         else:  # pragma: no cover
             raise LawError(f"{n.where}: op {op} has no float32 lowering")
+    from .fixed import _whole_pwm
+
+    _whole_pwm(g, lambda nid: I.get(nid, False))
     return D
 
 

@@ -332,9 +332,18 @@ def design(g: Graph) -> FixedLaw:
             E[n.id] = (ex / (2.0 * math.sqrt(lo)) if lo > 0 else math.sqrt(ex)) + 2.0**-fr
         else:  # pragma: no cover
             raise LawError(f"{n.where}: op {op} has no fixed-point lowering")
+    _whole_pwm(g, lambda nid: integer.get(nid, False) and F.frac.get(nid) == 0)
     _prove(F, g, acc)
     _store(F, g)
     return F
+
+
+def _whole_pwm(g: Graph, is_int) -> None:
+    """The firmware writes the law's pwm signal to the ESC as µs: it must be a whole number."""
+    d = g.law.decls["pwm"]
+    if not is_int(d.node.id):
+        raise LawError(f"{d.where}: pwm must be a whole number of µs: round it (round_int), e.g. "
+                       "neutral + clip(round_int(u), lo, hi)")
 
 
 def _is_integer(g: Graph, n: Node, integer: dict) -> bool:

@@ -17,7 +17,7 @@ import math
 import os
 import sys
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from ..errors import AbcDepthError
 
@@ -246,7 +246,6 @@ class Law:
         self.reports: list[Telem] = []
         self.equations: dict[str, str] = {}
         self.label = ""
-        self._consts: dict = {}
         self.reads: set = set()     # the (section, key) pairs of the profile the law read
         self.started = Node(self, "started", name="started")
 
@@ -428,15 +427,3 @@ class Law:
     # ---- views for the passes --------------------------------------------------------------
     def kind(self, k: str) -> list[Decl]:
         return [self.decls[n] for n in self.order if self.decls[n].kind == k]
-
-
-@dataclass
-class Trace:
-    """The result of tracing one law for one profile: the builder, plus the law module's metadata."""
-
-    law: Law
-    name: str
-    title: str
-    path: str
-    telemetry_array: tuple
-    outputs: dict = field(default_factory=dict)

@@ -135,9 +135,6 @@ def _check(g: Graph) -> None:
     for s, what in FIRMWARE_SIGNALS.items():
         if s not in names:
             raise LawError(f"{g.path}:1: the law must declare L.let({s!r}, ...): {what}")
-    pwm = L.decls["pwm"].node
-    if pwm.op != "copy" or pwm.args[0].op not in ("add", "round", "clip"):
-        pass  # checked by the analysis: the pwm signal must be a whole number
     arr = tuple(g.module.TELEMETRY)
     if len(arr) != 3 or not isinstance(arr[0], str) or not isinstance(arr[1], int) or len(arr[0]) > 9:
         raise LawError(f"{g.path}:1: TELEMETRY must be (array name of <= 9 characters, array id, value names)")

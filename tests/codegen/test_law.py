@@ -100,10 +100,11 @@ BAD = {
     "tunable without a box": ('    kp = L.param("kp", "pid.kp_us_per_m")',
                               '    kp = L.tunable("kq", "pid.kp_us_per_m", "T_KQ")  # HERE'),
     "state without next": ('    L.next(x, clip(x + 1e-8 * e, -10.0, 10.0))', '    pass'),
+    "pwm not whole": ('    L.let("pwm", p.neutral_us + round_int(u), "µs")', '    L.let("pwm", p.neutral_us + u, "µs")  # HERE'),
 }
 FIX = {"unbounded state": "clip its next value", "divisor through 0": "away from 0", "sqrt below 0": ">= 0",
        "python if": "select(cond, a, b)", "missing key": "add it to the profile", "tunable without a box": "box",
-       "state without next": "L.next(x"}
+       "state without next": "L.next(x", "pwm not whole": "round_int"}
 
 
 def test_a_good_law_file_traces_and_designs(tmp_path, pid):
