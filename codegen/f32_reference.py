@@ -23,6 +23,7 @@ import numpy as np
 
 from .contract import INT_STATE_FIELDS, STATE, STATE_NAMES
 from .profile import Profile, ProfileError
+from .law.f32 import c_float  # noqa: F401  (the C float literal: one home, the law language's)
 from .reference import estimator_gains
 
 F = np.float32
@@ -335,11 +336,3 @@ def as_f32state(d: dict) -> F32State:
 
 
 F32State.from_values = staticmethod(as_f32state)  # the state type builds itself from a C struct's values
-
-
-def c_float(x) -> str:
-    """A C float literal with exactly the bits of the float32 x (hexadecimal, C99)."""
-    v = float(F(x))
-    if v == 0.0:
-        return "-0.0f" if math.copysign(1.0, v) < 0 else "0.0f"
-    return f"({v.hex()}f)" if v < 0.0 else f"{v.hex()}f"

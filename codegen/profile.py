@@ -443,12 +443,6 @@ def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
     return tuple(out[g.key] for g in TUNABLE_BY_LAW[prof.law] if g.key in out)
 
 
-def _law_modules() -> tuple:
-    from .laws import BUNDLED
-
-    return tuple(BUNDLED)
-
-
 def _law_tunables(prof: "Profile", src: str) -> dict:
     """The tunables of the bundled law modules, traced on this profile (codegen/law): key -> declaration
     (with `.law`, the law's name).  The law profile's own law must trace; the others are skipped when
@@ -457,7 +451,7 @@ def _law_tunables(prof: "Profile", src: str) -> dict:
     from .law.graph import LawError, TunableBoxError
 
     out: dict = {}
-    laws = ([prof.law_path] if prof.law_path else []) + list(_law_modules())
+    laws = ([prof.law_path] if prof.law_path else []) + list(BUNDLED_LAWS)
     own = _law_of(prof)
     for law in laws:
         try:

@@ -46,17 +46,19 @@ FIELD_DOC = {
 }
 
 
-def tunable_context(profile: Profile, slots: tuple[str, ...]) -> dict:
-    """The [tunable] table of every variant's templates (abc_tunables[], slots, the box's float32 bits)."""
-    from .f32_reference import c_float
+def tunable_context(profile: Profile, slots: tuple[str, ...], tunables: tuple | None = None) -> dict:
+    """The [tunable] table of every variant's templates (abc_tunables[], slots, the box's float32 bits);
+    `tunables`: the law's (a law module's declarations), else the profile's."""
     from .fixedpoint import f32_bits_of
+    from .law.f32 import c_float
 
+    tun = profile.tunable if tunables is None else tunables
     ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
-               dflt_lit=c_float(t.default)) for t in profile.tunable]
+               dflt_lit=c_float(t.default)) for t in tun]
     return dict(tunables=ts,
-                tunable_slots=", ".join(f"{slots.index(t.key)}u" for t in profile.tunable),
-                tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in profile.tunable),
-                tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in profile.tunable))
+                tunable_slots=", ".join(f"{slots.index(t.key)}u" for t in tun),
+                tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in tun),
+                tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in tun))
 
 
 def fixed_gain_context(profile: Profile, d) -> dict:
@@ -313,39 +315,35 @@ class LawFixed(Variant):
                 out.append(Field(f.name, f.ctype(), "", f.doc + ("," + unit if unit else ""), 0))
         return out
 
+    def _common_context(self, profile: Profile, D, ctx: dict) -> dict:
+        """What the fixed and the float32 templates of a law both take: the profile's numbers, the law's
+        input ranges and tunables, its telemetry array."""
+        from .generate import rate_literal
+        from .law.emit import tunables_of
+
+        g = D.g
+        tun = tunables_of(D)
+        zd = g.law.decls[ctx["inputs"][1][0]]
+        return dict(profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
+                    neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi),
+                    gain_slots=[dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun],
+                    state_fields=self.state_fields(profile, D), array=contract.telemetry_for(self.law),
+                    **tunable_context(profile, D.slots, tun), **ctx)
+
     def context(self, profile: Profile, F) -> dict:
         from .fixedpoint import f32_bits_of
-        from .generate import rate_literal
         from .law.emit import c_context, tunables_of
 
         g = F.g
-        tun = tunables_of(F)
-        slots = [dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun]
         rules = [dict(name=G.name, slot=F.slots.index(G.source), power=G.power, fc=G.fc, frac=G.frac, cq=G.cq,
                       doc=G.doc, q_default=G.q_default, q_max=G.q_max) for G in F.gains.values()]
-        ctx = c_context(F)
-        zd = g.law.decls[ctx["inputs"][1][0]]
-        arr = contract.telemetry_for(self.law)
-        telem = []
-        for t in g.law.telemetry:
-            fname = t.node.name
-            telem.append(dict(name=t.name, field=fname, frac=F.frac[g.law.decls[fname].node.id], scale=t.scale,
-                              scale_lit=f"{t.scale!r}f"))
-        from .f32_reference import c_float
-
-        ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
-                   dflt_lit=c_float(t.default)) for t in tun]
-        init_values = [(d.name, int(round(d.init * 2 ** F.frac[d.node.id]))) for d in g.states if d.init != 0.0]
+        telem = [dict(name=t.name, field=t.node.name, frac=F.frac[g.law.decls[t.node.name].node.id], scale=t.scale,
+                      scale_lit=f"{t.scale!r}f") for t in g.law.telemetry]
         return dict(
-            profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
-            neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi), gain_slots=slots,
-            gain_rules=rules, box_bits=True, tunables=ts,
-            tunable_slots=", ".join(f"{F.slots.index(t.key)}u" for t in tun),
-            tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in tun),
-            tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in tun),
-            gain_default_bits=", ".join(f"0x{f32_bits_of(t.default):08X}u" for t in tun),
-            state_fields=self.state_fields(profile, F), state_doc="Q formats: abc_config.h.", telem=telem,
-            array=arr, init_values=init_values, f32=False, **ctx)
+            gain_rules=rules, box_bits=True, telem=telem, f32=False, state_doc="Q formats: abc_config.h.",
+            gain_default_bits=", ".join(f"0x{f32_bits_of(t.default):08X}u" for t in tunables_of(F)),
+            init_values=[(d.name, int(round(d.init * 2 ** F.frac[d.node.id]))) for d in g.states if d.init != 0.0],
+            **self._common_context(profile, F, c_context(F)))
 
     def extra_files(self, profile: Profile) -> dict[str, str]:
         from .resources import codegen_dir
@@ -386,27 +384,17 @@ class LawF32(LawFixed):
         return out
 
     def context(self, profile: Profile, D) -> dict:
-        from .generate import rate_literal
         from .law.emit import tunables_of
         from .law.f32 import c_context_f32, c_float
 
         g = D.g
-        tun = tunables_of(D)
-        ctx = c_context_f32(D)
-        zd = g.law.decls[ctx["inputs"][1][0]]
         telem = [dict(name=t.name, field=t.node.name, frac=0, scale=t.scale, scale_lit=f"{t.scale!r}f")
                  for t in g.law.telemetry]
-        ts = [dict(key=t.key, param=t.param, lo=f"{t.lo:g}", hi=f"{t.hi:g}", lo_lit=c_float(t.lo), hi_lit=c_float(t.hi),
-                   dflt_lit=c_float(t.default)) for t in tun]
         return dict(
-            profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
-            neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi),
-            gain_slots=[dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun],
-            gain_defaults=", ".join(c_float(t.default) for t in tun) or "0.0f", tunables=ts, box_bits=False,
-            tunable_slots=", ".join(f"{D.slots.index(t.key)}u" for t in tun),
-            state_fields=self.state_fields(profile, D), state_doc="Units: those of the law module (float32).",
-            telem=telem, array=contract.telemetry_for(self.law), f32=True,
-            init_values=[(d.name, c_float(d.init)) for d in g.states if d.init != 0.0], **ctx)
+            gain_defaults=", ".join(c_float(t.default) for t in tunables_of(D)) or "0.0f", box_bits=False,
+            telem=telem, f32=True, state_doc="Units: those of the law module (float32).",
+            init_values=[(d.name, c_float(d.init)) for d in g.states if d.init != 0.0],
+            **self._common_context(profile, D, c_context_f32(D)))
 
     def extra_files(self, profile: Profile) -> dict[str, str]:
         return {}

@@ -25,46 +25,35 @@ def _key(profile, spec: str) -> str:
 
 _GRAPHS: dict = {}
 _FIXED: dict = {}
+_F32: dict = {}
+
+
+def _cached(store: dict, profile, spec: str | None, build):
+    """build(profile, spec), kept per profile content and law (at most 64 of each kind)."""
+    spec = spec or law_spec(profile)
+    k = _key(profile, spec)
+    v = store.get(k)
+    if v is None:
+        if len(store) > 64:
+            store.clear()
+        v = store[k] = build(profile, spec)
+    return v
 
 
 def graph(profile, spec: str | None = None) -> Graph:
-    spec = spec or law_spec(profile)
-    k = _key(profile, spec)
-    g = _GRAPHS.get(k)
-    if g is None:
-        if len(_GRAPHS) > 64:
-            _GRAPHS.clear()
-        g = _GRAPHS[k] = trace(spec, profile)
-    return g
+    return _cached(_GRAPHS, profile, spec, lambda p, s: trace(s, p))
 
 
 def fixed_design(profile, spec: str | None = None):
     from .fixed import design
 
-    spec = spec or law_spec(profile)
-    k = _key(profile, spec)
-    F = _FIXED.get(k)
-    if F is None:
-        if len(_FIXED) > 64:
-            _FIXED.clear()
-        F = _FIXED[k] = design(graph(profile, spec))
-    return F
-
-
-_F32: dict = {}
+    return _cached(_FIXED, profile, spec, lambda p, s: design(graph(p, s)))
 
 
 def f32_design(profile, spec: str | None = None):
     from .f32 import design_f32
 
-    spec = spec or law_spec(profile)
-    k = _key(profile, spec)
-    D = _F32.get(k)
-    if D is None:
-        if len(_F32) > 64:
-            _F32.clear()
-        D = _F32[k] = design_f32(graph(profile, spec))
-    return D
+    return _cached(_F32, profile, spec, lambda p, s: design_f32(graph(p, s)))
 
 
 @lru_cache(maxsize=None)
@@ -133,9 +122,4 @@ class FloatController:
         return self.law.tun[ts[idx].key] if 0 <= idx < len(ts) else float("nan")
 
 
-def refuse(profile, spec: str | None = None) -> None:
-    """Trace and analyse the law for `profile` (raises LawError with file:line when refused)."""
-    fixed_design(profile, spec)
-
-
-__all__ = ["FloatController", "LawError", "fixed_design", "graph", "law_spec", "refuse", "telemetry_layout"]
+__all__ = ["FloatController", "LawError", "f32_design", "fixed_design", "graph", "law_spec", "telemetry_layout"]

@@ -42,15 +42,11 @@ def struct_fields(F: FixedLaw) -> list[StructField]:
     for name, nid, frac, is_int, kind in F.stored:
         if kind == "signal":
             d = g.law.decls[name]
-            integer = frac == 0 and (d.node.op == "round" or _integer_signal(F, nid))
+            integer = frac == 0
             out.append(StructField(name, "int" if integer else "sig", frac, d.doc or name, d.unit))
     out.append(StructField("gains", "gains", None, "run-time gains: the tunables' float32 bits, then the constants "
                                                    "derived from them (ABC_G_* in abc_config.h)"))
     return out
-
-
-def _integer_signal(F: FixedLaw, nid: int) -> bool:
-    return F.frac.get(nid) == 0
 
 
 def _stores(F: FixedLaw, c: bool) -> list[str]:

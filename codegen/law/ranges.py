@@ -155,12 +155,9 @@ def _evaluate(g: Graph, f, cols_states, cols_inputs, started: bool) -> dict:
     return _all_values(g, S, ins, unclamped=True)
 
 
-def _input_range(g: Graph, u, env: dict) -> tuple:
-    if u.op == "input":
-        d = g.law.decls[u.name]
-        return float(d.lo), float(d.hi)
+def _input_range(g: Graph, u) -> tuple:
     d = g.law.decls[u.name]
-    if d.lo is None:
+    if d.lo is None:   # a state outside the block: only one with a declared bound (an input always has one)
         raise LawError(f"{d.where}: state {d.name} drives a filter block, so it needs a declared bound=(lo, hi)")
     return float(d.lo), float(d.hi)
 
@@ -208,7 +205,7 @@ def linear_bounds(g: Graph, f) -> tuple[dict, dict]:
     if rho >= 1.0 - 1e-12:
         raise LawError(f"{f.where}: filter {f.name} is not stable (spectral radius {rho:.6g} >= 1); its states "
                        "are unbounded: change the filter's parameters")
-    ranges = [_input_range(g, u, {}) for u in f.inputs]
+    ranges = [_input_range(g, u) for u in f.inputs]
     _check_start(g, f, A, B, ranges)
     mid = np.array([0.5 * (lo + hi) for lo, hi in ranges])
     half = np.array([0.5 * (hi - lo) for lo, hi in ranges])
