@@ -23,6 +23,7 @@ in memory first, so a refused profile writes nothing.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -129,6 +130,11 @@ def calib_context(profile: Profile) -> dict:
     from .telemetry import calibration_record
 
     consts = cal.firmware_constants(profile)
+    pwm_max = int(round(profile.neutral_us)) + math.floor(profile.u_cr)
+    if pwm_max >= 1 << cal.RECORD_PWM_BITS:       # the record's PWM field (abc_calib.h checks it at compile time)
+        raise ProfileError(f"profile '{profile.name}': [thruster] neutral_us + saturation_us high end = {pwm_max} µs "
+                           f"does not fit the calibration record's {cal.RECORD_PWM_BITS}-bit PWM field "
+                           f"(< {1 << cal.RECORD_PWM_BITS}); lower them")
     if consts["CAL_MAX_DEPTH_UM"] // cal.RECORD_DEPTH_UM >= 2**24:   # the record's base depth is an exact float32
         raise ProfileError(f"profile '{profile.name}': [calibration] max_depth_m must be below "
                            f"{2**24 * cal.RECORD_DEPTH_UM * 1e-6:.1f} m (the record's depth field)")

@@ -81,3 +81,21 @@ def test_words_round_trip_and_carry_a_jump():
     err = [abs(d * cal.RECORD_DEPTH_UM - zz) for d, zz in zip(depths, z)]
     assert max(err[:150]) <= cal.RECORD_DEPTH_UM // 2
     assert max(err[150:]) > 40_000 and max(err[160:]) <= cal.RECORD_DEPTH_UM // 2   # carried, then caught up
+
+
+def test_a_pwm_band_beyond_the_records_pwm_field_is_refused_at_generation():
+    """neutral + u_cr must fit the record's PWM bits: one line naming [thruster], not a compile error."""
+    import math
+
+    from codegen import calibration as cal
+    from codegen.generate import render
+    from codegen.profile import ProfileError, load_profile
+
+    p = load_profile("paper")
+    hi = float((1 << cal.RECORD_PWM_BITS) - 2000)           # neutral 2000: the band's top at 2^11 µs, just past the field
+    bad = p.with_changes(thruster={"neutral_us": 2000.0, "saturation_us": [p.u_cl, hi]})
+    assert 2000 + math.floor(bad.u_cr) == 1 << cal.RECORD_PWM_BITS
+    with pytest.raises(ProfileError, match=r"\[thruster\] neutral_us \+ saturation_us high end") as e:
+        render(bad)
+    assert "\n" not in str(e.value)
+    render(p.with_changes(thruster={"neutral_us": 2000.0, "saturation_us": [p.u_cl, hi - 1.0]}))  # the last that fits
