@@ -385,7 +385,7 @@ class LawF32(LawFixed):
 
     def context(self, profile: Profile, D) -> dict:
         from .law.emit import tunables_of
-        from .law.f32 import c_context_f32, c_float
+        from .law.f32 import c_context_f32, c_float, exp_neg_c
 
         g = D.g
         telem = [dict(name=t.name, field=t.node.name, frac=0, scale=t.scale, scale_lit=f"{t.scale!r}f")
@@ -393,6 +393,7 @@ class LawF32(LawFixed):
         return dict(
             gain_defaults=", ".join(c_float(t.default) for t in tunables_of(D)) or "0.0f", box_bits=False,
             telem=telem, f32=True, state_doc="Units: those of the law module (float32).",
+            exp_neg=exp_neg_c() if any(n.op == "expn" for n in g.nodes) else "",
             init_values=[(d.name, c_float(d.init)) for d in g.states if d.init != 0.0],
             **self._common_context(profile, D, c_context_f32(D)))
 

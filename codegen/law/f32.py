@@ -32,6 +32,58 @@ def c_float(x: float) -> str:
     return f"({v.hex()}f)" if v < 0 else f"{v.hex()}f"
 
 
+# exp(-q), q >= 0, in float32 by one fixed sequence (a libm's expf differs in the last bit between
+# implementations): q = n ln2 + r with |r| <= ln2/2, exp(-r) by its degree-7 Taylor polynomial
+# (truncation below 6e-9 relative), times 2^-n built from its exponent bits; 0 from exp(-88) on.
+EXP_LN2_HI = 0.693145751953125      # 0x3f317200: n LN2_HI is exact for n < 256
+EXP_LN2_LO = 1.428606820309417e-06
+EXP_INV_LN2 = 1.4426950408889634
+EXP_COEFFS = tuple((-1.0) ** k / math.factorial(k) for k in range(7, -1, -1))   # c7 ... c0 (Horner order)
+EXP_Q_MAX = 88.0
+
+
+def exp_neg_f32(q):
+    """exp(-q) for float32 q >= 0: the sequence of the C's abcf_exp_neg, operation for operation."""
+    q = F32(q)
+    if not q < F32(EXP_Q_MAX):
+        return F32(0.0)
+    n = int(q * F32(EXP_INV_LN2) + F32(0.5))     # q >= 0: truncation rounds half up
+    if n > 126:
+        return F32(0.0)
+    fn = F32(n)
+    r = (q - fn * F32(EXP_LN2_HI)) - fn * F32(EXP_LN2_LO)
+    p = F32(EXP_COEFFS[0])
+    for c in EXP_COEFFS[1:]:
+        p = p * r + F32(c)
+    return p * np.array([(127 - n) << 23], dtype=np.uint32).view(np.float32)[0]
+
+
+def exp_neg_c() -> str:
+    """The C of exp_neg_f32 (static inline abcf_exp_neg)."""
+    poly = [f"    p = {c_float(EXP_COEFFS[0])};"] + [f"    p = p * r + {c_float(c)};" for c in EXP_COEFFS[1:]]
+    return "\n".join([
+        "static inline float abcf_exp_neg(float q)",
+        "{",
+        "    int32_t n;",
+        "    float fn, r, p, s;",
+        "    uint32_t b;",
+        f"    if (!(q < {c_float(EXP_Q_MAX)})) {{",
+        "        return 0.0f;",
+        "    }",
+        f"    n = (int32_t)(q * {c_float(EXP_INV_LN2)} + 0.5f);",
+        "    if (n > 126) {",
+        "        return 0.0f;",
+        "    }",
+        "    fn = (float)n;",
+        f"    r = (q - fn * {c_float(EXP_LN2_HI)}) - fn * {c_float(EXP_LN2_LO)};",
+        *poly,
+        "    b = (uint32_t)(127 - n) << 23;   /* 2^-n */",
+        "    memcpy(&s, &b, sizeof s);",
+        "    return p * s;",
+        "}",
+    ])
+
+
 @dataclass
 class F32Law:
     """The float32 design of one law for one profile: statements, integer nodes, the struct."""
@@ -99,7 +151,7 @@ def design_f32(g: Graph) -> F32Law:
         if op == "tun":
             V[n.id], I[n.id] = (f"T[{n.name!r}]", f"st->gains[{slot[n.name]}]"), False
             continue
-        if op == "ball":
+        if op in ("ball", "share"):
             V[n.id], I[n.id] = V[args[0].id], False
             continue
         if op == "copy":
@@ -154,7 +206,8 @@ def design_f32(g: Graph) -> F32Law:
             pa, ca = val(args[0], True)
             emit(n, f"np.sqrt({pa})", f"sqrtf({ca})", False)
         elif op == "expn":
-            raise LawError(f"{n.where}: exp_neg has no float32 lowering yet; use numeric = \"fixed\" for this law")
+            pa, ca = val(args[0], True)
+            emit(n, f"_expn({pa})", f"abcf_exp_neg({ca})", False)
         elif op == "round":
             pa, ca = val(args[0], True)
             lo, hi = rng[n.id]
@@ -230,7 +283,7 @@ class F32Twin:
     def __init__(self, D: F32Law):
         self.D, self.g, self.d = D, D.g, D
         self.p = D.g.p
-        ns = {"F": F32, "np": np, "math": math}
+        ns = {"F": F32, "np": np, "math": math, "_expn": exp_neg_f32}
         with np.errstate(all="ignore"):
             exec(compile(twin_source_f32(D), f"<law {self.g.name} f32 twin>", "exec"), ns)
         self._step = ns["step"]

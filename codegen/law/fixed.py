@@ -20,6 +20,7 @@ from .. import fixedpoint as fx
 from .graph import LawError, Node
 from .ranges import analyse
 from .trace import Graph
+from .dot import dot_chains, dot_fits, lower_dot
 from .mul import I31, Gain, _const_frac, _q, fx_c_int, lower_mul  # noqa: F401  (Gain: the constants' type)
 
 MARGIN = 1.25
@@ -50,6 +51,9 @@ class FixedLaw:
     stored: list = field(default_factory=list)      # (field name, node id, frac, integer) of the struct
     ops: dict = field(default_factory=dict)         # op counts (plain; saturating: 0)
     tables: dict = field(default_factory=dict)      # (frac, k, n) -> (C name, exp(-x) table): exp_neg
+    bound: dict = field(default_factory=dict)       # node id -> (LO, HI): the integer is clamped there
+    divisor_floor: dict = field(default_factory=dict)   # div node id -> a lower bound of |its integer divisor|
+    dots: dict = field(default_factory=dict)        # sum node id -> its products' operands (codegen/law/dot.py)
 
     @property
     def n_gains(self) -> int:
@@ -167,12 +171,25 @@ def design(g: Graph) -> FixedLaw:
 
     def fits(a: Node, f: int) -> bool:
         """a's whole range (with its round-off and headroom) fits int32 in format f."""
-        return (mag(a) + E.get(a.id, 0.0) + acc.get(a.id, 0.0)) * MARGIN * 2.0**f < I31
+        return (mag(a) + E.get(a.id, 0.0) + acc.get(a.id, (0.0,))[0]) * MARGIN * 2.0**f < I31
+
+    fused, inner = dot_chains(g, mono)
+    chain_of = {i: top for top, (_, ids) in fused.items() for i in ids}
+    take: dict = {}      # top id -> fused or not: decided at the chain's first node, its operands lowered
+
+    def fuse(top: int) -> bool:
+        if top not in take:
+            pairs = fused[top][0]
+            take[top] = all(a.id in F.frac and b.id in F.frac for a, b in pairs) and dot_fits(F, pairs, mag)
+        return take[top]
 
     for n in g.nodes:
-        if n.id in g.const or n.op in ("param",):
+        if n.id in g.const or n.op in ("param",) or (n.id in inner and fuse(chain_of[n.id])):
             continue
         op, args = n.op, n.args
+        if n.id in fused and fuse(n.id):
+            lower_dot(F, n, fused[n.id][0], own_frac(n), emit, mag)
+            continue
         if mono.get(n.id) and op != "tun":
             continue            # a run-time gain: lowered where a signal is multiplied by it
         if op == "tun":
@@ -190,10 +207,26 @@ def design(g: Graph) -> FixedLaw:
             F.frac[n.id], E[n.id] = None, 0.0
             V[n.id] = ("S['started']", "st->started")
             continue
-        if op == "ball":
+        if op in ("ball", "share"):
+            # the exact value lies in [-R, R] (ball) or [0, 1] (share): the integer is clamped there too,
+            # so its bound is known whatever the round-off (a no-op in exact arithmetic)
             a = args[0]
-            F.frac[n.id], integer[n.id], E[n.id] = F.frac[a.id], False, E[a.id]
-            V[n.id] = V[a.id]
+            f = F.frac[a.id]
+            lim = abs(g.const[args[1].id]) if op == "ball" else 1.0
+            HI = min(_q(lim, f), I31)
+            LO = -HI if op == "ball" else 0
+            pa, ca = V[a.id]
+            emit(n, f"_clamp({pa}, {LO}, {HI})", f"clamp32({ca}, {fx_c_int(LO)}, {fx_c_int(HI)})", f)
+            F.bound[n.id] = (LO, HI)
+            e_in = E[a.id]
+            if op == "share":            # w / d, d = max(sum, floor): (E_w + E_d) / floor, w / d <= 1
+                w, rec = a.args
+                d = rec.args[1]
+                fl = min(g.const[x.id] for x in d.args if x.id in g.const)
+                fl -= 2.0**-(F.frac[d.id] + 1)
+                rho_d = 2.0**-(F.frac[rec.id] + 1)
+                e_in = min(e_in, (E[w.id] + E[d.id]) / fl + (1.0 + E[w.id]) * rho_d + 2.0**-(f + 1))
+            E[n.id] = min(e_in, (HI - LO) * 2.0**-f + abs(HI * 2.0**-f - lim))
             continue
         if op == "copy":
             a = args[0]
@@ -277,7 +310,10 @@ def design(g: Graph) -> FixedLaw:
             px, cx = V[x.id]
             emit(n, f"_clamp({px}, {LO}, {HI})", f"clamp32({cx}, {fx_c_int(LO)}, {fx_c_int(HI)})", fx_,
                  integer.get(x.id, False))
-            E[n.id] = E[x.id] + max(cerr(lo, fx_), cerr(hi, fx_))
+            F.bound[n.id] = (LO, HI)
+            q = max(cerr(lo, fx_), cerr(hi, fx_))
+            # both the exact and the integer value lie in [lo, hi] (up to the limits' rounding)
+            E[n.id] = min(E[x.id], g.const[hi.id] - g.const[lo.id]) + q
         elif op in ("min", "max", "select"):
             if op == "select":
                 cnd, a, b = args
@@ -363,18 +399,50 @@ def _is_integer(g: Graph, n: Node, integer: dict) -> bool:
 
 def _prove(F: FixedLaw, g: Graph, acc: dict) -> None:
     """Every node's integer fits int32: (|range| + accumulated filter error + round-off) 2^f < 2^31."""
-    per_step = max((F.err.get(d.next.id, 0.0) for d in g.states), default=0.0)
+    nxt = {d.node.id: d.next.id for d in g.states}
+
+    def dev_of(nid: int) -> float:
+        """The accumulated deviation of a filter block's node: its gain times the block's per-step error."""
+        if nid not in acc:
+            return 0.0
+        gain, block = acc[nid]
+        return gain * max((F.err.get(nxt[s], 0.0) for s in block), default=0.0)
+
+    # fb: a bound of |the integer's value| (real units), from the exact range and the round-off, or from
+    # the integer computation itself where that is tighter (a clamp; a product of two bounded
+    # integers; a quotient by an integer divisor bounded away from 0)
+    fb: dict = {}
     for n in g.nodes:
         f = F.frac.get(n.id)
+        if n.id in g.const:
+            fb[n.id] = abs(g.const[n.id])
         if f is None or n.id not in F.ranges or n.id in g.const:
             continue
         lo, hi = F.ranges[n.id]
-        dev = acc.get(n.id, 0.0) * per_step
-        m = (max(abs(lo), abs(hi)) + dev + F.err.get(n.id, 0.0)) * 2.0**f
-        if m >= I31:
+        err = F.err.get(n.id, 0.0)
+        if n.op == "state":          # last step's next value: its round-off is this value's
+            d = g.law.decls[n.name]
+            err = F.err.get(d.next.id, 0.0)
+            if d.next.id in F.bound:
+                fb[n.id] = max(abs(x) for x in F.bound[d.next.id]) * 2.0**-F.frac[d.next.id]
+        m_real = max(abs(lo), abs(hi)) + dev_of(n.id) + err
+        if n.id in F.bound:          # clamped: the integer's bound is the clamp's
+            m_real = max(abs(x) for x in F.bound[n.id]) * 2.0**-f
+        elif n.op == "mul" and all(a.id in fb for a in n.args) and n.args[0].id not in g.const \
+                and n.args[1].id not in g.const:
+            m_real = min(m_real, fb[n.args[0].id] * fb[n.args[1].id] + 2.0**-(f + 1))
+        elif n.id in F.dots and all(a.id in fb and b.id in fb for a, b in F.dots[n.id]):
+            m_real = min(m_real, sum(fb[a.id] * fb[b.id] for a, b in F.dots[n.id]) + 2.0**-f)
+        elif n.op == "sqrt" and n.args[0].id in fb:
+            m_real = min(m_real, math.sqrt(fb[n.args[0].id]) + 2.0**-f)
+        elif n.op == "div" and n.id in F.divisor_floor and n.args[0].id in fb:
+            m_real = min(m_real, fb[n.args[0].id] / F.divisor_floor[n.id] + 2.0**-f)
+        fb[n.id] = min(fb.get(n.id, math.inf), m_real)
+        m = fb[n.id] * 2.0**f
+        if m >= I31 and n.id not in F.bound:     # a clamp's limits are int32 already
             raise LawError(f"{n.where}: [eq. {n.label or '-'}] value in Q.{f} may reach {m:.4g} >= 2^31 (range "
-                           f"[{lo:.6g}, {hi:.6g}] plus round-off {dev + F.err.get(n.id, 0.0):.3g}); narrow the ranges")
-    F.filter_dev = {nid: acc[nid] * per_step for nid in acc}
+                           f"[{lo:.6g}, {hi:.6g}] plus round-off {dev_of(n.id) + err:.3g}); narrow the ranges")
+    F.filter_dev = {nid: dev_of(nid) for nid in acc}
 
 
 def _store(F: FixedLaw, g: Graph) -> None:

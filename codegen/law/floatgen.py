@@ -55,7 +55,7 @@ def python_source(g: Graph, batch: bool = False, forced: dict | None = None, all
             e = "S['started']"
         elif n.op == "tun":
             e = f"T[{n.name!r}]"
-        elif n.op in ("copy", "ball"):
+        elif n.op in ("copy", "ball", "share"):
             ref[n.id] = a[0]
             continue
         elif n.op == "neg":

@@ -162,10 +162,11 @@ def exp_neg(x) -> Node:
     return Node(L, "expn", (L.wrap(x),))
 
 
-def project_ball(xs, radius) -> list:
-    """Gradient projection onto the ball ||x|| <= radius: xs where their norm is inside, else xs scaled
-    by radius / ||xs|| (radius known at trace time).  Each component of the result lies in
-    [-radius, radius], which the analysis takes from here (the norm bounds every component)."""
+def project_ball(xs, radius, norm: bool = False):
+    """Gradient projection onto the ball ||x|| <= radius: xs where their norm m is inside, else xs
+    scaled by radius / m (radius known at trace time).  Each component of the result lies in
+    [-radius, radius], which the analysis takes from here (the norm bounds every component).
+    With norm=True, also the norm of the result, min(m, radius) (a clip: m >= 0): (xs, norm)."""
     xs = list(xs)
     L = _law_of(*xs)
     r = L.wrap(radius)
@@ -174,8 +175,29 @@ def project_ball(xs, radius) -> list:
     n2 = xs[0] * xs[0]
     for x in xs[1:]:
         n2 = n2 + x * x
-    scale = r / sqrt(maximum(n2, r * r))   # in (0, 1]: 1 inside the ball (the sqrt's argument >= R^2)
-    return [Node(L, "ball", (x * scale, r)) for x in xs]
+    m = sqrt(n2)
+    scale = r / maximum(m, r)   # in (0, 1]: exactly 1 inside the ball
+    out = [Node(L, "ball", (x * scale, r)) for x in xs]
+    return (out, clip(m, 0.0, r)) if norm else out
+
+
+def normalise(ws, floor: float):
+    """Wang's normalised basis (the fuzzy approximator's eq. 23): (sum, [w_l / sum]) for weights
+    w_l >= 0 (the analysis checks their ranges), the sum held at `floor` or above (floor > 0, known
+    when the law is traced: a lower bound of the sum the law justifies, so the divisor is away from
+    0; were the sum below it, the weights are divided by the floor).  Each share lies in [0, 1], and
+    they sum to 1: the analysis takes both from here.  One division: the reciprocal of the sum."""
+    ws = list(ws)
+    L = _law_of(*ws)
+    if isinstance(floor, Node) or not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor > 0):
+        raise LawError(f"{_caller()}: normalise floor must be a number > 0 known when the law is traced "
+                       f"(a lower bound of the sum of the weights), got {floor!r}")
+    ws = [L.wrap(w) for w in ws]
+    total = ws[0]
+    for w in ws[1:]:
+        total = total + w
+    rec = 1.0 / maximum(total, float(floor))
+    return total, [Node(L, "share", (w * rec, *ws)) for w in ws]
 
 
 def round_int(x) -> Node:

@@ -103,8 +103,14 @@ def lower_mul(F, g, n, op, fr, mono, tun_decl, emit, mag) -> None:
         if pre:
             F.frac[n.id] = fa - fb - pre
         dmin = min(abs(lo), abs(hi))
-        E[n.id] = ea / dmin + ma_ * E[b.id] / (dmin * max(dmin - E[b.id], 1e-300)) + 2.0**-(F.frac[n.id] + 1) * (
-            2 if pre else 1)
+        dfix = dmin - E[b.id]          # the integer divisor's distance from 0
+        if b.op == "max" and not neg:  # max(x, c), c > 0: the integer divisor is c's integer or more
+            cs = [g.const[x.id] for x in b.args if x.id in g.const and g.const[x.id] > 0]
+            if cs:
+                dfix = max(dfix, min(dmin, max(cs)) - 2.0**-(fb + 1))
+        dfix = max(dfix, 1e-300)
+        F.divisor_floor[n.id] = dfix
+        E[n.id] = ea / dfix + ma_ * E[b.id] / (dmin * dfix) + 2.0**-(F.frac[n.id] + 1) * (2 if pre else 1)
         return
     if a.id in g.const or b.id in g.const:
         x, c = (b, g.const[a.id]) if a.id in g.const else (a, g.const[b.id])

@@ -95,6 +95,13 @@ def interval_pass(g: Graph, env: dict, fixed: dict) -> dict:
         elif op == "ball":                 # a component of a projection onto the ball of radius R
             R_ = abs(a[1][0])
             r = (max(a[0][0], -R_), min(a[0][1], R_))
+        elif op == "share":                # w_l / max(sum w, floor) of normalise(): in [0, 1] for weights >= 0
+            neg = [x for x, ax in zip(n.args[1:], a[1:]) if ax[0] < 0.0]
+            if neg:
+                raise LawError(f"{n.where}: [eq. {n.label or '-'}] normalise: a weight's range reaches "
+                               f"{a[1 + n.args[1:].index(neg[0])][0]:.6g} < 0; the weights must be >= 0 "
+                               "(memberships, or their products)")
+            r = (max(a[0][0], 0.0), min(a[0][1], 1.0))
         elif op in ("lt", "le", "gt", "ge"):
             (al, ah), (bl, bh) = a
             if op in ("gt", "ge"):
@@ -164,7 +171,8 @@ def _input_range(g: Graph, u) -> tuple:
 
 def linear_bounds(g: Graph, f) -> tuple[dict, dict]:
     """(node id -> (lo, hi)) for the block's cone, and the block's accumulated-error gains
-    (node id -> sum over states of the l1 norm of the node's response to that state)."""
+    (node id -> (sum over states of the l1 norm of the node's response to that state, the block's
+    state ids))."""
     names = [s.name for s in f.states]
     n, m = len(names), len(f.inputs)
     cone = _cone(g, f)
@@ -228,7 +236,7 @@ def linear_bounds(g: Graph, f) -> tuple[dict, dict]:
         c = float(dc[k] @ mid)
         w = float(l1[k] @ half)
         out[nid] = (c - w - 1e-9 * abs(c), c + w + 1e-9 * abs(c))
-        acc[nid] = float(err_l1[k])
+        acc[nid] = (float(err_l1[k]), tuple(s.id for s in f.states))
     return out, acc
 
 
@@ -280,7 +288,9 @@ def _all_values(g: Graph, S: dict, ins: dict, unclamped: bool) -> dict:
 
 # ---- the whole analysis -------------------------------------------------------------------------
 def analyse(g: Graph) -> tuple[dict, dict]:
-    """(node id -> (lo, hi)) for every node, and the filter nodes' accumulated-error gains."""
+    """(node id -> (lo, hi)) for every node, and the filter nodes' accumulated-error gains (node id ->
+    (gain, the ids of the block's states): a per-step error e of the block's states adds at most
+    gain e to the node, over any number of steps)."""
     fixed, acc = {}, {}
     in_filter = {}
     for f in g.law.filters:
