@@ -20,7 +20,7 @@ from .. import fixedpoint as fx
 from .graph import LawError, Node
 from .ranges import analyse
 from .trace import Graph
-from .dot import dot_chains, dot_fits, lower_dot
+from .dot import ball_bound, dot_chains, dot_fits, lower_dot, lower_root
 from .mul import I31, Gain, _const_frac, _q, fx_c_int, lower_mul  # noqa: F401  (Gain: the constants' type)
 
 MARGIN = 1.25
@@ -54,6 +54,7 @@ class FixedLaw:
     bound: dict = field(default_factory=dict)       # node id -> (LO, HI): the integer is clamped there
     divisor_floor: dict = field(default_factory=dict)   # div node id -> a lower bound of |its integer divisor|
     dots: dict = field(default_factory=dict)        # sum node id -> its products' operands (codegen/law/dot.py)
+    root_pre: dict = field(default_factory=dict)    # root node id -> {operand id: its rounding shift}
 
     @property
     def n_gains(self) -> int:
@@ -153,7 +154,10 @@ def design(g: Graph) -> FixedLaw:
     pref: dict = {}
     for n in g.nodes:
         if n.op in ("add", "sub") and n.id in R and n.id not in g.const:
-            fn = _frac(*R[n.id], n)
+            try:
+                fn = _frac(*R[n.id], n)
+            except LawError:      # a partial sum of a norm (codegen/law/dot.py) needs no int32 format
+                continue
             for a in n.args:
                 if a.op in ("mul", "div") and a.id not in g.const and g.uses.get(a.id, 0) == 1:
                     pref[a.id] = min(pref.get(a.id, 99), fn)
@@ -173,14 +177,16 @@ def design(g: Graph) -> FixedLaw:
         """a's whole range (with its round-off and headroom) fits int32 in format f."""
         return (mag(a) + E.get(a.id, 0.0) + acc.get(a.id, (0.0,))[0]) * MARGIN * 2.0**f < I31
 
-    fused, inner = dot_chains(g, mono)
+    fused, inner, roots = dot_chains(g, mono)
     chain_of = {i: top for top, (_, ids) in fused.items() for i in ids}
+    root_tops = set(roots.values())
     take: dict = {}      # top id -> fused or not: decided at the chain's first node, its operands lowered
 
     def fuse(top: int) -> bool:
         if top not in take:
             pairs = fused[top][0]
-            take[top] = all(a.id in F.frac and b.id in F.frac for a, b in pairs) and dot_fits(F, pairs, mag)
+            lowered = all(a.id in F.frac and b.id in F.frac for a, b in pairs)
+            take[top] = lowered and (top in root_tops or dot_fits(F, pairs, mag))
         return take[top]
 
     for n in g.nodes:
@@ -189,6 +195,9 @@ def design(g: Graph) -> FixedLaw:
         op, args = n.op, n.args
         if n.id in fused and fuse(n.id):
             lower_dot(F, n, fused[n.id][0], own_frac(n), emit, mag)
+            continue
+        if n.id in roots and fuse(roots[n.id]):
+            lower_root(F, n, roots[n.id], fused[roots[n.id]][0], own_frac(n), emit, mag)
             continue
         if mono.get(n.id) and op != "tun":
             continue            # a run-time gain: lowered where a signal is multiplied by it
@@ -213,6 +222,12 @@ def design(g: Graph) -> FixedLaw:
             a = args[0]
             f = F.frac[a.id]
             lim = abs(g.const[args[1].id]) if op == "ball" else 1.0
+            B = ball_bound(F, g, n, mag) if op == "ball" else None
+            if B is not None and B * 2.0**f < I31:     # bounded without a clamp: no statement
+                F.frac[n.id], integer[n.id], V[n.id] = f, False, V[a.id]
+                F.bound[n.id] = (-math.ceil(B * 2.0**f), math.ceil(B * 2.0**f))
+                E[n.id] = min(E[a.id], lim + B)
+                continue
             HI = min(_q(lim, f), I31)
             LO = -HI if op == "ball" else 0
             pa, ca = V[a.id]
@@ -433,6 +448,8 @@ def _prove(F: FixedLaw, g: Graph, acc: dict) -> None:
             m_real = min(m_real, fb[n.args[0].id] * fb[n.args[1].id] + 2.0**-(f + 1))
         elif n.id in F.dots and all(a.id in fb and b.id in fb for a, b in F.dots[n.id]):
             m_real = min(m_real, sum(fb[a.id] * fb[b.id] for a, b in F.dots[n.id]) + 2.0**-f)
+        elif n.op == "sqrt" and n.id in F.dots and all(a.id in fb for a, _ in F.dots[n.id]):
+            m_real = min(m_real, math.sqrt(sum(fb[a.id] ** 2 for a, _ in F.dots[n.id]) + 1.0) + 2.0**-f)
         elif n.op == "sqrt" and n.args[0].id in fb:
             m_real = min(m_real, math.sqrt(fb[n.args[0].id]) + 2.0**-f)
         elif n.op == "div" and n.id in F.divisor_floor and n.args[0].id in fb:

@@ -125,6 +125,10 @@ def lower_mul(F, g, n, op, fr, mono, tun_decl, emit, mag) -> None:
         return
     fa, fb = F.frac[a.id], F.frac[b.id]
     fr = min(fr, fa + fb)
+    # a shift of 30 or 31 becomes 32 (the high word, rounded: one multiply and an add on the M4) where
+    # the result gives up at most 2 bits and keeps 2^20 over its range
+    if 0 < 32 - (fa + fb - fr) <= 2 and mag(n) * 2.0**(fa + fb - 32) >= 2**20:
+        fr = fa + fb - 32
     (pa, ca), (pb, cb) = V[a.id], V[b.id]
     emit(n, f"_r({pa} * {pb}, {fa + fb - fr})", f"abcq_mul_q_fit({ca}, {cb}, {fa + fb - fr})", fr)
     E[n.id] = mag(a) * E[b.id] + mag(b) * E[a.id] + E[a.id] * E[b.id] + 2.0**-(fr + 1)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from codegen.law import LawError, clip, deadzone, exp_neg, normalise, project_ball, round_int, select, sqrt
+from codegen.law import LawError, clip, deadzone, exp_neg, maximum, project_ball, round_int, select, sqrt
 
 from codegen.laws import front
 
@@ -78,22 +78,31 @@ def build(L, p):
     mus = []
     with L.eq("22", "Gaussian memberships exp(-((x - c)/sigma)^2 / 2), x clamped to the outer centres"):
         for name, cs, w in zip(p.fuzzy_inputs, cen, wid):
-            xc = clip(ins[name], cs[0], cs[-1])
+            k = math.sqrt(0.5) / w                          # exp(-d^2) = exp(-((x - c)/sigma)^2 / 2)
+            y = clip(ins[name], cs[0], cs[-1]) * k
             row = []
             for c in cs:
-                d = (xc - c) * (math.sqrt(0.5) / w)        # exp(-d^2) = exp(-((x - c)/sigma)^2 / 2)
+                d = y - c * k
                 row.append(exp_neg(d * d))
             mus.append(row)
     with L.eq("23", "Wang's normalised basis xi_l = prod_i mu_i / sum over the rules (first input outermost)"):
         ws = [1.0]
         for k, row in enumerate(mus):
             ws = list(row) if k == 0 else [wa * mb for wa in ws for mb in row]
-        w_sum, xi = normalise(ws, basis_floor(cen, wid))
-    with L.eq("24", "the approximator Theta-hat^T Xi"):
-        fz = theta[0] * xi[0]
-        for t, xv in zip(theta[1:], xi[1:]):
-            fz = fz + t * xv
-        fz = L.let("fz", fz, "µs", "Theta-hat^T Xi")
+        # xi_l = w_l rec is not formed: the approximator and eq. (29) take rec once (the same in exact
+        # arithmetic); the sum held at its lower bound basis_floor, so the divisor is away from 0
+        w_sum = None                # sum over the rules of prod_i mu_i = prod_i (sum over input i's sets)
+        for row in mus:
+            t = row[0]
+            for m in row[1:]:
+                t = t + m
+            w_sum = t if w_sum is None else w_sum * t
+        rec = L.let("w_rec", 1.0 / maximum(w_sum, basis_floor(cen, wid)), "", "1 / the sum of the rule weights")
+    with L.eq("24", "the approximator Theta-hat^T Xi = (sum_l theta_l w_l) / sum_l w_l"):
+        tw = theta[0] * ws[0]
+        for t, wl in zip(theta[1:], ws[1:]):
+            tw = tw + t * wl
+        fz = L.let("fz", rec * tw, "µs", "Theta-hat^T Xi")
     trim = x["trim"]
     if trim:
         om0 = L.param("omega0", "extensions.omega0_us", "µs", "|b-hat| <= omega0").val
@@ -125,17 +134,17 @@ def build(L, p):
     if p.extended or ff:
         step = _step_ext(L, p, e, e1, sv, s_eps, u_c0, lam, eps, clip_lo, clip_hi)
         with L.eq("29", "Theta-hat += gamma dl Xi - dt sigma Theta-hat, then the projection (ball or box)"):
-            ga = gamma * step
+            ga = (gamma * step) * rec
             if x["leakage_per_s"] > 0 or "leakage_per_s" in (p.raw.get("tunable") or {}):
                 leak = L.tunable("leakage_per_s", "extensions.leakage_per_s", "ABC_LEAKAGE", "1/s",
                                  "Theta-hat leakage (sigma-modification)", box=(lambda v: (0.0, 2.0 * v)))
-                pre = [t - (dt * leak) * t + ga * xv for t, xv in zip(theta, xi)]
+                pre = [t - (dt * leak) * t + ga * wl for t, wl in zip(theta, ws)]
             else:
-                pre = [t + ga * xv for t, xv in zip(theta, xi)]
+                pre = [t + ga * wl for t, wl in zip(theta, ws)]
     else:
         with L.eq("29", "Theta-hat += dt gamma s_eps Xi, then projected back onto ||Theta-hat|| <= omega1"):
-            ga = (dt * gamma) * s_eps
-            pre = [t + ga * xv for t, xv in zip(theta, xi)]
+            ga = ((dt * gamma) * s_eps) * rec
+            pre = [t + ga * wl for t, wl in zip(theta, ws)]
     with L.eq("29", "the projection"):
         if box:
             new = [clip(t, -om1, om1) for t in pre]
