@@ -10,12 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.f32_reference import F32ABC
-from codegen.fixed_reference import FixedABC
-from host.adapters import FixedAdapter
 from codegen.generate import generate
 from codegen.profile import load_profile
-from codegen.reference import ABC
+from codegen.reference import make_controller
+from codegen.variants import variant_for
+from host.controllers import make_controller as make_host_controller
 from host.cbuild import CController
 from host.experiments import E2_SCHEDULE, WARMUP_S
 from host.plant import load_plant
@@ -36,13 +35,13 @@ def main() -> None:
     zd_um = [650_000] * len(z_um)
 
     def py_float(n):
-        c = ABC(p)
+        c = make_controller("abc", p)
         st = c.init()
         for k in range(n):
             st, _ = c.step(st, float(z_m[k]), 0.65)
 
     def py_fixed(n):
-        c = FixedABC(p)
+        c = variant_for(p).twin(p)
         st = c.init()
         for k in range(n):
             st = c.step(st, z_um[k], 650_000)
@@ -60,7 +59,7 @@ def main() -> None:
         cc.batch(st, z_um[:n], zd_um[:n])
 
     p32 = p.with_changes(numeric="f32")
-    tw32, cc32 = F32ABC(p32), CController(p32)
+    tw32, cc32 = variant_for(p32).twin(p32), CController(p32)
 
     def py_f32(n):
         st = tw32.init()
@@ -77,7 +76,7 @@ def main() -> None:
                         ("C, one cffi call per step", c_single, 200_000), ("C, batch step", c_batch, 200_000)):
         print(f"| {name} | {rate(fn, n):,.0f} |", flush=True)
     pl = load_plant()
-    for label, ctl in (("Python float64", "abc"), ("C (host)", FixedAdapter(cc, "c"))):
+    for label, ctl in (("Python float64", "abc"), ("C (host)", make_host_controller("c", p))):
         t0 = time.perf_counter()
         simulate(p, pl, ctl, 0.5, E2_SCHEDULE, 267.0, warmup=WARMUP_S)
         print(f"E2 closed loop (267 s + {WARMUP_S:.0f} s warm-up), ABC in {label}: {time.perf_counter() - t0:.2f} s wall")

@@ -18,8 +18,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-#: the last commit with the hand-written PID (codegen/fixed_reference.py FixedPID, abc_controller_pid.c.j2)
-BEFORE = "ea45782"
+#: per law, the last commit with its hand-written form (the PID: FixedPID, abc_controller_pid.c.j2; the ABC
+#: and the extended ABC: FixedABC, FixedABCX, F32ABC, abc_controller*.c.j2); laws born as modules have none
+BEFORE = {"pid": "ea45782", "abc": "0e0c05a"}
 SAT_CALL = re.compile(r"abcq_(mul_q|add_sat|sub_sat|sat32|div_q|sat_range)\(|\blift\(")
 
 
@@ -50,16 +51,19 @@ def arm_instructions(env_path: str | None, profile: str, steps: int) -> dict | N
     return doc.get("instructions_per_step")
 
 
-def before(profile: str, steps: int):
-    """(saturating ops, instructions) of the hand-written law at BEFORE, or None outside a git checkout."""
+def before(law: str, profile: str, steps: int):
+    """(saturating ops, instructions) of the hand-written law at BEFORE, or None (a law born as a module,
+    or outside a git checkout)."""
+    if law not in BEFORE:
+        return None
     try:
-        old_c = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:tests/golden/{profile}/fixed/abc_controller.c"],
+        old_c = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE[law]}:tests/golden/{profile}/fixed/abc_controller.c"],
                                capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
     with tempfile.TemporaryDirectory() as tmp:
         wt = Path(tmp) / "before"
-        ok = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), BEFORE],
+        ok = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), BEFORE[law]],
                             capture_output=True).returncode == 0
         ins = arm_instructions(str(wt), profile, steps) if ok else None
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
@@ -80,20 +84,20 @@ def main() -> None:
 
     print("| law | saturating ops before | after | instructions/step before (min/median/max) | after |")
     print("|---|---|---|---|---|")
-    for law in BUNDLED:
-        prof = getattr(load_module(law), "PROFILE", law)
+    cases = [(law, prof) for law in BUNDLED
+             for prof in getattr(load_module(law), "PROFILES", (getattr(load_module(law), "PROFILE", law),))]
+    for law, prof in cases:
         p = load_profile(prof)
         after_sat = saturating_ops(render(p)["abc_controller.c"])
         after_ins = arm_instructions(None, prof, a.steps)
-        b = before(prof, a.steps)
+        b = before(law, prof, a.steps)
         fmt = lambda d: f"{d['min']}/{d['median']}/{d['max']}" if d else "n/a"  # noqa: E731
-        print(f"| {law} | {b[0] if b else 'n/a'} | {after_sat} | {fmt(b[1]) if b else 'n/a'} | {fmt(after_ins)} |",
-              flush=True)
+        print(f"| {law} ({prof}) | {b[0] if b else 'n/a'} | {after_sat} | {fmt(b[1]) if b else 'n/a'} | "
+              f"{fmt(after_ins)} |", flush=True)
     print()
-    for law in BUNDLED:
-        prof = getattr(load_module(law), "PROFILE", law)
+    for law, prof in cases:
         F = fixed_design(load_profile(prof), law)
-        print(f"round-off, {law} ({a.samples} states along random input sequences, gains random in their boxes):")
+        print(f"round-off, {law} on {prof} ({a.samples} states along random input sequences, gains random in their boxes):")
         print("| field | bound | largest seen | bound / seen |")
         print("|---|---|---|---|")
         for r in report(F, a.samples, seed=2):

@@ -2,11 +2,10 @@
 
 docs/architecture.md lists each fact and its one home.  The homes are:
 
-- here, for what the generator writes into C: the controller state fields per law
-  (`STATE_BY_LAW`: `STATE` for the ABC and its extension; the order and C types of
-  ``abc_state_t`` per numeric variant, which the Python twins' state types are built from; a law
-  module's struct comes from its trace, codegen/law), the telemetry layout per law
-  (`TELEMETRY_BY_LAW`: ABCSTATE, and each law module's own array), and the firmware
+- here, for what the generator writes into C: the fields every law's state has
+  (`COMMON_STATE_FIELDS`; the rest of ``abc_state_t`` comes from the law's trace, codegen/law),
+  the telemetry layout per law (`TELEMETRY_BY_LAW`: each law module's array, laid out around the
+  application's values of ABCSTATE), and the firmware
   settings that come from the profile (`SETTINGS`, rendered into ``abc_app_config.h``,
   which the application, the host port and the board layer all include);
 - the C headers, for what hand-written C defines and Python only reads: the host port's
@@ -25,104 +24,11 @@ from typing import Callable
 from .resources import firmware_dir
 
 # ---------------------------------------------------------------------------------------------
-# Controller state (abc_state_t): name, kind, array length ("rules", "memberships" or None)
-# kind: "int" (int32_t in both variants), "uint" (uint32_t in both), "sig" (a signal: int32_t
-# in Q format for the fixed variant, float for f32)
+# Controller state (abc_state_t): each law's struct comes from its trace (codegen/law/emit.py
+# struct_fields); these fields every law has: the application, the host port and the telemetry
+# read only these directly
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StateField:
-    name: str
-    kind: str
-    length: str | None = None
-
-    def ctype(self, sig_ctype: str) -> str:
-        """The C type; a signal's is the variant's (`Variant.sig_ctype`: int32_t Q values, or float)."""
-        if self.kind == "uint":
-            return "uint32_t"
-        return sig_ctype if self.kind == "sig" else "int32_t"
-
-
-#: the runtime gains (docs/model.md, "Tunable gains"): the float32 bits (fixed point) or the float32
-#: value (f32) of every gain of the law, then every constant derived from them, in the order of
-#: the design's gain table (`ABC_G_*` indices in abc_config.h); the last field of every law's state
-GAINS_FIELD = StateField("gains", "sig", "gains")
-
-_ABC_CORE = (
-    StateField("started", "int"), StateField("sat_events", "uint"), StateField("input_clamps", "uint"),
-    StateField("z", "sig"), StateField("v", "sig"), StateField("a", "sig"), StateField("r", "sig"),
-    StateField("r1", "sig"), StateField("r2", "sig"), StateField("theta", "sig", "rules"), StateField("dm", "sig"),
-    StateField("zm", "int"), StateField("zd", "int"), StateField("e", "sig"), StateField("e1", "sig"),
-    StateField("e2", "sig"), StateField("s", "sig"), StateField("s_eps", "sig"), StateField("satv", "sig"),
-    StateField("mu", "sig", "memberships"), StateField("w_sum", "sig"), StateField("xi", "sig", "rules"),
-    StateField("fz", "sig"), StateField("u_c0", "sig"), StateField("u_c", "sig"), StateField("u", "sig"),
-    StateField("pwm", "int"), StateField("norm", "sig"), StateField("projected", "int"),
-)
-STATE = _ABC_CORE + (GAINS_FIELD,)
-STATE_NAMES = tuple(f.name for f in STATE)
-#: fields that are integers in every variant (the rest are float32 in the f32 variant)
-INT_STATE_FIELDS = frozenset(f.name for f in STATE if f.kind != "sig")
-
-# The extended ABC ([extensions] of a profile, docs/model.md "The extended ABC"): the ABC's
-# state, then its own terms: the trim b-hat, the previous e and e' (increment form), the
-# adaptation step dl and whether the command clip acted.
-ABCX_STATE = _ABC_CORE + (
-    StateField("b", "sig"), StateField("e_prev", "sig"), StateField("e1_prev", "sig"), StateField("dl", "sig"),
-    StateField("clipped", "int"), GAINS_FIELD,
-)
-
-#: the state struct of each hand-designed controller law, in the C struct's order (a law module's struct
-#: comes from its trace: codegen/law/emit.py struct_fields)
-STATE_BY_LAW = {"abc": STATE, "abcx": ABCX_STATE}
-#: the fields every law has: the application, the host port and the telemetry read only these directly
 COMMON_STATE_FIELDS = ("started", "sat_events", "input_clamps", "zm", "zd", "pwm")
-assert all({f.name for f in s} >= set(COMMON_STATE_FIELDS) for s in STATE_BY_LAW.values())
-
-
-def state_for(law: str) -> tuple[StateField, ...]:
-    """The state fields of controller law `law` ("abc", "pid")."""
-    return STATE_BY_LAW[law]
-
-
-def state_lengths(n_rules: int, n_memberships: int, law: str = "abc", n_gains: int = 0) -> dict[str, int]:
-    """Array length of each state field of `law` (0 for a scalar; `n_gains` for the gains array)."""
-    size = {None: 0, "rules": n_rules, "memberships": n_memberships, "gains": n_gains}
-    return {f.name: size[f.length] for f in state_for(law)}
-
-
-# ---------------------------------------------------------------------------------------------
-# Tunable gains (a profile's optional [tunable]): per law, in index order (abc_tunables[] of the
-# generated abc_controller.c, the MAVLink parameter ids), each with the profile value it sets
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class TunableGain:
-    """One gain the profile's [tunable] may name: its key there, its parameter id (<= 16 chars,
-    the C table's name and the MAVLink param id), where the profile keeps its value, and its sign."""
-
-    key: str
-    param: str
-    section: str      # "gains", "pid" or "extensions"
-    value_key: str    # the key in that section
-    positive: bool    # the law needs it > 0 (else >= 0)
-    doc: str
-
-
-_ABC_TUNABLE = (
-    TunableGain("lambda", "ABC_LAMBDA", "gains", "lambda", True, "sliding-surface pole, 1/s"),
-    TunableGain("gamma", "ABC_GAMMA", "gains", "gamma", True, "Theta-hat adaptation rate"),
-    TunableGain("kappa", "ABC_KAPPA", "gains", "kappa", True, "D_m-hat adaptation rate"),
-    TunableGain("epsilon", "ABC_EPSILON", "gains", "epsilon", True, "boundary layer width, L/s^2"),
-)
-#: the tunable gains of each law, in index order
-TUNABLE_BY_LAW = {
-    "abc": _ABC_TUNABLE,
-    "abcx": _ABC_TUNABLE + (
-        TunableGain("trim_gamma", "ABC_TRIM_GAMMA", "extensions", "trim_gamma", False, "trim b-hat rate"),
-        TunableGain("leakage_per_s", "ABC_LEAKAGE", "extensions", "leakage_per_s", False, "Theta-hat leakage, 1/s"),
-    ),
-}
-assert all(len(g.param) <= 16 for gs in TUNABLE_BY_LAW.values() for g in gs)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,19 +67,14 @@ def _law_arrays() -> dict:
     return out
 
 
-TELEMETRY_BY_LAW = {"abc": StateArray(ABCSTATE_NAME, ABCSTATE_ARRAY_ID, ABCSTATE), **_law_arrays()}
+TELEMETRY_BY_LAW = _law_arrays()
 assert all(set(a.fields) >= set(TELEMETRY_APP_FIELDS) for a in TELEMETRY_BY_LAW.values())
 assert len({a.name for a in TELEMETRY_BY_LAW.values()}) == len({a.array_id for a in TELEMETRY_BY_LAW.values()}) \
     == len(TELEMETRY_BY_LAW)
 
 
-#: laws that fly another law's telemetry layout (the extended ABC reports as the ABC)
-TELEMETRY_ALIAS = {"abcx": "abc"}
-
-
 def telemetry_for(law: str) -> StateArray:
     """The DEBUG_FLOAT_ARRAY layout of controller law `law` (a name, or a law file's path)."""
-    law = TELEMETRY_ALIAS.get(law, law)
     if law in TELEMETRY_BY_LAW:
         return TELEMETRY_BY_LAW[law]
     from .law.design import telemetry_layout

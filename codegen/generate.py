@@ -5,16 +5,15 @@ compiler and no include path of ours):
 
 - abc_config.h      formats, constants, shifts, the profile's name and hash
 - abc_controller.h  the state struct and the API (init, step, batch step)
-- abc_controller.c  the step, the exp table and the fuzzy sets
+- abc_controller.c  the step (one statement per node of the traced law) and its tables
 - abc_app_config.h  the firmware's settings and the law's telemetry array layout
 - abc_law.h         what the firmware needs of the law: its name, its telemetry values, host-port accessors
 - abc_calib.h       the calibration procedure's table, envelope and record layout (codegen/calibration.py)
 - abc_fixed.h       the integer primitives (a copy of codegen/c/abc_fixed.h; fixed point only)
 
-The profile's `controller` ("abc" or "pid") picks the law, its `numeric` the number format.
-
-Other variants (the float32 ABC, docs/f32.md; the PID) render their own templates: which
-templates render, and with what context, is the variant object's (codegen/variants.py).
+The profile's law module (its `controller`: "abc", "pid", "adrc", or `law = FILE`) is the law, its
+`numeric` the number format: which templates render, and with what context, is the variant
+object's (codegen/variants.py).
 
 Every file starts with a preamble naming its template and profile and saying not to edit
 it.  No timestamps: the same profile gives byte-identical output.  All files are rendered
@@ -30,7 +29,6 @@ from pathlib import Path
 
 import jinja2
 
-from .fixed_design import FixedDesign
 from .profile import Profile, ProfileError
 from .resources import codegen_dir
 from .variants import Field  # noqa: F401  (the struct field type, for callers)
@@ -40,13 +38,6 @@ OUTPUTS = ("abc_config.h", "abc_controller.h", "abc_controller.c", "abc_app_conf
            "abc_fixed.h")
 #: rendered for every variant (the firmware's, not the law's)
 COMMON_TEMPLATES = {"abc_calib.h": "abc_calib.h.j2"}
-
-
-def state_fields(d: FixedDesign) -> list[Field]:
-    """The fixed variant's C struct fields (kept for callers that hold only a FixedDesign)."""
-    from .variants import VARIANTS
-
-    return VARIANTS[("fixed", d.profile.law)].state_fields(d.profile, d)
 
 
 def c_int(v: int) -> str:

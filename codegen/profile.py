@@ -33,8 +33,8 @@ from .laws import BUNDLED as BUNDLED_LAWS  # noqa: E402  (a plain table: no impo
 SCHEMA: dict[str, Any] = {
     "name": "str",
     "numeric": "enum:fixed|f32",
-    # "abc" (hand-designed, codegen/fixed_design.py) or a bundled law module (codegen/laws)
-    "controller": "enum:abc|" + "|".join(BUNDLED_LAWS),
+    # a bundled law module (codegen/laws)
+    "controller": "enum:" + "|".join(BUNDLED_LAWS),
     "law": "str",                 # a law file of the user's (path, relative to the profile): overrides controller
     "loop": {"rate_hz": "pos"},
     "units": {"length_unit_m": "pos"},
@@ -302,27 +302,17 @@ class Profile:
 
     @property
     def law(self) -> str:
-        """The generated law: "abc" (the paper's), "abcx" (the ABC with [extensions]), a bundled law
-        module's name ("pid"), or the path of the user's law file."""
-        if self.law_path:
-            return self.law_path
-        if self.controller == "abc" and self.extended:
-            return "abcx"
-        return self.controller
+        """The law module the profile flies: a bundled law's name ("abc", "pid", "adrc") or the path of
+        the user's law file (`law = ...`)."""
+        return self.law_path or self.controller
 
     def gain_value(self, key: str) -> float:
-        """The profile's value of the law's gain `key` ("lambda", "kp", "trim_gamma", ...)."""
-        from .contract import TUNABLE_BY_LAW
-
-        g = next((g for gs in TUNABLE_BY_LAW.values() for g in gs if g.key == key), None)
-        if g is None:   # a law module's tunable (codegen/law): the profile value its trace bound it to
-            t = next((t for t in self.tunable if t.key == key), None)
-            if t is None:
-                raise KeyError(key)
-            return t.default
-        if g.section == "gains":
-            return {"lambda": self.lam, "gamma": self.gamma, "kappa": self.kappa, "epsilon": self.epsilon}[key]
-        return float(self.pid[g.value_key] if g.section == "pid" else self.ext[g.value_key])
+        """The profile's value of the law's gain `key` ("lambda", "kp", "trim_gamma", ...): the value the
+        law module's trace bound the tunable to."""
+        t = next((t for t in self.tunable if t.key == key), None)
+        if t is None:
+            raise KeyError(key)
+        return t.default
 
     def gain_box(self, key: str) -> tuple[float, float]:
         """[lo, hi] of gain `key`: its [tunable] box, or (value, value) for a gain that cannot change."""
@@ -396,51 +386,18 @@ class Tunable:
 
 
 def _check_tunable(tun: Any, prof: "Profile", src: str) -> tuple[Tunable, ...]:
-    """The [tunable] table: every key a gain of a law (codegen/contract.py TUNABLE_BY_LAW), a box
-    [lo, hi] with lo <= hi that holds the profile's value and keeps the gain's sign.  The gains of the
-    profile's law are returned, in that law's index order; the others are checked and kept for the
-    other law (a profile carries [gains] and [pid] alike, and `controller` picks the law)."""
-    from .contract import TUNABLE_BY_LAW
-
+    """The [tunable] table: every key a tunable of a bundled law module (or of the profile's law file),
+    each box checked by the law that declares it (codegen/law/graph.py Law.tunable).  The tunables of
+    the profile's own law are returned, in its index order; the others are checked and kept for the
+    other laws (a profile carries [gains] and [pid] alike, and `controller` picks the law)."""
     if not isinstance(tun, dict):
         raise ProfileError(f"{src}: [tunable] must be a table of gain = [lo, hi]")
-    gains = {g.key: g for gs in TUNABLE_BY_LAW.values() for g in gs}
     law_tun = _law_tunables(prof, src)
     for key in tun:
-        if key not in gains and key not in law_tun:
-            raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: "
-                               f"{', '.join(list(gains) + [k for k in law_tun if k not in gains])}")
+        if key not in law_tun:
+            raise ProfileError(f"{src}: unknown key [tunable] {key}; known keys here: {', '.join(law_tun)}")
     own = _law_of(prof)
-    if own is not None:
-        return tuple(Tunable(d.name, d.param_id, d.box[0], d.box[1], d.value)
-                     for d in law_tun.values() if d.law == own)
-    out = {}
-    for key, g in gains.items():
-        if key not in tun:
-            continue
-        box = tun[key]
-        where = f"[tunable] {key}"
-        if not (isinstance(box, list) and len(box) == 2 and all(_is_num(x) for x in box)):
-            raise ProfileError(f"{src}: {where} must be a list of two finite numbers [lo, hi] (got {box!r})")
-        lo, hi = float(box[0]), float(box[1])
-        if lo > hi:
-            raise ProfileError(f"{src}: {where} = {box!r} has lo > hi; write it as [{hi:g}, {lo:g}]")
-        if g.positive and not lo > 0:
-            raise ProfileError(f"{src}: {where} low end must be > 0 (got {lo:g}): the law needs {key} positive; "
-                               "raise it")
-        if not g.positive and lo < 0:
-            raise ProfileError(f"{src}: {where} low end must be >= 0 (got {lo:g}); raise it")
-        if key == "leakage_per_s" and hi >= 1.0:
-            raise ProfileError(f"{src}: {where} high end must be below 1/s (got {hi:g}); lower it")
-        dflt = prof.gain_value(key)
-        if not lo <= dflt <= hi:
-            raise ProfileError(f"{src}: {where} = [{lo:g}, {hi:g}] does not hold the profile's value "
-                               f"[{g.section}] {g.value_key} = {dflt:g}; widen the range or change the value")
-        for x in (lo, hi):
-            if abs(x) > 3.0e38:
-                raise ProfileError(f"{src}: {where} end {x:g} is beyond float32; narrow it")
-        out[key] = Tunable(key, g.param, lo, hi, dflt)
-    return tuple(out[g.key] for g in TUNABLE_BY_LAW[prof.law] if g.key in out)
+    return tuple(Tunable(d.name, d.param_id, d.box[0], d.box[1], d.value) for d in law_tun.values() if d.law == own)
 
 
 def _law_tunables(prof: "Profile", src: str) -> dict:
@@ -625,11 +582,9 @@ def _law_path(value: Any, base: str, src: str) -> str:
     return str(p.resolve())
 
 
-def _law_of(prof: "Profile") -> str | None:
-    """The law module the profile flies: the user's file, a bundled module, or None (the hand-written ABC)."""
-    if prof.law_path:
-        return prof.law_path
-    return prof.controller if prof.controller in BUNDLED_LAWS else None
+def _law_of(prof: "Profile") -> str:
+    """The law module the profile flies: the user's file, or a bundled module."""
+    return prof.law_path or prof.controller
 
 
 def _check_law_sections(prof: "Profile", sections: set, src: str) -> None:

@@ -1,18 +1,13 @@
-"""Python float64 reference of the depth controllers.
+"""Python float64 reference of the depth controllers that are not law modules.
 
-The adaptive bounded controller (ABC) of the seed paper, eqs. (20)-(31), written as one
-small pure function per equation so that the fixed-point twin (codegen) and the generated
-C follow the same sequence of operations.  No hidden state: every step takes a state
-object and returns a new one together with the step's signals.
+The paper's ABC (eqs. 17, 20-31, and its extensions), the PID baseline and the ADRC are law modules
+(codegen/laws): their float64 reference is derived from one trace of the module (codegen/law), and
+`make_controller("abc" | "pid" | "law", ...)` returns it.  What stays here is the ArduSub-style
+depth-hold cascade (the baseline of the paper's comparison, not generated into C) on the same
+estimator and reference shaping, and the controllers' common step output.
 
-Conventions: SI internally (m, s), depth z positive down; PWM as an increment u in µs
-around neutral; a positive u pushes the vehicle down.  The error signals e, e', e''
-that the paper's gains act on are expressed in the profile's length unit
-(``[units] length_unit_m``).
-
-Also here: an ArduSub-style depth-hold cascade on the same estimator and reference shaping.  The
-paper's PID baseline is a law module (codegen/laws/pid.py): its float64 reference is derived from
-it (codegen/law), and `make_controller("pid", ...)` returns that.
+Conventions: SI internally (m, s), depth z positive down; PWM as an increment u in µs around
+neutral; a positive u pushes the vehicle down.
 """
 from __future__ import annotations
 
@@ -22,11 +17,6 @@ from dataclasses import dataclass, replace
 from .profile import Profile
 
 # --------------------------------------------------------------------------- helpers
-
-
-def sat(x: float) -> float:
-    """Unit saturation: sat(x) = x for |x| <= 1, sign(x) otherwise."""
-    return 1.0 if x > 1.0 else -1.0 if x < -1.0 else x
 
 
 def clamp(x: float, lo: float, hi: float) -> float:
@@ -90,97 +80,12 @@ def reference_update(ref: Reference, z_d: float, wn: float, dt: float, shaping: 
     return Reference(ref.r + dt * r1, r1, r2)
 
 
-# --------------------------------------------------------------------------- ABC equations
-
-
-def tracking_errors(est: Estimate, ref: Reference, unit_m: float) -> tuple[float, float, float]:
-    """e = z - z_d and its derivatives, in length units (eq. 20's inputs)."""
-    return (est.z - ref.r) / unit_m, (est.v - ref.r1) / unit_m, (est.a - ref.r2) / unit_m
-
-
-def sliding_surface(e: float, e1: float, e2: float, lam: float) -> float:
-    """Eq. (20) with n = 3: s = (d/dt + lambda)^2 e = e'' + 2 lambda e' + lambda^2 e."""
-    return e2 + 2.0 * lam * e1 + lam * lam * e
-
-
-def tuning_error(s: float, epsilon: float) -> float:
-    """Eq. (21): s_eps = s - epsilon sat(s / epsilon) (zero inside the boundary layer)."""
-    return s - epsilon * sat(s / epsilon)
-
-
-def memberships(x: float, centres: tuple[float, ...], width: float) -> list[float]:
-    """Gaussian memberships exp(-((x - c)/sigma)^2 / 2); x clamped to the outer centres."""
-    xc = clamp(x, centres[0], centres[-1])
-    return [math.exp(-0.5 * ((xc - c) / width) ** 2) for c in centres]
-
-
-def fuzzy_basis(mus: list[list[float]]) -> list[float]:
-    """Eqs. (22)-(23): Wang's normalised basis xi_l = prod_i mu_i,l_i / sum over rules.
-
-    Rules enumerate the cartesian product of the inputs' sets, first input outermost.
-    xi_l >= 0 and sum xi_l = 1, hence ||Xi||_2 <= 1.
-    """
-    w = [1.0]
-    for mu in mus:
-        w = [a * b for a in w for b in mu]
-    total = sum(w)
-    return [x / total for x in w]
-
-
-def fuzzy_output(theta: tuple[float, ...], xi: list[float]) -> float:
-    """Eq. (24): the approximator Theta-hat^T Xi (µs)."""
-    return sum(t * x for t, x in zip(theta, xi))
-
-
-def control_law(theta: tuple[float, ...], xi: list[float], d_m: float, s: float, epsilon: float) -> float:
-    """Eq. (28) (typo sat(s/s) read as sat(s/epsilon)): u_c0 = -Theta-hat^T Xi - D_m-hat sat(s/epsilon)."""
-    return -fuzzy_output(theta, xi) - d_m * sat(s / epsilon)
-
-
-def theta_update(theta: tuple[float, ...], xi: list[float], s_eps: float, gamma: float, omega1: float, dt: float) -> tuple[float, ...]:
-    """Eq. (29) in discrete time: Theta += dt gamma s_eps Xi, then project back onto ||Theta|| <= omega1."""
-    t = [a + dt * gamma * s_eps * x for a, x in zip(theta, xi)]
-    norm = math.sqrt(sum(a * a for a in t))
-    if norm > omega1:
-        f = omega1 / norm
-        t = [a * f for a in t]
-    return tuple(t)
-
-
-def d_update(d_m: float, s_eps: float, kappa: float, omega2: float, dt: float) -> float:
-    """Eq. (30): D_m-hat' = kappa |s_eps|, held in [0, omega2]."""
-    return clamp(d_m + dt * kappa * abs(s_eps), 0.0, omega2)
-
-
-def deadzone_translation(u_c0: float, u_l: float, u_r: float) -> float:
-    """Eq. (31): shift the command past the dead-zone (u_l, u_r); u_c0 = 0 maps to u_r."""
-    return u_c0 + u_r if u_c0 >= 0.0 else u_c0 + u_l
+# --------------------------------------------------------------------------- the controllers' common parts
 
 
 def saturation(u_c: float, u_cl: float, u_cr: float) -> float:
     """Eq. (17): u = sat(u_c) to [u_cl, u_cr]."""
     return clamp(u_c, u_cl, u_cr)
-
-
-# --------------------------------------------------------------------------- controllers
-
-
-@dataclass(frozen=True)
-class ABCState:
-    """Everything the ABC carries from one step to the next."""
-
-    started: bool
-    est: Estimate
-    ref: Reference
-    theta: tuple[float, ...]
-    d_m: float
-    b: float = 0.0        # trim b-hat, µs ([extensions] trim)
-    e_prev: float = 0.0   # e and e' of the previous step ([extensions] adaptation = "increment")
-    e1_prev: float = 0.0
-    c_ff: float = 1.0     # the ABC's adapted scale of the feed-forward model ([extensions] ff_adapt_gamma)
-
-
-FF_SCALE_MAX = 2.0
 
 
 def feedforward_us(p: Profile, ref: Reference) -> float:
@@ -190,37 +95,6 @@ def feedforward_us(p: Profile, ref: Reference) -> float:
     if not x["feedforward"]:
         return 0.0
     return (x["ff_mass_kg"] * ref.r2 + x["ff_damping_n_s_per_m"] * ref.r1) / x["ff_gain_n_per_us"]
-
-
-def increment(e: float, e1: float, e_prev: float, e1_prev: float, satv: float, lam: float, epsilon: float,
-              dt: float, hold: bool = False) -> float:
-    """[extensions] adaptation = "increment": the increment over one period of the integral of s_eps,
-    int s_eps dt = e' + 2 lambda e + lambda^2 int e dt - epsilon int sat(s/epsilon) dt, from the
-    increments of e' and e: no integration of the estimator's e''.  `hold` ([extensions]
-    antiwindup: the command clipped in the direction -e pushes it) drops the lambda^2 e dt part."""
-    t = (e1 - e1_prev) + 2.0 * lam * (e - e_prev)
-    if not hold:
-        t = t + lam * lam * dt * e
-    return t - dt * epsilon * satv
-
-
-def windup_hold(u_c0: float, e: float, p: Profile) -> bool:
-    """[extensions] antiwindup: u_c0 at a clip limit and the integral part (sign -e) pushing it further."""
-    return p.ext["antiwindup"] and ((u_c0 >= p.u_cr - p.u_r and e < 0) or (u_c0 <= -(p.u_l - p.u_cl) and e > 0))
-
-
-def theta_update_ext(theta: tuple[float, ...], xi: list[float], step: float, gamma: float, omega1: float,
-                     leak: float, projection: str) -> tuple[float, ...]:
-    """Theta += gamma step Xi - leak Theta (sigma-modification), then projection: onto the ball
-    ||Theta|| <= omega1 (eq. 29's), or the box |theta_i| <= omega1 (per-rule bounds)."""
-    t = [a - leak * a + gamma * step * x for a, x in zip(theta, xi)]
-    if projection == "box":
-        return tuple(clamp(a, -omega1, omega1) for a in t)
-    norm = math.sqrt(sum(a * a for a in t))
-    if norm > omega1:
-        f = omega1 / norm
-        t = [a * f for a in t]
-    return tuple(t)
 
 
 @dataclass(frozen=True)
@@ -239,133 +113,6 @@ class StepOut:
     d_m: float
     z_hat: float
     z_ref: float
-
-
-class Tunable:
-    """The tunable gains of a float reference (the profile's [tunable]), as the generated C offers
-    them: tunable_set(idx, value) -> bool applies a finite value inside the box from the next step on,
-    tunable_get(idx) the value in force; init() puts every gain back at the profile's value.  The
-    reference keeps the value in float64 (the C rounds it to float32)."""
-
-    p: Profile
-    p0: Profile
-    law_keys: tuple[str, ...] = ()   # the gains of this controller's law ([tunable] keys)
-
-    @property
-    def tunables(self) -> tuple:
-        """The profile's [tunable] gains that belong to this controller's law."""
-        return tuple(t for t in self.p0.tunable if t.key in self.law_keys)
-
-    def tunable_set(self, idx: int, value: float) -> bool:
-        ts = self.tunables
-        if not 0 <= idx < len(ts):
-            return False
-        t = ts[idx]
-        v = float(value)
-        if not (math.isfinite(v) and t.lo <= v <= t.hi):
-            return False
-        self.p = with_gain(self.p, t.key, v)
-        return True
-
-    def tunable_get(self, idx: int) -> float:
-        ts = self.tunables
-        if not 0 <= idx < len(ts):
-            return float("nan")
-        return self.p.gain_value(ts[idx].key)
-
-
-def with_gain(p: Profile, key: str, value: float) -> Profile:
-    """The profile with the law's gain `key` at `value` (no re-validation: the caller checked the box)."""
-    from .contract import TUNABLE_BY_LAW
-
-    g = next(g for gs in TUNABLE_BY_LAW.values() for g in gs if g.key == key)
-    if g.section == "gains":
-        return replace(p, **{{"lambda": "lam"}.get(key, key): value})
-    if g.section == "pid":
-        return replace(p, pid={**p.pid, g.value_key: value})
-    return replace(p, ext={**p.ext, g.value_key: value})
-
-
-class ABC(Tunable):
-    """The adaptive bounded controller of the seed paper (float64 reference).
-
-    Parameters
-    ----------
-    profile : Profile
-    compensation : bool, optional
-        Dead-zone translation (eq. 31); defaults to the profile's setting.
-    """
-
-    name = "ABC"
-    law_keys = ("lambda", "gamma", "kappa", "epsilon", "trim_gamma", "leakage_per_s")
-
-    def __init__(self, profile: Profile, compensation: bool | None = None):
-        self.p = self.p0 = profile
-        self.compensation = profile.deadzone_compensation if compensation is None else compensation
-        self.gains = estimator_gains(profile.estimator_bandwidth_hz, profile.dt)
-        L = profile.length_unit_m
-        self.centres = tuple(tuple(c / L for c in row) for row in profile.fuzzy_centres)
-        self.widths = tuple(w / L for w in profile.fuzzy_widths)
-
-    def init(self) -> ABCState:
-        p = self.p = self.p0
-        return ABCState(False, Estimate(), Reference(), (p.theta0_us,) * p.n_rules, p.d_m0_us)
-
-    def step(self, st: ABCState, z_meas: float, z_d: float) -> tuple[ABCState, StepOut]:
-        """One control period: measured depth z_meas (m) and set-point z_d (m) -> command."""
-        p = self.p
-        first = not st.started
-        if not st.started:  # first sample: estimator at the measurement, reference from here
-            est = Estimate(z_meas, 0.0, 0.0)
-            ref = Reference(z_meas, 0.0, 0.0) if p.reference_shaping == "filter" else Reference(z_d)
-            st = replace(st, started=True, est=est, ref=ref)
-        else:
-            st = replace(st, est=estimator_update(st.est, z_meas, self.gains, p.dt))
-        ref = reference_update(st.ref, z_d, p.reference_wn, p.dt, p.reference_shaping)
-        e, e1, e2 = tracking_errors(st.est, ref, p.length_unit_m)
-        s = sliding_surface(e, e1, e2, p.lam)
-        s_eps = tuning_error(s, p.epsilon)
-        inputs = {"e": e, "de": e1}
-        mus = [memberships(inputs[n], c, w) for n, c, w in zip(p.fuzzy_inputs, self.centres, self.widths)]
-        xi = fuzzy_basis(mus)
-        if p.extended or p.ext["feedforward"]:
-            return self._step_ext(st, ref, e, e1, e2, s, s_eps, xi, first)
-        u_c0 = control_law(st.theta, xi, st.d_m, s, p.epsilon)
-        u_c = deadzone_translation(u_c0, p.u_l, p.u_r) if self.compensation else u_c0
-        u = saturation(u_c, p.u_cl, p.u_cr)
-        theta = theta_update(st.theta, xi, s_eps, p.gamma, p.omega1, p.dt)
-        d_m = d_update(st.d_m, s_eps, p.kappa, p.omega2, p.dt)
-        new = ABCState(True, st.est, ref, theta, d_m)
-        out = StepOut(e, e1, e2, s, s_eps, u_c0, u, p.neutral_us + u,
-                      math.sqrt(sum(t * t for t in theta)), d_m, st.est.z, ref.r)
-        return new, out
-
-    def _step_ext(self, st: ABCState, ref: Reference, e, e1, e2, s, s_eps, xi, first: bool):
-        """The extended ABC ([extensions], docs/model.md "The extended ABC"): the paper's stages with
-        a trim term, the increment form of the adaptive laws, leakage, per-rule bounds and the
-        command clipped to the band; every switch off is the paper's law."""
-        p, x = self.p, self.p.ext
-        sv = sat(s / p.epsilon)
-        phi = feedforward_us(p, ref)
-        u_c0 = -st.b - fuzzy_output(st.theta, xi) - st.d_m * sv + st.c_ff * phi
-        if x["clip_command"]:
-            u_c0 = clamp(u_c0, -(p.u_l - p.u_cl), p.u_cr - p.u_r)
-        u_c = deadzone_translation(u_c0, p.u_l, p.u_r) if self.compensation else u_c0
-        u = saturation(u_c, p.u_cl, p.u_cr)
-        if x["adaptation"] == "increment":
-            ep, e1p = (e, e1) if first else (st.e_prev, st.e1_prev)
-            step = increment(e, e1, ep, e1p, sv, p.lam, p.epsilon, p.dt, windup_hold(u_c0, e, p))
-        else:
-            step = p.dt * s_eps
-        theta = theta_update_ext(st.theta, xi, step, p.gamma, p.omega1, p.dt * x["leakage_per_s"], x["projection"])
-        b = clamp(st.b + x["trim_gamma"] * step, -x["omega0_us"], x["omega0_us"]) if x["trim"] else 0.0
-        d_m = d_update(st.d_m, s_eps, p.kappa, p.omega2, p.dt)
-        # the adapted model: u_ff = c-hat phi, gradient step as Theta-hat's (u = -Theta^T Xi), projected on [0, 2]
-        c_ff = clamp(st.c_ff - x["ff_adapt_gamma"] * phi * step, 0.0, FF_SCALE_MAX)
-        new = ABCState(True, st.est, ref, theta, d_m, b, e, e1, c_ff)
-        out = StepOut(e, e1, e2, s, s_eps, u_c0, u, p.neutral_us + u,
-                      math.sqrt(sum(t * t for t in theta)), d_m, st.est.z, ref.r)
-        return new, out
 
 
 @dataclass(frozen=True)
@@ -449,10 +196,12 @@ CONTROLLERS = ("abc", "abc-woc", "pid", "ardusub", "ardusub-stock", "law")
 def make_controller(kind: str, profile: Profile):
     """Build a controller by CLI name: abc (with compensation), abc-woc, pid, ardusub, ardusub-stock, law
     (the float64 reference of the profile's law module)."""
-    if kind == "abc":
-        return ABC(profile, compensation=True)
-    if kind == "abc-woc":
-        return ABC(profile, compensation=False)
+    if kind in ("abc", "abc-woc"):    # the ABC's law module (codegen/laws/abc.py); -woc: without eq. (31)
+        from .law.design import FloatController
+
+        if kind == "abc-woc":
+            profile = profile.with_changes(thruster={"deadzone_compensation": False})
+        return FloatController(profile, "abc")
     if kind == "pid":
         from .law.design import FloatController
 

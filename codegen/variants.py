@@ -1,15 +1,12 @@
-"""One object per generated-controller variant: what a variant needs is found here, not in branches.
+"""The generated-controller variants: a law module (codegen/laws, or the user's law file) in one of
+two numeric formats, ``fixed`` (Q formats: `LawFixed`) or ``f32`` (float32: `LawF32`).
 
-A variant is a point on two axes: the numeric format (``fixed`` Q formats, or ``f32``
-float32) and the controller law (``abc``: the paper's; ``pid``: the PID baseline, fixed point).
-`variant_for(profile)` picks the object from the profile's ``numeric`` (and ``controller``)
-keys.  Each object knows its design (ranges and formats, or float32 constants), its Python
-twin, the templates it renders (`templates_to_render`) and their context (`context`, the
-view model: templates hold little logic), the state struct's fields (from
-codegen/contract.py), its host compile flags, how lockstep compares two states, and the
-host adapter kind that puts it behind the float controllers' interface (host/controllers.py
-wraps it: codegen imports nothing of host).  Adding a variant is adding an object here and its
-templates; a law module needs neither (LawFixed serves every one).
+`variant_for(profile)` picks the object from the profile's ``numeric`` and its law.  Each object
+knows its design (codegen/law: ranges and formats, or the float32 statements), its Python twin,
+the templates it renders (`templates_to_render`) and their context (`context`, the view model:
+templates hold little logic), the state struct's fields (from the law's trace), its host compile
+flags, how lockstep compares two states, and the host adapter kind that puts it behind the float
+controllers' interface (host/controllers.py wraps it: codegen imports nothing of host).
 """
 from __future__ import annotations
 
@@ -31,21 +28,6 @@ class Field:
     length: int  # 0 for a scalar
 
 
-# What each state field is (the units of the fixed variant are filled in from the design)
-FIELD_DOC = {
-    "started": "0 until the first sample", "sat_events": "arithmetic saturation events (0 when the formats hold)",
-    "input_clamps": "inputs clamped to the sensor range", "z": "depth estimate", "v": "rate estimate",
-    "a": "acceleration estimate", "r": "shaped set-point", "r1": "its rate", "r2": "its acceleration",
-    "theta": "Theta-hat", "dm": "D_m-hat", "zm": "depth input after the range clamp, µm",
-    "zd": "set-point input after the range clamp, µm", "e": "e", "e1": "e'", "e2": "e''", "s": "s",
-    "s_eps": "s_eps", "satv": "sat(s/epsilon)", "mu": "memberships, input-major", "w_sum": "sum of rule weights",
-    "xi": "basis Xi", "fz": "Theta-hat^T Xi", "u_c0": "u_c0", "u_c": "after dead-zone translation",
-    "u": "after saturation", "pwm": "PWM pulse, µs", "norm": "||Theta-hat|| before projection",
-    "projected": "1 if the projection acted this step",
-    "gains": "run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h)",
-}
-
-
 def tunable_context(profile: Profile, slots: tuple[str, ...], tunables: tuple | None = None) -> dict:
     """The [tunable] table of every variant's templates (abc_tunables[], slots, the box's float32 bits);
     `tunables`: the law's (a law module's declarations), else the profile's."""
@@ -59,20 +41,6 @@ def tunable_context(profile: Profile, slots: tuple[str, ...], tunables: tuple | 
                 tunable_slots=", ".join(f"{slots.index(t.key)}u" for t in tun),
                 tunable_lo_bits=", ".join(f"0x{f32_bits_of(t.lo):08X}u" for t in tun),
                 tunable_hi_bits=", ".join(f"0x{f32_bits_of(t.hi):08X}u" for t in tun))
-
-
-def fixed_gain_context(profile: Profile, d) -> dict:
-    """The run-time gains of a fixed-point design (codegen/fixed_design.py RuntimeGain) for the templates."""
-    from .fixedpoint import f32_bits_of
-
-    slots = [dict(key=k, value=f"{profile.gain_value(k):g}", lo=f"{profile.gain_box(k)[0]:g}",
-                  hi=f"{profile.gain_box(k)[1]:g}") for k in d.slots]
-    rules = [dict(name=g.name, slot=d.slots.index(g.source), power=g.power, fc=g.fc, frac=g.frac, cq=g.cq,
-                  doc=g.doc, q_default=g.q_default, q_max=g.q_max) for g in d.gains.values()]
-    assert all(0 <= r["fc"] < 256 and 0 <= r["frac"] < 256 for r in rules)
-    return dict(gain_slots=slots, gain_rules=rules, box_bits=True,
-                gain_default_bits=", ".join(f"0x{f32_bits_of(profile.gain_value(k)):08X}u" for k in d.slots),
-                **tunable_context(profile, d.slots))
 
 
 def _load(path: str):
@@ -113,24 +81,8 @@ class Variant:
         return {}
 
     def state_fields(self, profile: Profile, design) -> list[Field]:
-        """The C struct's fields in contract order, with their C types and documented units."""
-        n_memb = len(profile.fuzzy_inputs) * profile.fuzzy_sets
-        lengths = contract.state_lengths(profile.n_rules, n_memb, self.law, design.n_gains)
-        units = self.field_units(design)
-        docs = {**FIELD_DOC, **self.field_docs()}
-        out = []
-        for f in contract.state_for(self.law):
-            k = lengths[f.name]
-            doc = docs[f.name] + (f", {units[f.name]}" if f.name in units else "")
-            out.append(Field(f.name, f.ctype(self.sig_ctype), f"[{k}]" if k else "", doc, k))
-        return out
-
-    def field_units(self, design) -> dict[str, str]:
-        return {}
-
-    def field_docs(self) -> dict[str, str]:
-        """What a field means where this law's meaning differs from FIELD_DOC's."""
-        return {}
+        """The C struct's fields, with their C types and documented units."""
+        raise NotImplementedError
 
     # --- closed loops and lockstep ----------------------------------------------------------
     def twin(self, profile: Profile, design=None):
@@ -147,146 +99,6 @@ class Variant:
     def plain(self, x):
         """A state value as plain JSON numbers."""
         return [self.plain(y) for y in x] if isinstance(x, tuple) else int(x)
-
-
-class FixedABC(Variant):
-    """The paper's ABC in int32 Q formats (codegen/fixed_design.py, docs/fixed-point.md)."""
-
-    def design(self, profile: Profile):
-        from .fixed_design import design
-
-        return design(profile)
-
-    def templates_to_render(self) -> dict[str, str]:
-        return {"abc_config.h": "abc_config.h.j2", "abc_controller.h": "abc_controller.h.j2",
-                "abc_controller.c": "abc_controller.c.j2", "abc_app_config.h": "abc_app_config.h.j2",
-                "abc_law.h": "abc_law_abc.h.j2"}
-
-    def field_units(self, d) -> dict[str, str]:
-        f = d.signals
-        q = {k: f"Q.{f[k].frac}" for k in ("z", "v", "a", "theta", "dm", "e", "e1", "e2", "s", "mu", "u")}
-        return {"z": f"{q['z']} µm", "v": f"{q['v']} µm/s", "a": f"{q['a']} µm/s^2", "r": f"{q['z']} µm",
-                "r1": f"{q['v']} µm/s", "r2": f"{q['a']} µm/s^2", "theta": f"{q['theta']} µs", "dm": f"{q['dm']} µs",
-                "e": f"{q['e']} L", "e1": f"{q['e1']} L/s", "e2": f"{q['e2']} L/s^2", "s": f"{q['s']} L/s^2",
-                "s_eps": f"{q['s']} L/s^2", "satv": "Q.30", "mu": q["mu"], "w_sum": q["mu"], "xi": "Q.30",
-                "fz": f"{q['u']} µs", "u_c0": f"{q['u']} µs", "u_c": f"{q['u']} µs", "u": f"{q['u']} µs",
-                "norm": f"Q.{f['theta'].frac - d.ints['PROJ_SH']} µs"}
-
-    def context(self, profile: Profile, d) -> dict:
-        from .generate import c_int, rate_literal
-
-        ints = d.ints
-        scalar_ints = [(k, v) for k, v in sorted(ints.items())
-                       if isinstance(v, int) and k not in ("N_IN", "N_SETS", "N_RULES", "COMP")]
-        table = [f"{x >> ints['EXP_S']}u" for x in d.exp_table]  # uint16: the values >> EXP_S (exact)
-        assert all((x >> ints["EXP_S"]) << ints["EXP_S"] == x and 0 <= x >> ints["EXP_S"] < 1 << 16
-                   for x in d.exp_table)
-        n_in = ints["N_IN"]
-        return dict(
-            profile=profile, rate_hz=rate_literal(profile), ints=ints, signals=list(d.signals.values()),
-            consts=list(d.consts.values()), scalar_ints=scalar_ints,
-            exp_rows=[", ".join(table[i:i + 8]) + "," for i in range(0, len(table), 8)],
-            centres=[", ".join(c_int(x) for x in row) for row in ints["CENTRES"]],
-            inv_sigma=", ".join(c_int(d.c(f"INV_SIG{i}")) for i in range(n_in)),
-            inv_sigma_shift=", ".join(str(ints[f"SH_X_D{i}"]) + "u" for i in range(n_in)),
-            input_src=", ".join(f"{x}u" for x in ints["IN_SRC"]),
-            state_fields=self.state_fields(profile, d), state_doc="Q formats: abc_config.h.",
-            plain={"MEMB": False, "THETA": False, **d.plain},
-            **fixed_gain_context(profile, d),
-        )
-
-    def extra_files(self, profile: Profile) -> dict[str, str]:
-        from .resources import codegen_dir
-
-        return {"abc_fixed.h": (codegen_dir() / "c" / "abc_fixed.h").read_text()}
-
-
-class FixedABCX(FixedABC):
-    """The extended ABC ([extensions]) in int32 Q formats: the ABC's design, twin and template with
-    the extension stages switched on (codegen/fixed_design.py `_design_ext`, fixed_reference FixedABCX)."""
-
-    def field_units(self, d) -> dict[str, str]:
-        f = d.signals
-        return {**super().field_units(d), "b": f"Q.{f['b'].frac} µs", "e_prev": f"Q.{f['e'].frac} L",
-                "e1_prev": f"Q.{f['e1'].frac} L/s", "dl": f"Q.{f['dl'].frac} L/s"}
-
-    def field_docs(self) -> dict[str, str]:
-        return {"b": "trim b-hat", "e_prev": "e of the previous step", "e1_prev": "e' of the previous step",
-                "dl": "adaptation step (increment of the integral of s_eps)", "clipped": "1 if the command clip acted"}
-
-    def context(self, profile: Profile, d) -> dict:
-        ctx = super().context(profile, d)
-        ctx["ext"] = True
-        return ctx
-
-
-F32_CONST_DOC = {
-    "UM": "µm -> m", "DT": "control period, s", "DT2H": "dt^2 / 2", "EST_G": "estimator gain g",
-    "EST_H": "estimator gain h / dt", "EST_K": "estimator gain 2 k / dt^2", "WN2": "shaping wn^2",
-    "TWO_WN": "shaping 2 wn", "INV_L": "1 / length unit, 1/m", "TWO_LAM": "2 lambda", "LAM2": "lambda^2",
-    "EPS": "epsilon", "INV_EPS": "1 / epsilon", "DT_GAMMA": "dt gamma", "DT_KAPPA": "dt kappa",
-    "OM1": "Omega1, µs", "OM2": "Omega2, µs", "U_L": "dead-zone u_l, µs", "U_R": "dead-zone u_r, µs",
-    "U_CL": "saturation u_cl, µs", "U_CR": "saturation u_cr, µs", "THETA0": "Theta-hat(0), µs",
-    "DM0": "D_m-hat(0), µs", "LN2_HI": "ln 2, high part", "LN2_LO": "ln 2, low part", "INV_LN2": "1 / ln 2",
-}
-
-
-class F32ABC(Variant):
-    """The paper's ABC in float32 for the M4F's FPU (codegen/f32_reference.py, docs/f32.md)."""
-
-    def design(self, profile: Profile):
-        from .f32_reference import f32_design
-
-        return f32_design(profile)
-
-    def templates_to_render(self) -> dict[str, str]:
-        return {"abc_config.h": "abc_config_f32.h.j2", "abc_controller.h": "abc_controller.h.j2",
-                "abc_controller.c": "abc_controller_f32.c.j2", "abc_app_config.h": "abc_app_config.h.j2",
-                "abc_law.h": "abc_law_abc.h.j2"}
-
-    def field_units(self, d) -> dict[str, str]:
-        return {"z": "m", "v": "m/s", "a": "m/s^2", "r": "m", "r1": "m/s", "r2": "m/s^2", "theta": "µs", "dm": "µs",
-                "e": "L", "e1": "L/s", "e2": "L/s^2", "s": "L/s^2", "s_eps": "L/s^2", "fz": "µs", "u_c0": "µs",
-                "u_c": "µs", "u": "µs", "norm": "µs"}
-
-    def state_fields(self, profile: Profile, design) -> list[Field]:
-        out = super().state_fields(profile, design)
-        return [Field(f.name, f.ctype, f.dims, "always 0 (no saturating arithmetic in f32)", f.length)
-                if f.name == "sat_events" else f for f in out]
-
-    def context(self, profile: Profile, d) -> dict:
-        from .f32_reference import EXP_COEFFS, c_float
-        from .generate import rate_literal
-
-        pw = [c_float(x) + "," for x in d.pow2_neg]
-        slots = [dict(key=k, value=f"{profile.gain_value(k):g}", lo=f"{profile.gain_box(k)[0]:g}",
-                      hi=f"{profile.gain_box(k)[1]:g}") for k in d.slots]
-        return dict(
-            gain_slots=slots, gain_derived=[(n, F32_CONST_DOC[n]) for n in d.DERIVED],
-            gain_defaults=", ".join(c_float(x) for x in d.defaults), box_bits=False,
-            **tunable_context(profile, d.slots),
-            profile=profile, rate_hz=rate_literal(profile), ints=d.ints,
-            f32_consts=[(n, c_float(v), F32_CONST_DOC[n]) for n, v in d.consts.items()],
-            centres=[", ".join(c_float(x) for x in row) for row in d.centres],
-            inv_sigma=", ".join(c_float(x) for x in d.inv_sigma), input_src=", ".join(f"{x}u" for x in d.ints["IN_SRC"]),
-            pow2_rows=[" ".join(pw[i:i + 4]) for i in range(0, len(pw), 4)],
-            exp_coeffs=[c_float(c) for c in EXP_COEFFS], state_fields=self.state_fields(profile, d),
-            state_doc="Units: abc_config.h (float32: metres, µs, length units L).",
-        )
-
-    def diff(self, a, b) -> int:
-        from .f32_reference import ulp_diff
-
-        if isinstance(a, tuple):
-            return max((self.diff(x, y) for x, y in zip(a, b)), default=0)
-        if isinstance(a, int):
-            return abs(a - b)
-        return ulp_diff(a, b)
-
-    def plain(self, x):
-        if isinstance(x, tuple):
-            return [self.plain(y) for y in x]
-        return int(x) if isinstance(x, int) else float(x)
 
 
 class LawFixed(Variant):
@@ -406,10 +218,18 @@ class LawF32(LawFixed):
         return F32Twin(design if design is not None else self.design(profile))
 
     def diff(self, a, b) -> int:
-        return F32ABC.diff(self, a, b)
+        from .law.f32 import ulp_diff
+
+        if isinstance(a, tuple):
+            return max((self.diff(x, y) for x, y in zip(a, b)), default=0)
+        if isinstance(a, int):
+            return abs(a - b)
+        return ulp_diff(a, b)
 
     def plain(self, x):
-        return F32ABC.plain(self, x)
+        if isinstance(x, tuple):
+            return [self.plain(y) for y in x]
+        return int(x) if isinstance(x, int) else float(x)
 
 
 def _law_file(path: str) -> str:
@@ -421,55 +241,30 @@ def _law_file(path: str) -> str:
     return "/".join(parts[parts.index("codegen"):]) if "codegen" in parts and "laws" in parts else p.name
 
 
-VARIANTS: dict[tuple[str, str], Variant] = {
-    ("fixed", "abc"): FixedABC("fixed", "abc", "codegen.fixed_reference:FixedABC", "fixed",
-                               (), "LSB", "python_fixed", on_arm=True),
-    ("f32", "abc"): F32ABC("f32", "abc", "codegen.f32_reference:F32ABC", "f32",
-                           ("-ffp-contract=off", "-Wdouble-promotion"), "float32 ulp (bit-identical)", "python_f32",
-                           sig_ctype="float", on_arm=True),
-    ("fixed", "abcx"): FixedABCX("fixed", "abcx", "codegen.fixed_reference:FixedABCX", "fixed",
-                                 (), "LSB", "python_fixed", on_arm=True),
-}
-
-
-NUMERICS = tuple(sorted({n for n, _ in VARIANTS}))
+#: the numeric formats a law module may list in its NUMERICS
+NUMERICS = ("f32", "fixed")
 
 
 def numerics_for(profile: Profile) -> tuple[str, ...]:
     """The numeric formats the profile's law has a generated variant in."""
     from .law.design import law_spec
-    from .laws import BUNDLED
+    from .law.trace import load_module
 
-    spec = law_spec(profile)
-    if spec in BUNDLED or spec.endswith(".py"):
-        from .law.trace import load_module
-
-        return tuple(n for n in getattr(load_module(spec), "NUMERICS", ("fixed",)) if n in ("fixed", "f32"))
-    return tuple(sorted({n for n, law in VARIANTS if law == profile.law}))
+    return tuple(n for n in getattr(load_module(law_spec(profile)), "NUMERICS", ("fixed",)) if n in NUMERICS)
 
 
 def variant_for(profile: Profile) -> Variant:
-    """The variant object for the profile's numeric format and controller law."""
-    key = (profile.numeric, profile.law)
+    """The variant object for the profile's numeric format and law module."""
     from .law.design import law_spec
-    from .laws import BUNDLED
+    from .law.trace import load_module
 
     spec = law_spec(profile)
-    if spec in BUNDLED or spec.endswith(".py"):
-        from .law.trace import load_module
-
-        mod = load_module(spec)
-        if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "fixed":
-            return LawFixed("fixed", spec, "", "law", (), "LSB", "python_fixed", on_arm=True,
-                            title=str(mod.TITLE))
-        if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "f32":
-            return LawF32("f32", spec, "", "law", ("-ffp-contract=off", "-Wdouble-promotion"),
-                          "float32 ulp (bit-identical)", "python_f32", sig_ctype="float", on_arm=True,
-                          title=str(mod.TITLE))
-        raise ProfileError(f"no generated variant for numeric = {profile.numeric!r} of law {mod.NAME!r}; "
-                           f"use one of {list(getattr(mod, 'NUMERICS', ('fixed',)))}")
-    try:
-        return VARIANTS[key]
-    except KeyError:
-        raise ProfileError(f"no generated variant for numeric = {key[0]!r}, controller = {key[1]!r}; "
-                           f"use one of {sorted(VARIANTS)}") from None
+    mod = load_module(spec)
+    if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "fixed":
+        return LawFixed("fixed", spec, "", "law", (), "LSB", "python_fixed", on_arm=True, title=str(mod.TITLE))
+    if profile.numeric in getattr(mod, "NUMERICS", ("fixed",)) and profile.numeric == "f32":
+        return LawF32("f32", spec, "", "law", ("-ffp-contract=off", "-Wdouble-promotion"),
+                      "float32 ulp (bit-identical)", "python_f32", sig_ctype="float", on_arm=True,
+                      title=str(mod.TITLE))
+    raise ProfileError(f"no generated variant for numeric = {profile.numeric!r} of law {mod.NAME!r}; "
+                       f"use one of {list(getattr(mod, 'NUMERICS', ('fixed',)))}")

@@ -1,4 +1,4 @@
-"""Adapters: a fixed-point or float32 controller (Python twin or C build) behind the float interface.
+"""Adapters: a law's fixed-point or float32 controller (Python twin or C build) behind the float interface.
 
 ``step(state, z_meas_m, z_d_m) -> (state, StepOut)``, as `host.controllers.Controller` asks.
 The depth and set-point are rounded to whole µm (what the firmware hands the controller),
@@ -7,17 +7,14 @@ receives.
 """
 from __future__ import annotations
 
-import math
 
-from codegen.f32_reference import F32State
-from codegen.fixed_reference import FState, XFState
 from codegen.reference import StepOut
 
 
 class _Adapter:
     """The common part: integer µm in, the twin's (or the C build's) state out, then `_out`."""
 
-    state_type: type = FState
+    state_type: type = object
 
     def __init__(self, impl, name: str):
         self.impl, self.name = impl, name
@@ -57,37 +54,10 @@ class _Adapter:
         return st, self._out(s, self._neutral())
 
     def _neutral(self) -> int:
-        return self.d.ints["PWM_NEUTRAL"]
+        raise NotImplementedError
 
     def _out(self, s, neutral: int) -> StepOut:
         raise NotImplementedError
-
-
-class FixedAdapter(_Adapter):
-    """A fixed-point ABC (FixedABC, FixedABCX, or the C build of their variants)."""
-
-    state_type = (FState, XFState)
-
-    def _out(self, s, neutral):
-        f = self.d.signals
-        L = 2.0 ** -f["e"].frac
-        th = 2.0 ** -f["theta"].frac
-        norm = (sum((t * th) ** 2 for t in s.theta)) ** 0.5
-        return StepOut(s.e * L, s.e1 * 2.0 ** -f["e1"].frac, s.e2 * 2.0 ** -f["e2"].frac, s.s * 2.0 ** -f["s"].frac,
-                       s.s_eps * 2.0 ** -f["s"].frac, s.u_c0 * 2.0 ** -f["u"].frac, float(s.pwm - neutral),
-                       float(s.pwm), norm, s.dm * 2.0 ** -f["dm"].frac, s.z * 2.0 ** -f["z"].frac * 1e-6,
-                       s.r * 2.0 ** -f["z"].frac * 1e-6)
-
-
-class F32Adapter(_Adapter):
-    """A float32 ABC (F32ABC or the C build of the f32 variant)."""
-
-    state_type = F32State
-
-    def _out(self, s, neutral):
-        norm = math.sqrt(sum(float(t) ** 2 for t in s.theta))
-        return StepOut(float(s.e), float(s.e1), float(s.e2), float(s.s), float(s.s_eps), float(s.u_c0),
-                       float(s.pwm - neutral), float(s.pwm), norm, float(s.dm), float(s.z), float(s.r))
 
 
 class LawAdapter(_Adapter):

@@ -68,4 +68,4 @@ def variant_controller(v, profile: Profile, impl: str, name: str):
 
 
 #: the adapter of each variant kind (codegen/variants.py Variant.adapter)
-ADAPTERS = {"fixed": lambda a: a.FixedAdapter, "f32": lambda a: a.F32Adapter, "law": lambda a: a.LawAdapter}
+ADAPTERS = {"law": lambda a: a.LawAdapter}

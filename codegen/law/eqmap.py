@@ -30,7 +30,7 @@ def _ranges(xs: list[int]) -> str:
     return ", ".join(out)
 
 
-def law_table(law: str) -> str:
+def law_table(law: str, profile: str | None = None) -> str:
     from ..generate import render
     from ..laws import BUNDLED
     from ..profile import load_profile
@@ -38,7 +38,7 @@ def law_table(law: str) -> str:
     from .trace import load_module
 
     mod = load_module(law)
-    p = load_profile(getattr(mod, "PROFILE", law))
+    p = load_profile(profile or getattr(mod, "PROFILE", law))
     F = fixed_design(p, law)
     g = F.g
     c_text = render(p)["abc_controller.c"].splitlines()
@@ -77,8 +77,12 @@ def section() -> str:
     parts = [BEGIN, "", "Generated from the law modules' equation labels (`L.eq`): every statement of a law's step, "
              "where it is written and where it lands. The twins run the same statement list as the C "
              "(codegen/law/emit.py), so one statement number serves both.", ""]
-    for law in BUNDLED:
-        parts.append(law_table(law))
+    from .trace import load_module
+
+    for law in BUNDLED:        # a law's bundled profiles (PROFILES: one table each, e.g. the ABC and the extended ABC)
+        mod = load_module(law)
+        for prof in getattr(mod, "PROFILES", (getattr(mod, "PROFILE", law),)):
+            parts.append(law_table(law, prof))
     parts.append(END)
     return "\n".join(parts)
 

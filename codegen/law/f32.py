@@ -3,8 +3,8 @@ printed twice (Python with numpy.float32 for the twin, C with float for the M4F'
 -ffp-contract=off), so they are bit for bit the same (0 ulp).
 
 Whole-number nodes (the inputs, round_int and what is computed from them and whole constants: the PWM
-pulse, a flag) stay int32 in both; a whole number meeting a float is converted exactly (|x| < 2^24,
-checked).  Constants folded at trace time are rounded to float32 once; a tunable is read from the
+pulse, a flag) stay int32 in both; a whole number meeting a float is converted by IEEE rounding to
+nearest, the same in numpy and in C (exact below 2^24).  Constants folded at trace time are rounded to float32 once; a tunable is read from the
 run-time gains (its float32 value) in the node that uses it, so the twin and the C take the same
 operations in the same order.
 """
@@ -22,6 +22,19 @@ from .trace import Graph
 F32 = np.float32
 _INFIX = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
 _CMP = {"lt": "<", "le": "<=", "gt": ">", "ge": ">="}
+
+
+def f32_bits(x) -> int:
+    """The IEEE-754 binary32 bit pattern of x (as an unsigned int)."""
+    return int(np.array([x], dtype=np.float32).view(np.uint32)[0])
+
+
+def ulp_diff(a, b) -> int:
+    """Distance in units in the last place between two float32 values (0 = identical bits; -0 = +0)."""
+    def ordered(x):
+        u = f32_bits(x)
+        return u if u < 0x80000000 else 0x80000000 - u  # monotone map of the bit patterns
+    return abs(ordered(a) - ordered(b))
 
 
 def c_float(x: float) -> str:
@@ -120,9 +133,10 @@ def design_f32(g: Graph) -> F32Law:
         p, c = V[a.id]
         if want_float and I.get(a.id):
             lo, hi = rng[a.id]
-            if max(abs(lo), abs(hi)) >= 2**24:
-                raise LawError(f"{a.where}: a whole number up to {max(abs(lo), abs(hi)):.6g} meets a float32 (exact "
-                               "only below 2^24); narrow its range")
+            if max(abs(lo), abs(hi)) >= 2**31:    # pragma: no cover - int32 nodes are proved inside int32
+                raise LawError(f"{a.where}: a whole number up to {max(abs(lo), abs(hi)):.6g} meets a float32 beyond "
+                               "int32; narrow its range")
+            # exact below 2^24; beyond, rounded once to nearest (IEEE), the same in numpy and in C
             return f"F({p})", f"(float){c}"
         return p, c
 

@@ -21,6 +21,7 @@ from .graph import LawError, Node
 from .ranges import analyse
 from .trace import Graph
 from .dot import ball_bound, dot_chains, dot_fits, lower_dot, lower_root
+from .prove import Overflow as _Overflow, prove as _prove
 from .mul import I31, Gain, _const_frac, _q, fx_c_int, lower_mul  # noqa: F401  (Gain: the constants' type)
 
 MARGIN = 1.25
@@ -55,6 +56,7 @@ class FixedLaw:
     divisor_floor: dict = field(default_factory=dict)   # div node id -> a lower bound of |its integer divisor|
     dots: dict = field(default_factory=dict)        # sum node id -> its products' operands (codegen/law/dot.py)
     root_pre: dict = field(default_factory=dict)    # root node id -> {operand id: its rounding shift}
+    scaled: dict = field(default_factory=dict)      # product by a constant or gain -> (operand id, its max |value|)
 
     @property
     def n_gains(self) -> int:
@@ -99,8 +101,23 @@ def _monomial(g: Graph, n: Node, memo: dict):
 
 def design(g: Graph) -> FixedLaw:
     """Ranges, formats, the integer statements and the round-off bounds of `g`; LawError when a
-    format cannot be proved."""
+    format cannot be proved.  A node whose format the proof refuses (its range fits with the headroom,
+    its round-off does not) is given one fraction bit less and the design redone, up to 8 bits a node."""
     rng, acc = analyse(g)
+    demote: dict = {}
+    last = ""
+    for _ in range(64):
+        try:
+            return _design(g, rng, acc, demote)
+        except _Overflow as e:
+            if demote.get(e.nid, 0) >= 8:
+                raise LawError(str(e)) from None
+            demote[e.nid] = demote.get(e.nid, 0) + 1
+            last = str(e)
+    raise LawError(last)  # pragma: no cover - 64 rounds of demotions
+
+
+def _design(g: Graph, rng: dict, acc: dict, demote: dict) -> FixedLaw:
     F = FixedLaw(g, rng)
     F.slots = tuple(d.name for d in g.tunables)
     tun_decl = {d.name: d for d in g.tunables}
@@ -147,7 +164,7 @@ def design(g: Graph) -> FixedLaw:
     def own_frac(n: Node) -> int:
         lo, hi = R[n.id]
         f = _frac(lo, hi, n)
-        return min(f, pref.get(n.id, f))
+        return max(0, min(f, pref.get(n.id, f)) - demote.get(n.id, 0))
 
     # a product or quotient used once, by a sum: computed straight in the sum's format (one rounding,
     # not two, and no rescale)
@@ -410,56 +427,6 @@ def _is_integer(g: Graph, n: Node, integer: dict) -> bool:
         elif not integer.get(a.id, False):
             return False
     return True
-
-
-def _prove(F: FixedLaw, g: Graph, acc: dict) -> None:
-    """Every node's integer fits int32: (|range| + accumulated filter error + round-off) 2^f < 2^31."""
-    nxt = {d.node.id: d.next.id for d in g.states}
-
-    def dev_of(nid: int) -> float:
-        """The accumulated deviation of a filter block's node: its gain times the block's per-step error."""
-        if nid not in acc:
-            return 0.0
-        gain, block = acc[nid]
-        return gain * max((F.err.get(nxt[s], 0.0) for s in block), default=0.0)
-
-    # fb: a bound of |the integer's value| (real units), from the exact range and the round-off, or from
-    # the integer computation itself where that is tighter (a clamp; a product of two bounded
-    # integers; a quotient by an integer divisor bounded away from 0)
-    fb: dict = {}
-    for n in g.nodes:
-        f = F.frac.get(n.id)
-        if n.id in g.const:
-            fb[n.id] = abs(g.const[n.id])
-        if f is None or n.id not in F.ranges or n.id in g.const:
-            continue
-        lo, hi = F.ranges[n.id]
-        err = F.err.get(n.id, 0.0)
-        if n.op == "state":          # last step's next value: its round-off is this value's
-            d = g.law.decls[n.name]
-            err = F.err.get(d.next.id, 0.0)
-            if d.next.id in F.bound:
-                fb[n.id] = max(abs(x) for x in F.bound[d.next.id]) * 2.0**-F.frac[d.next.id]
-        m_real = max(abs(lo), abs(hi)) + dev_of(n.id) + err
-        if n.id in F.bound:          # clamped: the integer's bound is the clamp's
-            m_real = max(abs(x) for x in F.bound[n.id]) * 2.0**-f
-        elif n.op == "mul" and all(a.id in fb for a in n.args) and n.args[0].id not in g.const \
-                and n.args[1].id not in g.const:
-            m_real = min(m_real, fb[n.args[0].id] * fb[n.args[1].id] + 2.0**-(f + 1))
-        elif n.id in F.dots and all(a.id in fb and b.id in fb for a, b in F.dots[n.id]):
-            m_real = min(m_real, sum(fb[a.id] * fb[b.id] for a, b in F.dots[n.id]) + 2.0**-f)
-        elif n.op == "sqrt" and n.id in F.dots and all(a.id in fb for a, _ in F.dots[n.id]):
-            m_real = min(m_real, math.sqrt(sum(fb[a.id] ** 2 for a, _ in F.dots[n.id]) + 1.0) + 2.0**-f)
-        elif n.op == "sqrt" and n.args[0].id in fb:
-            m_real = min(m_real, math.sqrt(fb[n.args[0].id]) + 2.0**-f)
-        elif n.op == "div" and n.id in F.divisor_floor and n.args[0].id in fb:
-            m_real = min(m_real, fb[n.args[0].id] / F.divisor_floor[n.id] + 2.0**-f)
-        fb[n.id] = min(fb.get(n.id, math.inf), m_real)
-        m = fb[n.id] * 2.0**f
-        if m >= I31 and n.id not in F.bound:     # a clamp's limits are int32 already
-            raise LawError(f"{n.where}: [eq. {n.label or '-'}] value in Q.{f} may reach {m:.4g} >= 2^31 (range "
-                           f"[{lo:.6g}, {hi:.6g}] plus round-off {dev_of(n.id) + err:.3g}); narrow the ranges")
-    F.filter_dev = {nid: dev_of(nid) for nid in acc}
 
 
 def _store(F: FixedLaw, g: Graph) -> None:

@@ -155,6 +155,7 @@ def _mul_const(F, g, n, x, c, fr, emit, mag) -> None:
             break
     k = _q(c, fc)
     sh = fa + fc - fr
+    F.scaled[n.id] = (x.id, abs(k) * 2.0**-fc)
     emit(n, f"_r({px} * {k}, {sh})", f"abcq_mul_q_fit({cx}, {fx_c_int(k)}, {sh})", fr)
     E[n.id] = mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id] + 2.0**-(fr + 1) if sh else \
         mag(x) * abs(k * 2.0**-fc - c) + abs(c) * E[x.id]
@@ -209,6 +210,7 @@ def _mul_gain(F, g, n, x, m, fr, tun_decl, emit, mag) -> None:
         fr = fa + frac
     sh = fa + frac - fr
     s = "-" if neg else ""
+    F.scaled[n.id] = (x.id, G.max_value)
     px, cx = V[x.id]
     emit(n, f"{s}_r({px} * K[{key!r}], {sh})", f"{s}abcq_mul_q_fit({cx}, GK({key}), {sh})", fr)
     # the gain's integer differs from c v^p (v the float32 value) by its rounding and c's (factor_q)

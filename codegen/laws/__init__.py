@@ -6,4 +6,4 @@ tunables, states and step; codegen/law derives every other form from one trace o
 shaping), written in the same language.
 """
 #: bundled laws by name (the profile's `controller`): module in this package
-BUNDLED = {"pid": "pid", "adrc": "adrc"}
+BUNDLED = {"abc": "abc", "pid": "pid", "adrc": "adrc"}

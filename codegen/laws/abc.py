@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 from codegen.law import LawError, clip, deadzone, exp_neg, maximum, project_ball, round_int, select, sqrt
+from codegen.law.graph import TunableBoxError
 
 from codegen.laws import front
 
@@ -20,6 +21,7 @@ NAME = "abc"
 TITLE = "ABC"
 NUMERICS = ("fixed", "f32")
 PROFILE = "paper"
+PROFILES = ("paper", "robust")   # the paper's law, and the extended ABC (its equation tables: docs/model.md)
 #: DEBUG_FLOAT_ARRAY "ABCSTATE": the law's own values, in the places the application leaves
 TELEMETRY = ("ABCSTATE", 1, ("s", "s_eps", "theta_norm_us", "d_m_us"))
 FF_SCALE_MAX = 2.0      # the adapted feed-forward scale c-hat stays in [0, 2]
@@ -103,12 +105,13 @@ def build(L, p):
         for t, wl in zip(theta[1:], ws[1:]):
             tw = tw + t * wl
         fz = L.let("fz", rec * tw, "µs", "Theta-hat^T Xi")
-    trim = x["trim"]
+    trim, tuned = x["trim"], p.raw.get("tunable") or {}
+    if trim or "trim_gamma" in tuned:      # a [tunable] box for it is kept (in force when trim is on)
+        tg = L.tunable("trim_gamma", "extensions.trim_gamma", "ABC_TRIM_GAMMA", "", "trim b-hat rate",
+                       box=(lambda v: (0.5 * v, 2.0 * v)))
     if trim:
         om0 = L.param("omega0", "extensions.omega0_us", "µs", "|b-hat| <= omega0").val
         b = L.state("b", 0.0, bound=(-om0, om0), unit="µs", doc="trim b-hat (the hover command)")
-        tg = L.tunable("trim_gamma", "extensions.trim_gamma", "ABC_TRIM_GAMMA", "", "trim b-hat rate",
-                       box=(lambda v: (0.5 * v, 2.0 * v)))
     ff = x["feedforward"]
     if ff:
         mass = L.param("ff_mass", "extensions.ff_mass_kg", "kg").val
@@ -135,9 +138,12 @@ def build(L, p):
         step = _step_ext(L, p, e, e1, sv, s_eps, u_c0, lam, eps, clip_lo, clip_hi)
         with L.eq("29", "Theta-hat += gamma dl Xi - dt sigma Theta-hat, then the projection (ball or box)"):
             ga = (gamma * step) * rec
-            if x["leakage_per_s"] > 0 or "leakage_per_s" in (p.raw.get("tunable") or {}):
+            if x["leakage_per_s"] > 0 or "leakage_per_s" in tuned:
                 leak = L.tunable("leakage_per_s", "extensions.leakage_per_s", "ABC_LEAKAGE", "1/s",
                                  "Theta-hat leakage (sigma-modification)", box=(lambda v: (0.0, 2.0 * v)))
+                if L.decls["leakage_per_s"].box[1] >= 1.0:
+                    raise TunableBoxError(f"[tunable] leakage_per_s high end must be below 1/s (got "
+                                          f"{L.decls['leakage_per_s'].box[1]:g}); lower it")
                 pre = [t - (dt * leak) * t + ga * wl for t, wl in zip(theta, ws)]
             else:
                 pre = [t + ga * wl for t, wl in zip(theta, ws)]

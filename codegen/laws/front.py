@@ -53,7 +53,7 @@ def shaping(L, p, zd, zm):
     started at the first measurement; or the raw set-point with shaping = "step"."""
     if p.reference_shaping == "step":
         with L.eq("RS", "raw set-point (shaping = step)"):
-            return zd + 0.0, L.wrap(0.0), L.wrap(0.0)
+            return L.let("r", zd + 0.0, "µm", "the set-point, unshaped"), L.wrap(0.0), L.wrap(0.0)
     wn, dt = p.reference_wn, p.dt
     r = L.state("r", unit="µm", doc="shaped set-point r")
     r1 = L.state("r1", unit="µm/s", doc="its rate r'")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import struct
 
-from codegen.fixed_design import FixedDesign
 from codegen.profile import Profile
 from codegen.variants import variant_for
 
@@ -36,7 +35,7 @@ class ArmController:
 
     name = "ABC_arm"
 
-    def __init__(self, profile: Profile, fd: FixedDesign | None = None, image: PilImage | None = None):
+    def __init__(self, profile: Profile, fd=None, image: PilImage | None = None):
         self.image = image or build_image(profile, fd)
         self.d = self.image.design
         self.m = PilMachine(self.image.elf)

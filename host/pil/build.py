@@ -19,7 +19,6 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from codegen.fixed_design import FixedDesign
 from codegen.generate import render, sources_hash, write
 from codegen.profile import Profile
 from codegen.contract import firmware_flags
@@ -85,7 +84,7 @@ def compiler_version() -> str:
 class PilImage:
     elf: Path
     key: str
-    design: FixedDesign
+    design: object          # the variant's design (codegen/law: FixedLaw or F32Law)
     info: dict = field(default_factory=dict)   # build.json: flags, compiler, sizes, helpers
 
 
@@ -138,7 +137,7 @@ def _check_image(elf: ElfInfo, ctl_obj: Path, float_controller: bool = False) ->
             "fpu_insns_image": sorted(set(FPU_INSN.findall(dis_all))), "libgcc_helpers": helpers}
 
 
-def build_image(profile: Profile, fd: FixedDesign | None = None, opt: str = "-Os") -> PilImage:
+def build_image(profile: Profile, fd=None, opt: str = "-Os") -> PilImage:
     """Generate, cross-compile and link the PIL image for `profile` (cached by key).
 
     opt replaces the firmware's -Os (for comparisons only: the firmware is built -Os)."""

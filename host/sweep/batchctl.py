@@ -4,17 +4,16 @@ through its ``abc_step_states`` API, anything else one lane at a time.
 `batch_controller(ctl, n)` takes the object `host.controllers.make_controller` built and
 returns a batch with ``step(z_meas, z_d) -> u`` (arrays over the n lanes, u in µs around
 neutral, as the plant takes it) and ``neutral`` (µs).  The dispatch is on the object's type,
-not its name.  The numpy versions repeat the scalar code of `codegen.reference` operation
-for operation (same grouping, sequential sums), so a lane equals the scalar controller up to
-the last bit of numpy's exp (ABC memberships only); PID and cascade use no transcendental
-function at all.
+not its name.  A law module's batch is generated from its trace (codegen/law/floatgen.py), so a
+lane equals the scalar controller up to the last bit of numpy's exp (the ABC's memberships); the
+cascade's numpy version repeats the scalar code of `codegen.reference` operation for operation.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from codegen.law.design import FloatController
-from codegen.reference import ABC, ArduSubCascade, estimator_gains, lowpass_alpha
+from codegen.reference import ArduSubCascade, estimator_gains, lowpass_alpha
 
 
 def _clamp(x, lo, hi):
@@ -59,115 +58,6 @@ class _EstRef:
             r2 = wn * wn * (z_d - self.r) - 2.0 * wn * self.r1
             r1 = self.r1 + dt * r2
             self.r, self.r1, self.r2 = self.r + dt * r1, r1, r2
-
-
-class BatchABC:
-    """codegen.reference.ABC on arrays."""
-
-    def __init__(self, ctl: ABC, n: int):
-        p = ctl.p
-        self.p, self.comp, self.centres, self.widths = p, ctl.compensation, ctl.centres, ctl.widths
-        self.neutral = p.neutral_us
-        self.er = _EstRef(p, n)
-        self.theta = [np.full(n, p.theta0_us) for _ in range(p.n_rules)]
-        self.d_m = np.full(n, p.d_m0_us)
-        self.ext = p.extended or p.ext["feedforward"]
-        self.b, self.e_prev, self.e1_prev = np.zeros(n), None, None
-        self.c_ff = np.ones(n)
-
-    def step(self, z_meas, z_d):
-        p, er = self.p, self.er
-        er.update(z_meas, z_d)
-        if self.ext:
-            return self._step_ext()
-        L = p.length_unit_m
-        e, e1, e2 = (er.z - er.r) / L, (er.v - er.r1) / L, (er.a - er.r2) / L
-        lam = p.lam
-        s = e2 + 2.0 * lam * e1 + lam * lam * e
-        s_eps = s - p.epsilon * _sat(s / p.epsilon)
-        xi = self._xi(e, e1)
-        fo = self.theta[0] * xi[0]
-        for t, x in zip(self.theta[1:], xi[1:]):
-            fo = fo + t * x
-        u_c0 = -fo - self.d_m * _sat(s / p.epsilon)
-        u_c = _translate(u_c0, p.u_l, p.u_r) if self.comp else u_c0
-        u = _clamp(u_c, p.u_cl, p.u_cr)
-        k = p.dt * p.gamma
-        th = [a + k * s_eps * x for a, x in zip(self.theta, xi)]
-        sq = th[0] * th[0]
-        for a in th[1:]:
-            sq = sq + a * a
-        norm = np.sqrt(sq)
-        f = np.where(norm > p.omega1, p.omega1 / np.where(norm > 0, norm, 1.0), 1.0)
-        big = norm > p.omega1
-        self.theta = [np.where(big, a * f, a) for a in th]
-        self.d_m = _clamp(self.d_m + p.dt * p.kappa * np.abs(s_eps), 0.0, p.omega2)
-        return u
-
-    def _xi(self, e, e1):
-        p = self.p
-        inputs = {"e": e, "de": e1}
-        w = [np.ones_like(e)]
-        for name, cs, wd in zip(p.fuzzy_inputs, self.centres, self.widths):
-            xc = _clamp(inputs[name], cs[0], cs[-1])
-            mu = [np.exp(-0.5 * ((xc - c) / wd) ** 2) for c in cs]
-            w = [a * b for a in w for b in mu]
-        total = w[0]
-        for x in w[1:]:
-            total = total + x
-        return [x / total for x in w]
-
-    def _step_ext(self):
-        """codegen.reference.ABC._step_ext on arrays."""
-        p, er, x = self.p, self.er, self.p.ext
-        L = p.length_unit_m
-        e, e1, e2 = (er.z - er.r) / L, (er.v - er.r1) / L, (er.a - er.r2) / L
-        lam = p.lam
-        s = e2 + 2.0 * lam * e1 + lam * lam * e
-        s_eps = s - p.epsilon * _sat(s / p.epsilon)
-        xi = self._xi(e, e1)
-        sv = _sat(s / p.epsilon)
-        fo = self.theta[0] * xi[0]
-        for t, xx in zip(self.theta[1:], xi[1:]):
-            fo = fo + t * xx
-        u_c0 = -self.b - fo - self.d_m * sv
-        phi = 0.0
-        if x["feedforward"]:
-            phi = (x["ff_mass_kg"] * er.r2 + x["ff_damping_n_s_per_m"] * er.r1) / x["ff_gain_n_per_us"]
-            u_c0 = u_c0 + self.c_ff * phi
-        if x["clip_command"]:
-            u_c0 = _clamp(u_c0, -(p.u_l - p.u_cl), p.u_cr - p.u_r)
-        u_c = _translate(u_c0, p.u_l, p.u_r) if self.comp else u_c0
-        u = _clamp(u_c, p.u_cl, p.u_cr)
-        if x["adaptation"] == "increment":
-            ep = e if self.e_prev is None else self.e_prev
-            e1p = e1 if self.e1_prev is None else self.e1_prev
-            t = (e1 - e1p) + 2.0 * lam * (e - ep)
-            if x["antiwindup"]:
-                hold = ((u_c0 >= p.u_cr - p.u_r) & (e < 0)) | ((u_c0 <= -(p.u_l - p.u_cl)) & (e > 0))
-                t = np.where(hold, t, t + lam * lam * p.dt * e)
-            else:
-                t = t + lam * lam * p.dt * e
-            step = t - p.dt * p.epsilon * sv
-        else:
-            step = p.dt * s_eps
-        leak = p.dt * x["leakage_per_s"]
-        th = [a - leak * a + p.gamma * step * xx for a, xx in zip(self.theta, xi)]
-        if x["projection"] == "box":
-            self.theta = [_clamp(a, -p.omega1, p.omega1) for a in th]
-        else:
-            sq = th[0] * th[0]
-            for a in th[1:]:
-                sq = sq + a * a
-            norm = np.sqrt(sq)
-            f = np.where(norm > p.omega1, p.omega1 / np.where(norm > 0, norm, 1.0), 1.0)
-            self.theta = [np.where(norm > p.omega1, a * f, a) for a in th]
-        if x["trim"]:
-            self.b = _clamp(self.b + x["trim_gamma"] * step, -x["omega0_us"], x["omega0_us"])
-        self.d_m = _clamp(self.d_m + p.dt * p.kappa * np.abs(s_eps), 0.0, p.omega2)
-        self.c_ff = _clamp(self.c_ff - x["ff_adapt_gamma"] * phi * step, 0.0, 2.0)
-        self.e_prev, self.e1_prev = e, e1
-        return u
 
 
 class BatchLaw:
@@ -269,8 +159,6 @@ class BatchScalar:
 
 def batch_controller(ctl, n: int):
     """The batch form of controller object `ctl` for n lanes (type dispatch; see the module doc)."""
-    if isinstance(ctl, ABC):
-        return BatchABC(ctl, n)
     if isinstance(ctl, FloatController):
         return BatchLaw(ctl, n)
     if isinstance(ctl, ArduSubCascade):

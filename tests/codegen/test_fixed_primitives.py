@@ -858,16 +858,10 @@ def test_mul_q_fit_is_mul_q_where_it_fits(clib):
 
 
 def test_interp_u16_is_interp_u_on_the_shifted_table(clib):
-    """The membership table's interpolation (uint16 values << s, x >= 0) against interp_u on the
-    shifted values: the tables the design makes (paper, rules25) and random uint16 tables."""
-    from codegen.fixed_design import design
-    from codegen.profile_cases import variant_profiles
-
+    """The uint16 table interpolation (values << s, x >= 0) against interp_u on the shifted values:
+    random uint16 tables, decreasing like an exp(-x) table."""
     rng = rng_for("interp_u16")
     cases = []
-    for name in ("paper", "rules25"):
-        d = design(variant_profiles()[name])
-        cases.append(([x >> d.ints["EXP_S"] for x in d.exp_table], d.ints["EXP_K"], d.ints["EXP_S"]))
     for s_ in (0, 1, 15):
         t = sorted((int(v) for v in rng.integers(0, 1 << 16, size=40)), reverse=True)
         cases.append((t, int(rng.integers(0, 16)), s_))

@@ -5,7 +5,8 @@ import subprocess
 
 import pytest
 
-from codegen.fixed_design import design
+from codegen.law import LawError
+from codegen.law.design import fixed_design
 from codegen.generate import OUTPUTS, generate, render
 from codegen.profile import ProfileError, load_profile
 from codegen.profile_cases import variant_profiles as profiles
@@ -56,7 +57,7 @@ def test_no_float_no_heap_no_recursion():
     # call graph of the generated source: no function reaches itself
     src = re.sub(r"/\*.*?\*/", "", files["abc_controller.c"] + files["abc_fixed.h"], flags=re.S)
     defs = {m.group(1): m.start() for m in re.finditer(r"^\w[\w\s\*]*?\b(\w+)\s*\([^;{]*\)\s*\{", src, re.M)}
-    assert {"abc_step", "estimator", "abcq_mul_q"} <= set(defs)
+    assert {"abc_step", "abc_init", "abcq_mul_q"} <= set(defs)
     order = sorted(defs.items(), key=lambda kv: kv[1])
     bodies = {n: src[s:(order[i + 1][1] if i + 1 < len(order) else len(src))] for i, (n, s) in enumerate(order)}
     calls = {n: {m for m in defs if m != n and re.search(rf"\b{m}\s*\(", b.split("{", 1)[1])} | (
@@ -91,10 +92,10 @@ def test_profile_that_cannot_fit_is_refused_before_writing(tmp_path):
     # 500 m fits every C type of the firmware's settings, but not the fixed-point design
     p = load_profile().with_changes(sensor={"depth_range_m": [0.0, 500.0]})
     out = tmp_path / "gen"
-    with pytest.raises(ProfileError) as ei:
+    with pytest.raises((ProfileError, LawError)) as ei:
         generate(p, out)
     msg = str(ei.value)
-    assert "signal" in msg or "range" in msg
+    assert "range" in msg and "abc.py:" in msg and "[eq. " in msg   # the node's law line and equation label
     assert "\n" not in msg
     assert not out.exists()
 
@@ -109,14 +110,15 @@ def test_cli_refusal_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "host.cli", "generate", "--profile", str(bad), "--out", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 2
-    assert len(r.stderr.strip().splitlines()) == 1 and "fixed point" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "does not fit int32" in r.stderr
     assert not out.exists()
 
 
 def test_design_ranges_contain_the_projection_bounds():
     p = load_profile()
-    d = design(p)
-    th, dm, u = d.signals["theta"], d.signals["dm"], d.signals["u"]
-    assert th.hi >= p.omega1 and (th.hi * 1.25) * 2**th.frac < 2**31
-    assert dm.hi >= p.omega2
-    assert u.hi >= max(abs(p.u_cl), p.u_cr)
+    F = fixed_design(p)
+    r = {d.name: (F.ranges[d.node.id], F.frac[d.node.id]) for d in F.g.states + F.g.signals}
+    (th_lo, th_hi), th_f = r["theta0"]
+    assert th_hi >= p.omega1 and th_lo <= -p.omega1 and (th_hi * 1.25) * 2**th_f < 2**31
+    assert r["dm"][0][1] >= p.omega2
+    assert r["u"][0][1] >= p.u_cr and r["u"][0][0] <= p.u_cl

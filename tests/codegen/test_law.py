@@ -207,19 +207,19 @@ def _code_identifiers(path: Path) -> set:
     return set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", text))
 
 
-#: the laws not yet ported keep their hand copies (the paper ABC, its extension, the ArduSub cascade):
-#: their modules and templates may name what a law module names too, until they are law modules
-HAND_COPIES = {"codegen/reference.py", "codegen/fixed_reference.py", "codegen/fixed_design.py",
-               "codegen/f32_reference.py", "codegen/contract.py", "host/sweep/batchctl.py",
-               "codegen/templates/abc_controller.c.j2", "codegen/templates/abc_controller_f32.c.j2",
-               "codegen/templates/_fixed_front_stages.c.j2", "codegen/templates/_fixed_front_step.c.j2",
-               "codegen/templates/abc_config.h.j2", "codegen/templates/abc_config_f32.h.j2",
-               "codegen/templates/abc_law_abc.h.j2", "codegen/variants.py", "host/adapters.py"}
+#: what may name a law module's names outside codegen/laws: the ArduSub-style cascade (a float64 baseline,
+#: not generated, so not a law module: codegen/reference.py and its batch form) and the profile schema,
+#: which validates the ABC's and the PID's sections (gamma, kappa, epsilon, omega1, ...) with its one-line
+#: errors before any law is traced
+HAND_COPIES = {"codegen/reference.py", "host/sweep/batchctl.py", "codegen/profile.py"}
 
 
 def test_a_law_modules_names_appear_nowhere_else():
-    """Every state, parameter, tunable and signal name of the bundled law modules (those not shared with
-    the firmware's contract) appears in no module outside codegen/laws and in no template."""
+    """Every state, parameter and tunable name of the bundled law modules (those not shared with the
+    firmware's contract; on each of their bundled profiles) appears in no module outside codegen/laws
+    and in no template."""
+    import keyword
+
     from codegen.contract import COMMON_STATE_FIELDS
     from codegen.laws import BUNDLED
 
@@ -227,9 +227,11 @@ def test_a_law_modules_names_appear_nowhere_else():
 
     names = set()
     for law in BUNDLED:
-        g = trace(law, load_profile(getattr(load_module(law), "PROFILE", law)))
-        names |= {d.name for d in g.law.decls.values() if d.kind in ("state", "param", "tunable", "signal")}
-    names -= set(COMMON_STATE_FIELDS) | {"u"}
+        mod = load_module(law)
+        for prof in getattr(mod, "PROFILES", (getattr(mod, "PROFILE", law),)):
+            g = trace(law, load_profile(prof))
+            names |= {d.name for d in g.law.decls.values() if d.kind in ("state", "param", "tunable")}
+    names -= set(COMMON_STATE_FIELDS) | {"u"} | set(keyword.kwlist)
     names = {n for n in names if len(n) >= 2}     # one letter (z, v, a, r, e) is every module's local
     files = [f for f in list((ROOT / "codegen").rglob("*.py")) + list((ROOT / "host").rglob("*.py"))
              + list((ROOT / "codegen" / "templates").glob("*.j2")) + list((ROOT / "firmware_stm32").rglob("*.[ch]"))

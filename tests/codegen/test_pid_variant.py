@@ -12,7 +12,7 @@ from codegen.law.design import FloatController
 from codegen.law.emit import FixedTwin, struct_fields
 from codegen.generate import render
 from codegen.profile import ProfileError, load_profile, profile_from_dict
-from codegen.variants import VARIANTS, variant_for
+from codegen.variants import numerics_for, variant_for
 from host.cbuild import CController
 from host.controllers import make_controller
 from host.firmware_sim import FirmwareSim, simulate_firmware
@@ -50,7 +50,7 @@ def test_bad_controller_value_is_refused_in_one_line_naming_the_key(bad):
 
 
 def test_a_law_without_a_variant_in_that_numeric_format_is_refused(pid):
-    assert ("f32", "pid") not in VARIANTS
+    assert "f32" not in numerics_for(pid)
     with pytest.raises(ProfileError, match=r"no generated variant for numeric = 'f32' of law 'pid'"):
         render(pid.with_changes(numeric="f32"))
 

@@ -1,61 +1,94 @@
-"""Unit tests of each equation's function of the float reference, and the projection properties."""
+"""The ABC law module's equations on its own signals, the projection properties, and the shared front end's
+functions (estimator, shaping) that the cascade keeps in codegen/reference.py."""
 import math
 import random
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from codegen import reference as R
 from codegen.profile import load_profile
 
 
-def test_sat():
-    assert R.sat(0.3) == 0.3 and R.sat(5.0) == 1.0 and R.sat(-5.0) == -1.0
+def _abc():
+    from codegen.law.design import FloatController
+
+    p = load_profile()
+    return p, FloatController(p, "abc")
 
 
-def test_sliding_surface_is_squared_operator():
-    # e(t) = t^2: e' = 2t, e'' = 2 -> s = 2 + 2 lam 2t + lam^2 t^2
-    lam, t = 0.6, 1.7
-    assert R.sliding_surface(t * t, 2 * t, 2.0, lam) == pytest.approx(2 + 4 * lam * t + lam**2 * t * t)
+def _random_states(p, n, seed):
+    """Started states of the ABC law: filters anywhere in the sensor range, Theta-hat inside the ball,
+    D_m-hat inside [0, omega2]."""
+    rng = random.Random(seed)
+    for _ in range(n):
+        th = [rng.uniform(-1, 1) for _ in range(p.n_rules)]
+        k = rng.uniform(0, 1) * p.omega1 / max(1e-9, math.sqrt(sum(t * t for t in th)))
+        st_ = {"started": True, "z": rng.uniform(0, 3e6), "v": rng.gauss(0, 2e5), "a": rng.gauss(0, 2e5),
+               "r": rng.uniform(0, 3e6), "r1": rng.gauss(0, 1e5), "dm": rng.uniform(0, p.omega2),
+               **{f"theta{i}": t * k for i, t in enumerate(th)}}
+        yield st_, {"zm": float(rng.randrange(0, 3_000_000)), "zd": float(rng.randrange(0, 3_000_000))}
 
 
-def test_tuning_error_zero_inside_boundary_layer():
-    eps = 0.1
-    assert R.tuning_error(0.05, eps) == 0.0
-    assert R.tuning_error(0.3, eps) == pytest.approx(0.2)
-    assert R.tuning_error(-0.3, eps) == pytest.approx(-0.2)
+def test_the_abc_law_signals_obey_their_equations():
+    """Eqs. (20)-(31) checked on the law module's own signals from random states: the sliding surface,
+    sat and s_eps (21), Wang's convex combination (|Theta-hat^T Xi| <= max |theta_l|), the control law
+    (28), the translation (31) never strictly inside the dead-zone, the saturation (17), and the
+    adaptive laws (29)-(30) keeping Theta-hat in its ball and D_m-hat in [0, omega2]."""
+    p, c = _abc()
+    lam, eps = p.lam, p.epsilon
+    for st_, inputs in _random_states(p, 2000, 4):
+        new, sig = c.law.step(st_, inputs)
+        assert sig["s"] == pytest.approx(sig["e2"] + 2 * lam * sig["e1"] + lam * lam * sig["e"], rel=1e-12, abs=1e-9)
+        satv = max(-1.0, min(1.0, sig["s"] / eps))
+        assert sig["satv"] == pytest.approx(satv, abs=1e-12)
+        assert sig["s_eps"] == pytest.approx(sig["s"] - eps * satv, abs=1e-9)
+        if abs(sig["s"]) <= eps:
+            assert sig["s_eps"] == 0.0 or abs(sig["s_eps"]) < 1e-12
+        theta = [st_[f"theta{i}"] for i in range(p.n_rules)]
+        assert abs(sig["fz"]) <= max(abs(t) for t in theta) * (1 + 1e-12) + 1e-12
+        assert sig["u_c0"] == pytest.approx(-sig["fz"] - st_["dm"] * sig["satv"], abs=1e-9)
+        assert not (p.u_l < sig["u_c"] < p.u_r)
+        assert sig["u_c"] == pytest.approx(sig["u_c0"] + (p.u_r if sig["u_c0"] >= 0 else p.u_l))
+        assert p.u_cl <= sig["u"] <= p.u_cr and sig["u"] == min(max(sig["u_c"], p.u_cl), p.u_cr)
+        assert math.sqrt(sum(new[f"theta{i}"] ** 2 for i in range(p.n_rules))) <= p.omega1 * (1 + 1e-12)
+        assert 0.0 <= new["dm"] <= p.omega2
 
 
-def test_fuzzy_basis_is_normalised_and_nonnegative():
-    rng = random.Random(3)
-    centres = (-1.0, 0.0, 1.0)
-    for _ in range(200):
-        mus = [R.memberships(rng.uniform(-5, 5), centres, 0.4) for _ in range(2)]
-        xi = R.fuzzy_basis(mus)
-        assert len(xi) == 9
-        assert min(xi) >= 0 and math.isclose(sum(xi), 1.0, rel_tol=1e-12)
-        assert math.sqrt(sum(x * x for x in xi)) <= 1.0 + 1e-12
+def test_the_memberships_clamp_far_inputs_to_the_outer_set():
+    """An error far beyond the outer centre is taken at the outer centre: e and e' both far out give the
+    corner rule its weight at the corner, 1 / prod_i (sum_j mu_ij(c_last)), whatever how far."""
+    p, c = _abc()
+    st_ = {"started": True, "z": 9e6, "v": 5e6, "a": 0.0, "r": 0.0, "r1": 0.0, "dm": 0.0,
+           **{f"theta{i}": 0.0 for i in range(p.n_rules)}}
+    st_[f"theta{p.n_rules - 1}"] = 5.0        # the last rule: the last set of each input
+    share = 1.0
+    for cs, w in zip(p.fuzzy_centres, p.fuzzy_widths):
+        share /= sum(math.exp(-0.5 * ((cs[-1] - cj) / w) ** 2) for cj in cs)
+    _, sig = c.law.step(st_, {"zm": 9e6, "zd": 0.0})
+    assert sig["fz"] == pytest.approx(5.0 * share, rel=1e-9)
+    st_["z"], st_["v"] = 9.5e6, 8e6                                      # further out: the same
+    assert c.law.step(st_, {"zm": 9.5e6, "zd": 0.0})[1]["fz"] == pytest.approx(5.0 * share, rel=1e-9)
 
 
-def test_memberships_clamp_far_inputs_to_the_outer_set():
-    mu = R.memberships(1e6, (-1.0, 0.0, 1.0), 0.3)
-    assert mu[-1] == 1.0 and mu[0] < 1e-9
+def test_abc_step_is_pure():
+    p, c = _abc()
+    s0 = c.init()
+    a = c.step(s0, 0.5, 0.6)
+    b = c.step(s0, 0.5, 0.6)
+    assert a == b
+    s1, _ = a
+    assert c.step(s1, 0.51, 0.6) == c.step(s1, 0.51, 0.6)
 
 
-def test_control_law_signs():
-    xi = [0.0, 1.0, 0.0]
-    assert R.control_law((0.0, 5.0, 0.0), xi, 2.0, 1.0, 0.1) == pytest.approx(-7.0)
-    assert R.control_law((0.0, 5.0, 0.0), xi, 2.0, -1.0, 0.1) == pytest.approx(-3.0)
-    assert R.control_law((0.0, 0.0, 0.0), xi, 2.0, 0.05, 0.1) == pytest.approx(-1.0)
-
-
-def test_deadzone_translation_never_strictly_inside():
-    for u in np.linspace(-30, 30, 601):
-        v = R.deadzone_translation(float(u), -40.0, 7.0)
-        assert not (-40.0 < v < 7.0)
-        assert v == pytest.approx(u + (7.0 if u >= 0 else -40.0))
+def test_abc_output_bounded_for_any_input():
+    p, c = _abc()
+    st_, rng = c.init(), random.Random(9)
+    for _ in range(3000):
+        st_, out = c.step(st_, rng.uniform(-1, 20), rng.uniform(0, 10))
+        assert p.u_cl <= out.u <= p.u_cr
+        assert not (p.u_l < out.u < p.u_r)
+        assert abs(out.u_c0) <= p.omega1 + p.omega2 + 1e-9
 
 
 def test_saturation():
@@ -105,43 +138,3 @@ def test_reference_filter_reaches_setpoint_without_overshoot():
         zs.append(ref.r)
     assert max(zs) <= 0.65 + 1e-6 and abs(zs[-1] - 0.65) < 1e-4
     assert R.reference_update(ref, 0.8, 1.2, 0.05, "step") == R.Reference(0.8, 0.0, 0.0)
-
-
-floats = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.tuples(floats, st.lists(st.floats(0, 1), min_size=9, max_size=9)), min_size=1, max_size=60),
-       st.floats(0.5, 30.0), st.floats(0.1, 10.0))
-def test_projection_keeps_theta_in_ball(seq, omega1, omega2):
-    theta = (0.0,) * 9
-    d = 0.0
-    for s_eps, w in seq:
-        tot = sum(w) or 1.0
-        xi = [x / tot for x in w]
-        theta = R.theta_update(theta, xi, s_eps, 0.01, omega1, 0.05)
-        d = R.d_update(d, s_eps, 0.1, omega2, 0.05)
-        assert math.sqrt(sum(t * t for t in theta)) <= omega1 * (1 + 1e-12)
-        assert 0.0 <= d <= omega2
-
-
-def test_abc_step_is_pure():
-    p = load_profile()
-    c = R.ABC(p)
-    s0 = c.init()
-    a = c.step(s0, 0.5, 0.6)
-    b = c.step(s0, 0.5, 0.6)
-    assert a == b
-    s1, _ = a
-    assert c.step(s1, 0.51, 0.6) == c.step(s1, 0.51, 0.6)
-
-
-def test_abc_output_bounded_for_any_input():
-    p = load_profile()
-    c = R.ABC(p)
-    st_, rng = c.init(), random.Random(9)
-    for _ in range(3000):
-        st_, out = c.step(st_, rng.uniform(-1, 20), rng.uniform(0, 10))
-        assert p.u_cl <= out.u <= p.u_cr
-        assert not (p.u_l < out.u < p.u_r)
-        assert abs(out.u_c0) <= p.omega1 + p.omega2 + 1e-9

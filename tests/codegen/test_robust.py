@@ -1,16 +1,20 @@
 """The extended ABC ([extensions], codegen/profiles/robust.toml): every switch off is the paper's law
 bit for bit; the switches on keep the command in the band and the estimates bounded; the fixed
-twin and the generated C agree to 0 LSB; the increment form is the integral form's law."""
+twin and the generated C agree to 0 LSB; the increment form is the integral form's law.  One law module
+(codegen/laws/abc.py) with its switches."""
 import math
 import random
 
 import pytest
 
-from codegen.fixed_design import design
+from codegen.law.design import FloatController, fixed_design
 from codegen.profile import EXT_DEFAULTS, ProfileError, load_profile
-from codegen.reference import ABC, increment
 from codegen.variants import variant_for
 from host import verify as V
+
+
+def ABC(p):
+    return FloatController(p, "abc")
 
 
 def _drive(ctl, n=1500, seed=3):
@@ -28,14 +32,16 @@ def _drive(ctl, n=1500, seed=3):
 def test_paper_has_the_default_extensions_and_its_law():
     paper, robust = load_profile("paper"), load_profile("robust")
     assert paper.ext == EXT_DEFAULTS and not paper.extended and paper.law == "abc"
-    assert robust.controller == "abc" and robust.extended and robust.law == "abcx"
-    assert variant_for(robust).law == "abcx" and variant_for(paper).law == "abc"
+    assert robust.controller == "abc" and robust.extended and robust.law == "abc"
+    assert variant_for(robust).law == "abc" and variant_for(paper).law == "abc"
+    ext = {"b", "e_prev", "e1_prev", "dl"}
+    assert ext <= set(fixed_design(robust).g.law.decls) and not ext & set(fixed_design(paper).g.law.decls)
 
 
 def test_extensions_at_their_defaults_are_the_paper_law_bit_for_bit():
     paper = load_profile("paper")
     explicit = paper.with_changes(extensions=dict(EXT_DEFAULTS))
-    assert explicit.law == "abc"
+    assert explicit.law == "abc" and not explicit.extended
     a = [o for _, o in _drive(ABC(paper), 800)]
     b = [o for _, o in _drive(ABC(explicit), 800)]
     assert a == b
@@ -52,12 +58,13 @@ def test_command_in_band_and_estimates_bounded(switch):
     for st, out in _drive(ctl, 3000, seed=11):
         assert p.u_cl <= out.u <= p.u_cr
         assert not (p.u_l < out.u < p.u_r)                    # never strictly inside the dead-zone
-        assert 0.0 <= st.d_m <= p.omega2
-        assert abs(st.b) <= x["omega0_us"] + 1e-12
+        theta = [st[f"theta{i}"] for i in range(p.n_rules)]
+        assert 0.0 <= st["dm"] <= p.omega2
+        assert abs(st.get("b", 0.0)) <= x["omega0_us"] + 1e-12
         if x["projection"] == "box":
-            assert max(abs(t) for t in st.theta) <= p.omega1 + 1e-12
+            assert max(abs(t) for t in theta) <= p.omega1 + 1e-12
         else:
-            assert math.sqrt(sum(t * t for t in st.theta)) <= p.omega1 * (1 + 1e-12)
+            assert math.sqrt(sum(t * t for t in theta)) <= p.omega1 * (1 + 1e-12)
         if x["clip_command"]:
             assert -(p.u_l - p.u_cl) <= out.u_c0 <= p.u_cr - p.u_r
             n_clip += out.u_c0 in (-(p.u_l - p.u_cl), p.u_cr - p.u_r)
@@ -66,20 +73,21 @@ def test_command_in_band_and_estimates_bounded(switch):
 
 
 def test_increment_form_sums_to_the_integral_of_s_eps():
-    """For smooth e(t), the increments add up to int s_eps dt with s = e'' + 2 lambda e' + lambda^2 e (eq. 20)."""
-    lam, eps, dt = 0.75, 0.1, 0.001
-    e = lambda t: 300.0 * math.sin(0.7 * t)          # noqa: E731  (length units)
-    e1 = lambda t: 210.0 * math.cos(0.7 * t)         # noqa: E731
-    e2 = lambda t: -147.0 * math.sin(0.7 * t)        # noqa: E731
+    """For a smooth e(t), the law's increments dl add up to the integral of s_eps, s = e'' + 2 lambda e' +
+    lambda^2 e (eq. 20): the sum of dt s_eps over the law's own e, e', e'' (the rectangle rule)."""
+    p = load_profile("robust").with_changes(extensions={"antiwindup": False, "clip_command": False})
+    c = ABC(p)
+    law, st = c.law, c.init()
     total = integral = 0.0
-    for k in range(1, 5001):
-        t = k * dt
-        s = e2(t) + 2 * lam * e1(t) + lam * lam * e(t)
-        sv = max(-1.0, min(1.0, s / eps))
-        total += increment(e(t), e1(t), e(t - dt), e1(t - dt), sv, lam, eps, dt)
-        integral += dt * (s - eps * sv)
-    assert abs(total - integral) < 5e-3 * abs(integral)  # the rectangle rule's O(dt) difference
+    for k in range(4000):
+        t = k * p.dt
+        zm = round(1e6 * (1.0 + 0.3 * math.sin(0.35 * t)))
+        st, sig = law.step(st, {"zm": zm, "zd": 1_000_000})
+        if k > 400:                        # past the estimator's start
+            total += sig["dl"]
+            integral += p.dt * sig["s_eps"]
     assert abs(integral) > 50.0
+    assert abs(total - integral) < 0.03 * abs(integral), (total, integral)
 
 
 def test_fixed_twin_and_c_zero_lsb():
@@ -89,13 +97,12 @@ def test_fixed_twin_and_c_zero_lsb():
 
 
 def test_design_covers_the_new_terms():
-    d = design(load_profile("robust"))
-    for name in ("dl", "b"):
-        assert name in d.signals
     p = load_profile("robust")
-    assert d.signals["b"].hi >= p.ext["omega0_us"]
-    assert d.signals["u"].hi >= p.ext["omega0_us"] + p.omega1 + p.omega2
-    assert d.ints["CLIP_HI"] == round((p.u_cr - p.u_r) * 2 ** d.signals["u"].frac)
+    F = fixed_design(p)
+    r = {d.name: F.ranges[d.node.id] for d in F.g.states + F.g.signals}
+    assert {"dl", "b"} <= set(r)
+    assert r["b"][1] >= p.ext["omega0_us"] and r["b"][0] <= -p.ext["omega0_us"]
+    assert r["u_c0"] == (pytest.approx(-(p.u_l - p.u_cl)), pytest.approx(p.u_cr - p.u_r))   # the command clip
 
 
 def test_fixed_twin_follows_the_float_law_in_closed_loop():
@@ -120,6 +127,9 @@ def test_bad_extensions_are_refused_with_the_key(ext, msg):
         load_profile("robust").with_changes(extensions=ext)
 
 
-def test_fixed_point_refuses_the_float_only_feedforward():
-    with pytest.raises(ProfileError, match="feedforward"):
-        design(load_profile("robust").with_changes(extensions={"feedforward": True}))
+def test_the_feedforward_and_its_adapted_scale_are_designed_in_fixed_point():
+    p = load_profile("robust").with_changes(extensions={"feedforward": True, "ff_adapt_gamma": 0.001})
+    F = fixed_design(p)
+    assert {"phi", "c_ff"} <= set(F.g.law.decls)
+    res = V.verify(p, steps=1500, runs=2, seed=6)
+    assert res.mismatch is None and res.max_lsb_diff == 0

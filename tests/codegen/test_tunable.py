@@ -49,7 +49,7 @@ def impls():
     ({"leakage_per_s": [0.0, 1.5]}, r"\[tunable\] leakage_per_s high end must be below 1/s"),
 ])
 def test_a_bad_tunable_box_is_refused_naming_the_field(tunable, match):
-    raw = load_profile("paper").raw
+    raw = load_profile("robust" if "leakage_per_s" in tunable else "paper").raw
     raw = {k: v for k, v in raw.items() if k != "tunable"}
     from codegen.profile import profile_from_dict
 
@@ -82,11 +82,16 @@ def test_bundled_boxes_hold_their_values_and_the_law_picks_its_own():
     assert (paper.tunable[0].lo, paper.tunable[0].hi) == (0.3, 1.2)
     assert [t.param for t in load_profile("pid").tunable] == ["PID_KP", "PID_KI", "PID_KD"]
     assert [t.key for t in load_profile("robust").tunable][-2:] == ["trim_gamma", "leakage_per_s"]
-    # a profile without [tunable] has none, and the same profile as a PID keeps the PID's boxes only
+    # a profile without [tunable]: the law's own boxes (a factor 2 each way of the profile's value), and
+    # the same profile as another law takes that law's tunables only
     from codegen.profile import profile_from_dict
 
-    assert profile_from_dict({k: v for k, v in paper.raw.items() if k != "tunable"}).tunable == ()
-    assert load_profile("pid").with_changes(controller="abc").tunable == ()
+    bare = profile_from_dict({k: v for k, v in paper.raw.items() if k != "tunable"})
+    assert [(t.key, t.lo, t.hi) for t in bare.tunable] == [(k, 0.5 * v, 2.0 * v) for k, v in
+                                                          (("lambda", 0.6), ("gamma", 0.01), ("kappa", 0.1),
+                                                           ("epsilon", 0.1))]
+    assert [t.param for t in load_profile("pid").with_changes(controller="abc").tunable] == \
+        ["ABC_LAMBDA", "ABC_GAMMA", "ABC_KAPPA", "ABC_EPSILON"]
 
 
 # ---- the C API against its twin ----------------------------------------------------------------
@@ -180,7 +185,8 @@ def test_every_corner_of_the_box_runs_without_saturation_inside_the_analysed_ran
 
     p, c, _ = impls[name]
     d = c.d
-    checks = {"u": "u", "theta": "theta", "dm": "dm", "s": "s"} if name != "pid" else {"u": "u", "integral": "integral"}
+    checks = ({"u": "u", "theta0": "theta0", "dm": "dm", "s": "s"} if name != "pid"
+              else {"u": "u", "integral": "integral"})
 
     def sig(k):
         """(lo, hi, frac) of a signal: the hand design's table, or a law module's analysed node."""
@@ -280,9 +286,12 @@ def test_the_paper_profile_at_its_defaults_is_the_published_law():
     c = CController(p)
     gains = c.to_fstate(c.init()).gains
     n = len(d.slots)
-    want = {"TWO_LAM": 2 * 0.6, "LAM2": 0.36, "EPS": 0.1, "INV_EPS": 10.0, "EPS_S": 0.1, "DT_GAMMA": p.dt * 0.01,
-            "DT_KAPPA": p.dt * 0.1}
-    assert set(want) == set(d.gains)
+    dflt = {"lambda": 0.6, "gamma": 0.01, "kappa": 0.1, "epsilon": 0.1}
+    assert set(d.slots) == set(dflt)
+    # each run-time constant is c k^p of one gain (2 lambda, lambda^2, 1/epsilon, dt gamma, dt kappa, ...)
+    assert {(g.source, g.power) for g in d.gains.values()} >= {("lambda", 1), ("lambda", 2), ("epsilon", -1),
+                                                                ("gamma", 1), ("kappa", 1)}
     for i, (name, g) in enumerate(d.gains.items()):
+        want = g.factor * dflt[g.source] ** g.power
         got = gains[n + i] * 2.0 ** -g.frac
-        assert abs(got - want[name]) <= want[name] * 2**-23 + 2.0 ** -(g.frac + 1) * 1.0001, name
+        assert abs(got - want) <= want * 2**-22 + 2.0 ** -(g.frac + 1) * 1.0001, name

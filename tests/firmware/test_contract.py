@@ -22,22 +22,20 @@ def odd_profile(**extra):
     return load_profile().with_changes(thruster={"neutral_us": float(NEUTRAL)}, telemetry={"baud": BAUD}, **extra)
 
 
-def test_state_fields_of_both_twins_and_the_c_struct_come_from_the_contract():
-    from codegen.f32_reference import F32State
-    from codegen.fixed_reference import FState
-    from dataclasses import fields
-
-    assert tuple(f.name for f in fields(FState)) == contract.STATE_NAMES
-    assert tuple(f.name for f in fields(F32State)) == contract.STATE_NAMES
+def test_state_fields_of_both_twins_and_the_c_struct_come_from_the_law():
+    """The C struct's fields, their order and C types, are the twin's (both from the law's trace), and
+    every law's struct holds the fields the application reads (contract.COMMON_STATE_FIELDS)."""
     from codegen.variants import variant_for
 
     for numeric in ("fixed", "f32"):
         p = load_profile().with_changes(numeric=numeric)
+        v = variant_for(p)
         h = render(p)["abc_controller.h"]
         body = h[h.index("typedef struct abc_state"):h.index("} abc_state_t;")]
         got = re.findall(r"^\s+(\w+)\s+(\w+)(?:\[\d+\])?;", body, re.M)
-        assert [n for _, n in got] == list(contract.STATE_NAMES)
-        assert [t for t, _ in got] == [f.ctype(variant_for(p).sig_ctype) for f in contract.STATE]
+        twin = list(v.twin(p).init().as_dict())
+        assert [n for _, n in got] == twin
+        assert set(contract.COMMON_STATE_FIELDS) <= set(twin)
         assert {t for t, _ in got} == ({"int32_t", "uint32_t", "float"} if numeric == "f32" else {"int32_t", "uint32_t"})
 
 
@@ -101,7 +99,7 @@ def test_host_port_uses_the_profile_neutral_at_boot_in_failsafe_and_the_baud():
     from host.cbuild import CController
 
     c = CController(p)
-    assert c.d.ints["PWM_NEUTRAL"] == NEUTRAL
+    assert c.init().pwm == NEUTRAL                               # the controller's state at init: neutral
     assert NEUTRAL - 65 <= ctl_pwm <= NEUTRAL + 32
 
 

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from codegen.fixed_reference import FixedABC
+from codegen.law.design import FloatController, fixed_design
 from codegen.profile import load_profile
 from host import verify as V
 from host.cbuild import CController, sanitizer_env
@@ -71,10 +71,11 @@ def test_batch_equals_single_steps():
 
 
 def test_fixed_twin_close_to_float_reference():
-    from codegen.reference import ABC
+    from codegen.variants import variant_for
 
     p = load_profile()
-    fl, fi = ABC(p), FixedABC(p)
+    fl, fi = FloatController(p), variant_for(p).twin(p)
+    fu = 2.0 ** -fixed_design(p).fmt("u")
     sf, si = fl.init(), fi.init()
     rng = np.random.default_rng(4)
     z = 0.5 + np.cumsum(rng.normal(0, 0.002, 3000))
@@ -83,5 +84,5 @@ def test_fixed_twin_close_to_float_reference():
         zd = 0.65 if k > 100 else 0.5
         sf, of = fl.step(sf, float(zm), zd)
         si = fi.step(si, int(round(zm * 1e6)), int(round(zd * 1e6)))
-        worst = max(worst, abs(si.u * 2.0 ** -fi.d.f("u") - of.u))
+        worst = max(worst, abs(si.u * fu - of.u))
     assert worst < 1.0  # µs: well below the PWM's 1 µs step

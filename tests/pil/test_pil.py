@@ -9,7 +9,6 @@ import shutil
 
 import pytest
 
-from codegen.fixed_reference import FState
 from codegen.profile import load_profile
 from codegen.profile_cases import variant_profiles
 from host import pil
@@ -155,7 +154,7 @@ def test_wrong_readback_is_caught(paper, monkeypatch):
     def bad(self, st):
         s = real(self, st)
         calls["n"] += 1
-        return FState(**{**s.as_dict(), "u": s.u ^ 1}) if calls["n"] == 40 else s
+        return type(s)(**{**s.as_dict(), "u": s.u ^ 1}) if calls["n"] == 40 else s
 
     monkeypatch.setattr(pil.ArmController, "to_fstate", bad)
     r = pil.verify_arm(paper, 200, seed=2, runs=2)

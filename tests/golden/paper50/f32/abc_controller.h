@@ -10,38 +10,42 @@
 #include "abc_config.h"
 
 /* The whole controller state: the adaptive and filter states, and every signal of the
- * last step (for telemetry and lockstep checks).  Units: abc_config.h (float32: metres, µs, length units L). */
+ * last step (for telemetry and lockstep checks).  Units: those of the law module (float32). */
 typedef struct abc_state {
     int32_t started; /* 0 until the first sample */
     uint32_t sat_events; /* always 0 (no saturating arithmetic in f32) */
-    uint32_t input_clamps; /* inputs clamped to the sensor range */
-    float z; /* depth estimate, m */
-    float v; /* rate estimate, m/s */
-    float a; /* acceleration estimate, m/s^2 */
-    float r; /* shaped set-point, m */
-    float r1; /* its rate, m/s */
-    float r2; /* its acceleration, m/s^2 */
-    float theta[9]; /* Theta-hat, µs */
-    float dm; /* D_m-hat, µs */
+    uint32_t input_clamps; /* inputs clamped to their ranges */
+    float z; /* depth estimate z-hat, µm */
+    float v; /* rate estimate v-hat, µm/s */
+    float a; /* acceleration estimate a-hat, µm/s^2 */
+    float r; /* shaped set-point r, µm */
+    float r1; /* its rate r', µm/s */
+    float theta0; /* Theta-hat, rule 0, µs */
+    float theta1; /* Theta-hat, rule 1, µs */
+    float theta2; /* Theta-hat, rule 2, µs */
+    float theta3; /* Theta-hat, rule 3, µs */
+    float theta4; /* Theta-hat, rule 4, µs */
+    float theta5; /* Theta-hat, rule 5, µs */
+    float theta6; /* Theta-hat, rule 6, µs */
+    float theta7; /* Theta-hat, rule 7, µs */
+    float theta8; /* Theta-hat, rule 8, µs */
+    float dm; /* D_m-hat, the adapted bound of the residual, µs */
     int32_t zm; /* depth input after the range clamp, µm */
     int32_t zd; /* set-point input after the range clamp, µm */
-    float e; /* e, L */
-    float e1; /* e', L/s */
-    float e2; /* e'', L/s^2 */
-    float s; /* s, L/s^2 */
-    float s_eps; /* s_eps, L/s^2 */
+    float e; /* tracking error e, L */
+    float e1; /* its rate e', L/s */
+    float e2; /* its acceleration e'', L/s^2 */
+    float s; /* sliding surface, L/s^2 */
     float satv; /* sat(s/epsilon) */
-    float mu[6]; /* memberships, input-major */
-    float w_sum; /* sum of rule weights */
-    float xi[9]; /* basis Xi */
+    float s_eps; /* tuning error, L/s^2 */
+    float w_rec; /* 1 / the sum of the rule weights */
     float fz; /* Theta-hat^T Xi, µs */
-    float u_c0; /* u_c0, µs */
-    float u_c; /* after dead-zone translation, µs */
+    float u_c0; /* command before the dead-zone translation, µs */
+    float u_c; /* u_c, µs */
     float u; /* after saturation, µs */
     int32_t pwm; /* PWM pulse, µs */
-    float norm; /* ||Theta-hat|| before projection, µs */
-    int32_t projected; /* 1 if the projection acted this step */
-    float gains[9]; /* run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h) */
+    float theta_norm; /* ||Theta-hat|| after the step, µs */
+    float gains[4]; /* run-time gains: the tunables' float32 values */
 } abc_state_t;
 
 /* Reset the state: filters start at the first measurement, adaptive states at the profile's initial

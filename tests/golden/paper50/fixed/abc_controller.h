@@ -13,35 +13,39 @@
  * last step (for telemetry and lockstep checks).  Q formats: abc_config.h. */
 typedef struct abc_state {
     int32_t started; /* 0 until the first sample */
-    uint32_t sat_events; /* arithmetic saturation events (0 when the formats hold) */
-    uint32_t input_clamps; /* inputs clamped to the sensor range */
-    int32_t z; /* depth estimate, Q.6 µm */
-    int32_t v; /* rate estimate, Q.4 µm/s */
-    int32_t a; /* acceleration estimate, Q.4 µm/s^2 */
-    int32_t r; /* shaped set-point, Q.6 µm */
-    int32_t r1; /* its rate, Q.4 µm/s */
-    int32_t r2; /* its acceleration, Q.4 µm/s^2 */
-    int32_t theta[9]; /* Theta-hat, Q.19 µs */
-    int32_t dm; /* D_m-hat, Q.16 µs */
+    uint32_t sat_events; /* arithmetic saturation events (0: every operation is proved) */
+    uint32_t input_clamps; /* inputs clamped to their ranges */
+    int32_t z; /* depth estimate z-hat, Q.7 µm */
+    int32_t v; /* rate estimate v-hat, Q.5 µm/s */
+    int32_t a; /* acceleration estimate a-hat, Q.5 µm/s^2 */
+    int32_t r; /* shaped set-point r, Q.7 µm */
+    int32_t r1; /* its rate r', Q.8 µm/s */
+    int32_t theta0; /* Theta-hat, rule 0, Q.26 µs */
+    int32_t theta1; /* Theta-hat, rule 1, Q.26 µs */
+    int32_t theta2; /* Theta-hat, rule 2, Q.26 µs */
+    int32_t theta3; /* Theta-hat, rule 3, Q.26 µs */
+    int32_t theta4; /* Theta-hat, rule 4, Q.26 µs */
+    int32_t theta5; /* Theta-hat, rule 5, Q.26 µs */
+    int32_t theta6; /* Theta-hat, rule 6, Q.26 µs */
+    int32_t theta7; /* Theta-hat, rule 7, Q.26 µs */
+    int32_t theta8; /* Theta-hat, rule 8, Q.26 µs */
+    int32_t dm; /* D_m-hat, the adapted bound of the residual, Q.28 µs */
     int32_t zm; /* depth input after the range clamp, µm */
     int32_t zd; /* set-point input after the range clamp, µm */
-    int32_t e; /* e, Q.12 L */
-    int32_t e1; /* e', Q.10 L/s */
-    int32_t e2; /* e'', Q.10 L/s^2 */
-    int32_t s; /* s, Q.8 L/s^2 */
-    int32_t s_eps; /* s_eps, Q.8 L/s^2 */
-    int32_t satv; /* sat(s/epsilon), Q.30 */
-    int32_t mu[6]; /* memberships, input-major, Q.26 */
-    int32_t w_sum; /* sum of rule weights, Q.26 */
-    int32_t xi[9]; /* basis Xi, Q.30 */
-    int32_t fz; /* Theta-hat^T Xi, Q.24 µs */
-    int32_t u_c0; /* u_c0, Q.24 µs */
-    int32_t u_c; /* after dead-zone translation, Q.24 µs */
-    int32_t u; /* after saturation, Q.24 µs */
+    int32_t e; /* tracking error e, Q.11 L */
+    int32_t e1; /* its rate e', Q.9 L/s */
+    int32_t e2; /* its acceleration e'', Q.9 L/s^2 */
+    int32_t s; /* sliding surface, Q.9 L/s^2 */
+    int32_t satv; /* sat(s/epsilon), Q.28  */
+    int32_t s_eps; /* tuning error, Q.9 L/s^2 */
+    int32_t w_rec; /* 1 / the sum of the rule weights, Q.27  */
+    int32_t fz; /* Theta-hat^T Xi, Q.18 µs */
+    int32_t u_c0; /* command before the dead-zone translation, Q.19 µs */
+    int32_t u_c; /* u_c, Q.19 µs */
+    int32_t u; /* after saturation, Q.19 µs */
     int32_t pwm; /* PWM pulse, µs */
-    int32_t norm; /* ||Theta-hat|| before projection, Q.18 µs */
-    int32_t projected; /* 1 if the projection acted this step */
-    int32_t gains[11]; /* run-time gains: the law's gains, then what is derived from them (ABC_G* in abc_config.h) */
+    int32_t theta_norm; /* ||Theta-hat|| after the step, Q.15 µs */
+    int32_t gains[10]; /* run-time gains: the tunables' float32 bits, then the constants derived from them (ABC_G_* in abc_config.h) */
 } abc_state_t;
 
 /* Reset the state: filters start at the first measurement, adaptive states at the profile's initial

@@ -207,9 +207,9 @@ ABCQ_INLINE int32_t abcq_mul_q(int32_t a, int32_t b, int n, uint32_t *sat)
 #endif
 }
 
-/* shr_round(a * b, n) where the caller has proved that the result fits int32 (the range analysis,
-   codegen/fixed_design.py: the twin computes mul_q and counts a clamp, so a wrong proof shows as
-   a lockstep difference in sat_events and the value).  0 <= n <= 62. */
+/* shr_round(a * b, n) where the caller has proved that the result fits int32 (the law language's
+   analysis, codegen/law/fixed.py: a wrong proof shows as a lockstep difference in the value, the
+   twin's Python integers not wrapping).  0 <= n <= 62. */
 ABCQ_INLINE int32_t abcq_mul_q_fit(int32_t a, int32_t b, int n)
 {
     return (int32_t)abcq_shr_round62((int64_t)a * (int64_t)b, n);
