@@ -158,6 +158,122 @@ class VirtualBoard:
     def run_us(self, t_end_us: float) -> None:
         self.m.run_until(int(t_end_us * 1e6))
 
+    def wait_for(self, done, max_us: float, what: str, step_us: float = 100.0) -> None:
+        """Run the board until done() holds (checked every step_us of board time); VBoardError after max_us."""
+        t_end = self.t_us + max_us
+        while not done():
+            if self.t_us >= t_end:
+                raise VBoardError(f"{what}: not within {max_us:g} µs of board time")
+            self.run_us(min(t_end, self.t_us + step_us))
+
+    # ---- a debugger's access over SWD: bus reads, function calls, the thread parked ----------------
+    CALL_TRAP = 0x2002FF40            # a called function returns here (`b .`); above the image's RAM, as HANG_ADDR
+    PARK_ADDR = 0x2002FF50            # the parked thread idles here (`wfi; b.n PARK_ADDR`)
+
+    def peek(self, addr: int) -> int:
+        """The 32-bit word at addr as a debugger reads it over the bus: memory, or the register its model holds.
+        A register whose read has a side effect on the silicon (USART DR, I2C SR2, SysTick CSR's COUNTFLAG)
+        has it here too; the model's poll-loop shortcuts (time skipped on repeated status reads) do not act."""
+        m = self.m
+        page = m._pages.get(addr & ~0xFFF)
+        if page is None:
+            try:
+                return m.read_u32(addr)
+            except m.U.UcError:
+                raise VBoardError(f"peek 0x{addr:08x}: nothing mapped there") from None
+        ent = page[(addr & 0xFFF) >> 10]
+        if ent is None:
+            raise VBoardError(f"peek 0x{addr:08x}: no register model there")
+        model, base = ent
+        m.debug_access = True
+        try:
+            return model.read((addr & 0xFFF) - base, 4) & 0xFFFFFFFF
+        except Stop as s:
+            raise VBoardError(f"peek 0x{addr:08x}: {s.kind} {s.detail}") from None
+        finally:
+            m.debug_access = False
+
+    def call(self, name: str, *args: int, primask: bool = False, max_us: float = 1_000_000.0) -> int:
+        """Call the image's function `name` with up to four word arguments, as a debugger does (GDB's `call`):
+        the thread's registers are saved, r0-r3 = args, LR = CALL_TRAP, SP below the thread's, PRIMASK as
+        given; the board runs (time, peripherals and interrupts go on) until the function returns; the thread's
+        registers are restored and r0 is returned (as an unsigned word). VBoardError when it has not returned
+        within max_us of board time, or when the board reset meanwhile (then nothing is restored)."""
+        if len(args) > 4:
+            raise VBoardError(f"call {name}: at most 4 arguments (got {len(args)})")
+        if name not in self.image.symbols:
+            raise VBoardError(f"call {name}: no such function in {self.image.path.name}")
+        self._done = False
+        self._trap_code(self.CALL_TRAP, b"\xfe\xe7", lambda: (setattr(self, "_done", True), self.m.request_halt()))
+        return self._borrow(self.image.func_range(name)[0], args, lambda: self._done, max_us, f"call {name}",
+                            primask)
+
+    def park(self, done, max_us: float, what: str = "park") -> None:
+        """The thread idles in WFI (a debugger's call of `for (;;) __WFI();` with PRIMASK clear) while the
+        interrupts and peripherals run, until done() holds (checked every 100 µs of board time); then the thread
+        goes on where it was. The superloop does not run meanwhile (nor refresh the watchdog)."""
+        self._trap_code(self.PARK_ADDR, b"\x30\xbf\xfd\xe7", None)
+        self._borrow(self.PARK_ADDR, (), done, max_us, what, False)
+
+    def _trap_code(self, addr: int, code: bytes, on_hit) -> None:
+        m = self.m
+        ebss = self.image.symbols.get("_ebss", (0, 0))[0]
+        if ebss > addr:
+            raise VBoardError(f"{self.image.path.name}: its RAM reaches 0x{ebss:08x}, over the debugger's 0x{addr:08x}")
+        m.uc.mem_write(addr, code)
+        hooked = getattr(self, "_traps", None)
+        if hooked is None:
+            hooked = self._traps = {}
+        if addr not in hooked:
+            hooked[addr] = None
+            if code[:2] == b"\x30\xbf":                       # a WFI: the core model's sleep applies to it
+                m.wfi_addrs.add(addr)
+                m.add_code_hook(addr, m._on_wfi)
+            else:
+                m.add_code_hook(addr, lambda: hooked[addr] and hooked[addr]())
+        if on_hit is not None:
+            hooked[addr] = on_hit
+
+    def _borrow(self, pc: int, args, done, max_us: float, what: str, primask: bool):
+        m, A, uc = self.m, self.m.A, self.m.uc
+        t_thread = self.t_us + 10_000.0
+        while m.active:                       # an interrupt handler is running: let it return first
+            if self.t_us >= t_thread:
+                raise VBoardError(f"{what}: the core stays in exception {m.active[-1][0]} (not Thread mode) "
+                                  "for 10 ms of board time")
+            self.run_us(self.t_us + 1.0)
+        names = [f"R{i}" for i in range(13)] + ["SP", "LR", "PC", "XPSR", "PRIMASK", "BASEPRI", "FPSCR"] + \
+            [f"S{i}" for i in range(32)]
+        ids = [getattr(A, f"UC_ARM_REG_{n}") for n in names]
+        saved = [uc.reg_read(i) for i in ids]
+        sleeping, resets = m.sleeping, m.resets
+        sp = saved[13]
+        for k, v in enumerate(args):
+            uc.reg_write(getattr(A, f"UC_ARM_REG_R{k}"), int(v) & 0xFFFFFFFF)
+        uc.reg_write(A.UC_ARM_REG_SP, (sp - 8) & ~7)
+        uc.reg_write(A.UC_ARM_REG_LR, self.CALL_TRAP | 1)
+        uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
+        uc.reg_write(A.UC_ARM_REG_PRIMASK, int(bool(primask)))
+        uc.reg_write(A.UC_ARM_REG_BASEPRI, 0)
+        uc.reg_write(A.UC_ARM_REG_PC, pc | 1)
+        m.sleeping = False
+        t_end = self.t_us + max_us
+        try:
+            while not done():
+                if m.resets != resets:
+                    cause = m.reset_log[-1][1] if m.reset_log else "?"
+                    raise VBoardError(f"{what}: the board reset ({cause}) before it was done")
+                if self.t_us >= t_end:
+                    raise VBoardError(f"{what}: not done within {max_us:g} µs of board time")
+                self.run_us(min(t_end, self.t_us + 100.0))
+            r0 = uc.reg_read(A.UC_ARM_REG_R0)
+        finally:
+            if m.resets == resets:
+                for i, v in zip(ids, saved):
+                    uc.reg_write(i, v)
+                m.sleeping = sleeping
+        return r0 & 0xFFFFFFFF
+
     # ---- the firmware's RAM (debug info: what a debugger would read over SWD) -------------------------
     def app_field(self, name: str, signed: bool = True) -> int:
         base = self.image.sym("g_app")

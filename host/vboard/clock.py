@@ -132,7 +132,11 @@ class RCC(Reg):
             if self.regs[0] & (1 << 24):
                 self.note("RCC_PLLCFGR written while the PLL is on (RM0090 6.3.2)")
                 return
-            self.regs[4] = value & 0x0F437FFF
+            # bits 31:28, 23, 21:18 and 15 are reserved, kept at their reset value (0x24003010 has bit 29 set)
+            if value & 0xF0BC8000 != 0x20000000:
+                self.note(f"RCC_PLLCFGR reserved bits written 0x{value & 0xF0BC8000:08x}, not their reset value "
+                          "0x20000000 (RM0090 6.3.2: keep at reset value)")
+            self.regs[4] = (value & 0x0F437FFF) | 0x20000000
         elif off == 0x08:
             sw = value & 3
             ready = {0: True, 1: self.hse_rdy, 2: self.pll_rdy}.get(sw, False)

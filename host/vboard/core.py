@@ -114,6 +114,8 @@ class Machine:
         self.resets = 0
         self.on_reset = []
         self._reset_req = None
+        self._halt = False               # request_halt(): run_until returns at the next stop
+        self.debug_access = False        # a debugger's bus read in progress (VirtualBoard.peek)
         self._stall_until = None         # ps: the core fetches nothing until then (a flash operation)
         self.reset_log: list = []          # (t_ps, cause)
         self.stalls: list = []             # (t_from_ps, t_to_ps) of core stalls (flash operations)
@@ -457,6 +459,12 @@ class Machine:
         # write makes Unicorn execute the store again when it resumes
         self.counter.limit = min(self.counter.limit, self.counter.count)
 
+    def request_halt(self) -> None:
+        """The core halts (a debugger's breakpoint): run_until returns at the next stop, with time where it is."""
+        self._halt = True
+        self.uc.emu_stop()
+        self.counter.limit = min(self.counter.limit, self.counter.count)
+
     def request_reset(self, cause: str) -> None:
         """A reset from a peripheral (watchdog) or SYSRESETREQ: taken at the next stop."""
         self._reset_req = cause
@@ -475,6 +483,9 @@ class Machine:
                 continue
             if self.fault:
                 raise self.fault
+            if self._halt:
+                self._halt = False
+                return
             if self._stall_until is not None:
                 now = self.now_ps()
                 if now < self._stall_until:
@@ -517,6 +528,9 @@ class Machine:
                 raise self.fault
             if self._reset_req:
                 continue
+            if self._halt:
+                self._halt = False
+                return
             if self._wfi_hit and (self.pc - 2) in self.wfi_addrs:
                 self.sleeping = True
                 self.mmio_last = None

@@ -95,7 +95,8 @@ class I2C(Reg):
     def __init__(self, m, rcc, slave: SensorBridge, enbit=21):
         super().__init__(m, rcc, 0x40, enbit)
         self.slave, self.faults = slave, slave.f
-        self.transfers = 0
+        self.transfers = 0           # STARTs sent
+        self.stops = 0               # STOPs sent
         self.bytes = 0
         self.after_nack = 0          # bytes clocked in after the master had NACKed one (each reads 0xFF)
         self._scl_clocks = 0
@@ -271,6 +272,7 @@ class I2C(Reg):
 
     def _stop_done(self):
         self.ev = None
+        self.stops += 1
         self.cr1 &= ~(1 << 9)
         self.msl = self.busy_xfer = self.tra = False
         self.stop_pending = False
@@ -290,6 +292,8 @@ class I2C(Reg):
     # ---- registers -------------------------------------------------------------------------------
     def _status_poll(self):
         """A poll of a status register: after a few in a row, let time pass to the next bus event."""
+        if self.m.debug_access:
+            return                                            # a debugger's read (VirtualBoard.peek): no poll
         self.polls += 1
         if self.polls >= 3 and not self.m._rd_mask.read()[0] & 1:
             # not inside an IRQ-masked window: there the silicon runs the few instructions at core speed,

@@ -376,6 +376,7 @@ class IWDG(Reg):
         self._rcc = rcc
         self.hw = hw
         self.expiries = 0
+        self.reloads = 0                # 0xAAAA keys while running, over every reset (the superloop's refreshes)
         self.min_slack_ps = None        # the least time left before expiry seen at a reload (a test's margin)
         self.reset("power-on")
 
@@ -438,6 +439,7 @@ class IWDG(Reg):
             elif value == 0xAAAA:
                 self.unlocked = False
                 if self.running:
+                    self.reloads += 1
                     self._reload()
             else:
                 self.unlocked = False

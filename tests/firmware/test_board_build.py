@@ -9,7 +9,10 @@ pyelftools when it is installed and with the binutils of the toolchain in any ca
   reset vector equal to Reset_Handler | 1 and to the ELF entry, SysTick and the USART IRQ
   entries on the board's handlers, every other entry a Thumb address in flash or a reserved 0;
 * .data, .bss and the stack in SRAM, .data loaded from flash;
-* hard-float ABI attributes; no soft-float helpers, no heap, no stdio linked in.
+* hard-float ABI attributes; no soft-float helpers, no heap, no stdio linked in;
+* with unicorn and pyelftools, the self-test running on the virtual board (host/vboard): the registers
+  board_init sets up, the HSI fallback, I2C transfers and a timeout with recovery, the UART rings, the
+  PWM clamp and the fault path.
 """
 
 import re
@@ -294,317 +297,265 @@ def test_missing_toolchain_message(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------
-# Emulated bring-up (unicorn, when installed): the self-test ELF runs on an emulated Cortex-M4
-# against a small register model of the STM32F429 (ready flags follow their enable bits, the
-# microsecond timer advances 1 us per read, an I2C slave answers at 0x76). Unicorn delivers no
-# interrupts, so interrupt handlers are called like functions.
+# The self-test on the virtual board (host/vboard, with unicorn and pyelftools): the ELF built above runs
+# unchanged on the STM32F429 model the application's tests use (docs/virtual_board.md): the clock tree,
+# timers, I2C1 with the MS5837 model behind it, USART1 at its baud with real interrupts, the IWDG, the MPU.
+# The tests read registers and RAM and call the board's functions as a debugger does over SWD
+# (VirtualBoard.peek, .call, .park); g_board_diag is read through the ELF's DWARF layout of board_diag_t.
 # --------------------------------------------------------------------------------------------
 RCC_CR, RCC_PLLCFGR, RCC_CFGR = 0x40023800, 0x40023804, 0x40023808
-PWR_CR, PWR_CSR, FLASH_ACR = 0x40007000, 0x40007004, 0x40023C00
+PWR_CR, FLASH_ACR = 0x40007000, 0x40023C00
 TIM3, TIM5, USART1, I2C1, IWDG = 0x40000400, 0x40000C00, 0x40011000, 0x40005400, 0x40003000
-SCRATCH = 0x2002F000          # top of SRAM, far above the self-test's .bss
-RETURN = 0x080F0000           # an address in flash where a called function "returns"
+GPIOA, GPIOB = 0x40020000, 0x40020400
+SCRATCH = 0x2002F000          # top of SRAM, far above the self-test's .bss (VirtualBoard checks _ebss)
 MS5837 = 0x76
-# board_diag_t in board.h, in order (every field one 32-bit word; pwm_us is a uint16_t in its own word)
-DIAG_FIELDS = ["clock_status", "init_errors", "reset_flags", "watchdog_resets", "pwm_us", "pwm_clamped",
-               "uart_tx_dropped", "uart_rx_dropped", "uart_rx_errors", "i2c_nack",
-               "i2c_timeout", "i2c_bus_error", "i2c_recoveries", "uart_tx_frames_dropped", "pwm_held",
-               "fault_cause", "fault_resets", "fault_cfsr"]
-
-
-class Stm32Model:
-    """Registers as plain memory, except the flags and data paths the board code waits on."""
-
-    def __init__(self, hse_ok=True, slave_stuck=False):
-        # reset values; FLASH_OPTCR as loaded from unprogrammed option bytes (WDG_SW = 1: software watchdog)
-        self.regs = {RCC_CR: 0x83, RCC_PLLCFGR: 0x24003010, PWR_CR: 0xC000, 0x40023C14: 0x0FFFAAED}
-        self.hse_ok = hse_ok
-        self.slave_stuck = slave_stuck
-        self.us = 0
-        self.reloads = 0
-        self.stop_after_reloads = None
-        self.uart_tx = []
-        self.uart_rx = []
-        self.i2c = {"phase": "idle", "sb": False, "addr": False, "af": False, "read": False,
-                    "n": 0, "tx": [], "stops": 0}
-
-    def read(self, addr):
-        reg = self.regs.get(addr & ~3, 0)
-        if addr == RCC_CR:
-            reg |= (2 if reg & 1 else 0) | ((1 << 17) if reg & (1 << 16) and self.hse_ok else 0)
-            return reg | ((1 << 25) if reg & (1 << 24) else 0)
-        if addr == RCC_CFGR:
-            return (reg & ~0xC) | ((reg & 3) << 2)                 # SWS follows SW
-        if addr == PWR_CSR:
-            return self.regs.get(PWR_CR, 0) & (3 << 16)            # ODRDY/ODSWRDY follow ODEN/ODSWEN
-        if addr == TIM5 + 0x24:
-            self.us = (self.us + 1) & 0xFFFFFFFF
-            return self.us
-        if 0x40020000 <= addr < 0x40022C00 and addr & 0x3FF == 0x10:
-            return 0xFFFF                                          # GPIO IDR: lines high
-        if addr == IWDG + 0x0C:
-            return 0
-        if addr == USART1:
-            return 0x80 | (0x20 if self.uart_rx else 0)            # TXE, RXNE
-        if addr == USART1 + 4:
-            return self.uart_rx.pop(0) if self.uart_rx else 0
-        if I2C1 <= addr < I2C1 + 0x28:
-            return self.i2c_read(addr - I2C1, reg)
-        return reg
-
-    def i2c_read(self, off, reg):
-        s = self.i2c
-        if off == 0x14:
-            return ((1 if s["sb"] else 0) | (2 if s["addr"] else 0) | (0x400 if s["af"] else 0)
-                    | (0x84 if s["phase"] == "tx" else 0)
-                    | (0x44 if s["phase"] == "rx" or s["phase"] == "rx_stop" else 0))
-        if off == 0x18:                                            # SR2 read clears ADDR
-            if s["addr"]:
-                s["addr"] = False
-                s["phase"] = "rx" if s["read"] else "tx"
-            return 0
-        if off == 0x10 and s["phase"] in ("rx", "rx_stop"):
-            if s["phase"] == "rx_stop":
-                s["pending"] -= 1
-                if s["pending"] == 0:
-                    s["phase"] = "idle"
-            s["n"] += 1
-            return (0x10 + s["n"]) & 0xFF
-        return reg
-
-    def write(self, addr, size, value):
-        if I2C1 <= addr < I2C1 + 0x28:
-            return self.i2c_write(addr - I2C1, value)
-        if addr == IWDG and value == 0xAAAA:
-            self.reloads += 1
-        if addr == USART1 + 4:
-            self.uart_tx.append(value & 0xFF)
-        if size == 1:
-            word, shift = addr & ~3, (addr & 3) * 8
-            self.regs[word] = (self.regs.get(word, 0) & ~(0xFF << shift)) | (value << shift)
-        else:
-            self.regs[addr] = value
-
-    def i2c_write(self, off, value):
-        s = self.i2c
-        if off == 0x00:
-            if value & (1 << 8):                                   # START
-                s.update(sb=True, phase="addr", n=0)
-                value &= ~(1 << 8)
-            if value & (1 << 9):                                   # STOP
-                # While receiving, the bytes in DR and the shift register are still read out.
-                s.update(phase="rx_stop", pending=2) if s["phase"] == "rx" else s.update(phase="idle")
-                s["stops"] += 1
-                value &= ~(1 << 9)
-            self.regs[I2C1] = value
-        elif off == 0x10 and s["phase"] == "addr":
-            s["sb"] = False
-            if value >> 1 == MS5837 and not self.slave_stuck:
-                s.update(addr=True, read=bool(value & 1))
-            elif value >> 1 != MS5837:
-                s["af"] = True
-        elif off == 0x10 and s["phase"] == "tx":
-            s["tx"].append(value)
-        elif off == 0x14:
-            if not value & 0x400:
-                s["af"] = False
-        else:
-            self.regs[I2C1 + off] = value
-
-
-class EmulatedBoard:
-    def __init__(self, elf, tmp_path, **model_args):
-        uc_mod = pytest.importorskip("unicorn")
-        from unicorn import arm_const
-        self.arm = arm_const
-        self.elf = elf
-        image = tmp_path / "image.bin"
-        run(CROSS + "objcopy", "-O", "binary", str(elf.path), str(image))
-        self.model = Stm32Model(**model_args)
-        uc = uc_mod.Uc(uc_mod.UC_ARCH_ARM, uc_mod.UC_MODE_THUMB | uc_mod.UC_MODE_MCLASS)
-        uc.ctl_set_cpu_model(arm_const.UC_CPU_ARM_CORTEX_M4)
-        uc.mem_map(FLASH[0], FLASH[1] - FLASH[0])
-        uc.mem_write(FLASH[0], image.read_bytes())
-        uc.mem_map(SRAM[0], SRAM[1] - SRAM[0])
-        uc.mem_map(0x10000000, 64 * 1024)         # CCM data RAM: the reset record (board.c)
-
-        def rd(_uc, off, _size, base):
-            return self.model.read(base + off)
-
-        def wr(_uc, off, size, value, base):
-            self.model.write(base + off, size, value)
-            limit = self.model.stop_after_reloads
-            if limit is not None and self.model.reloads >= limit:
-                _uc.emu_stop()
-
-        for base, size in [(0x40000000, 0x8000), (0x40010000, 0x8000), (0x40020000, 0x4000),
-                           (0xE0000000, 0x100000)]:
-            uc.mmio_map(base, size, rd, base, wr, base)
-        self.uc = uc
-
-    def boot(self, reloads=3):
-        """Reset and run until the superloop has refreshed the watchdog `reloads` times."""
-        self.model.stop_after_reloads = reloads
-        self.uc.reg_write(self.arm.UC_ARM_REG_SP, self.elf.sym("_estack"))
-        self.uc.emu_start(self.elf.sym("Reset_Handler") | 1, 0, count=50_000_000)
-        self.model.stop_after_reloads = None
-        assert self.model.reloads >= reloads, "the self-test did not reach its loop"
-
-    def call(self, name, *args):
-        for reg, value in zip((self.arm.UC_ARM_REG_R0, self.arm.UC_ARM_REG_R1,
-                               self.arm.UC_ARM_REG_R2, self.arm.UC_ARM_REG_R3), args):
-            self.uc.reg_write(reg, value)
-        self.uc.reg_write(self.arm.UC_ARM_REG_SP, self.elf.sym("_estack"))
-        self.uc.reg_write(self.arm.UC_ARM_REG_LR, RETURN | 1)
-        self.uc.emu_start(self.elf.sym(name) | 1, RETURN, count=20_000_000)
-        assert self.uc.reg_read(self.arm.UC_ARM_REG_PC) == RETURN, f"{name} did not return"
-        return self.uc.reg_read(self.arm.UC_ARM_REG_R0)
-
-    def reg(self, addr):
-        return self.model.regs.get(addr, 0)
-
-    def diag(self):
-        raw = bytes(self.uc.mem_read(self.elf.sym("g_board_diag"), 4 * len(DIAG_FIELDS)))
-        words = [int.from_bytes(raw[i:i + 4], "little", signed=(i == 0)) for i in range(0, len(raw), 4)]
-        words[DIAG_FIELDS.index("pwm_us")] &= 0xFFFF
-        return dict(zip(DIAG_FIELDS, words))
+BUS_OK, BUS_ENACK, BUS_ETIMEOUT, BUS_EBUS = 0, 0xFFFFFFFF, 0xFFFFFFFE, 0xFFFFFFFD   # abc_bus.h, as r0 words
+BOARD_FAULT_HARD = 2          # board.h
+BANNER = b"\r\nabc-depth board self-test (not the application)\r\n"
 
 
 @pytest.fixture
-def board(elf, tmp_path):
-    b = EmulatedBoard(elf, tmp_path)
-    b.boot()
-    return b
+def vboard(build):
+    """A factory of virtual boards running the self-test ELF, each booted into the self-test's superloop."""
+    pytest.importorskip("unicorn")
+    pytest.importorskip("elftools")
+    from host.vboard.board import VirtualBoard
+
+    out, _ = build
+
+    def make(**board_args):
+        b = VirtualBoard(out / "board_selftest.elf", **board_args)
+        boot(b)
+        return b
+    return make
+
+
+def boot(b):
+    """Run until the superloop has refreshed the watchdog three times (board_init done; without a crystal
+    after the bounded HSE wait, BOARD_CLOCK_WAIT_LOOPS polls on HSI)."""
+    n = b.iwdg.reloads
+    b.wait_for(lambda: b.iwdg.reloads >= n + 3, 2_000_000, "the self-test's superloop")
+
+
+def idle(b, done, max_us, what):
+    """Let the interrupts work until done(): the thread parked in WFI (fast to emulate), in slices of 100 ms of
+    board time with one pass of the superloop between them (it refreshes the watchdog; 340 ms at the fastest
+    LSI). Only for phases where the loop's own work (echo, a report each second) does not interfere."""
+    t_end = b.t_us + max_us
+    while not done():
+        if b.t_us >= t_end:
+            raise AssertionError(f"{what}: not within {max_us:g} us of board time")
+        t_slice = min(t_end, b.t_us + 100_000)
+        b.park(lambda: done() or b.t_us >= t_slice, max_us, what)
+        n = b.iwdg.reloads
+        b.wait_for(lambda: b.iwdg.reloads > n, 10_000, "a pass of the superloop")
+
+
+def poke(b, addr, data):
+    b.m.uc.mem_write(addr, bytes(data))
+
+
+def mem(b, addr, n):
+    return bytes(b.m.uc.mem_read(addr, n))
+
+
+@pytest.fixture
+def board(vboard):
+    return vboard()
 
 
 def test_emulated_bringup_registers(board):
     """After board_init: the register values docs/firmware.md and docs/sources.md (STM32F429) give."""
+    b = board
     pll_fields = 0x3F | (0x1FF << 6) | (3 << 16) | (1 << 22) | (0xF << 24)
-    assert board.reg(RCC_PLLCFGR) == (0x24003010 & ~pll_fields) | 8 | (360 << 6) | (1 << 22) | (8 << 24)
-    assert board.reg(RCC_CFGR) == 2 | (0b101 << 10) | (0b100 << 13)          # PLL, AHB/1, APB1/4, APB2/2
-    assert board.reg(FLASH_ACR) == 5 | (1 << 8) | (1 << 9) | (1 << 10)       # 5 WS, prefetch, I/D caches
-    assert board.reg(PWR_CR) & 0x3C000 == 0x3C000                            # VOS scale 1, ODEN, ODSWEN
-    assert board.diag()["clock_status"] == 0
-    assert board.diag()["init_errors"] == 0
+    assert b.peek(RCC_PLLCFGR) == (0x24003010 & ~pll_fields) | 8 | (360 << 6) | (1 << 22) | (8 << 24)
+    assert b.peek(RCC_CFGR) == 2 | (2 << 2) | (0b101 << 10) | (0b100 << 13)  # SW = SWS = PLL, AHB/1, APB1/4, APB2/2
+    assert b.peek(FLASH_ACR) == 5 | (1 << 8) | (1 << 9) | (1 << 10)          # 5 WS, prefetch, I/D caches
+    assert b.peek(PWR_CR) & 0x3C000 == 0x3C000                               # VOS scale 1, ODEN, ODSWEN
+    assert b.board_diag()["clock_status"] == 0
+    assert b.board_diag()["init_errors"] == 0
+    assert b.rcc.tree()["sysclk_hz"] == 180_000_000
     # ESC PWM: TIM3, 1 us tick, 50 Hz, CH1 PWM mode 1 with preload, neutral.
-    assert (board.reg(TIM3 + 0x28), board.reg(TIM3 + 0x2C), board.reg(TIM3 + 0x34)) == (89, 19999, 1500)
-    assert board.reg(TIM3 + 0x18) == (0b110 << 4) | (1 << 3)
-    assert board.reg(TIM3 + 0x20) == 1 and board.reg(TIM3) == 0x81           # CC1E; ARPE | CEN
+    assert (b.peek(TIM3 + 0x28), b.peek(TIM3 + 0x2C), b.peek(TIM3 + 0x34)) == (89, 19999, 1500)
+    assert b.peek(TIM3 + 0x18) == (0b110 << 4) | (1 << 3)
+    assert b.peek(TIM3 + 0x20) == 1 and b.peek(TIM3) == 0x81                 # CC1E; ARPE | CEN
     # Microsecond clock: TIM5 free-running at 1 MHz over 32 bits.
-    assert (board.reg(TIM5 + 0x28), board.reg(TIM5 + 0x2C), board.reg(TIM5)) == (89, 0xFFFFFFFF, 1)
-    # USART1 9600 baud from 90 MHz, UE | TE | RE | RXNEIE (+ TXEIE: the banner is queued).
-    assert board.reg(USART1 + 8) == 0x249F
-    assert board.reg(USART1 + 0xC) & ~0x80 == 0x202C
+    assert (b.peek(TIM5 + 0x28), b.peek(TIM5 + 0x2C), b.peek(TIM5)) == (89, 0xFFFFFFFF, 1)
+    # USART1 9600 baud from 90 MHz, UE | TE | RE | RXNEIE (+ TXEIE while the banner is queued).
+    assert b.peek(USART1 + 8) == 0x249F
+    assert b.peek(USART1 + 0xC) & ~0x80 == 0x202C
     # I2C1 at 100 kHz from 45 MHz.
-    assert (board.reg(I2C1 + 4), board.reg(I2C1 + 0x1C), board.reg(I2C1 + 0x20)) == (45, 225, 46)
-    assert board.reg(I2C1) & 1 == 1
+    assert (b.peek(I2C1 + 4), b.peek(I2C1 + 0x1C), b.peek(I2C1 + 0x20)) == (45, 225, 46)
+    assert b.peek(I2C1) & 1 == 1
     # IWDG 500 ms: PR 0, RLR 3999; SysTick 1 kHz from 180 MHz; NVIC USART1 (IRQ 37) on.
-    assert (board.reg(IWDG + 4), board.reg(IWDG + 8)) == (0, 3999)
-    assert board.reg(0xE000E014) == 179_999 and board.reg(0xE000E010) == 7
-    assert board.reg(0xE000E104) == 1 << 5
-    assert board.reg(0xE000ED88) == 0xF << 20 and board.reg(0xE000ED08) == FLASH[0]
+    assert (b.peek(IWDG + 4), b.peek(IWDG + 8)) == (0, 3999)
+    assert b.peek(0xE000E014) == 179_999 and b.peek(0xE000E010) & ~(1 << 16) == 7   # COUNTFLAG aside
+    assert b.peek(0xE000E104) == 1 << 5
+    assert b.peek(0xE000ED88) == 0xF << 20 and b.peek(0xE000ED08) == FLASH[0]
     # Pins: PA6 AF2 (PWM), PA9/PA10 AF7 (USART1), PB8/PB9 AF4 open-drain (I2C1).
-    gpioa, gpiob = 0x40020000, 0x40020400
-    assert (board.reg(gpioa) >> 12) & 3 == 2 and (board.reg(gpioa + 0x20) >> 24) & 0xF == 2
-    assert (board.reg(gpioa) >> 18) & 0xF == 0b1010 and board.reg(gpioa + 0x24) & 0xFF0 == 0x770
-    assert (board.reg(gpiob) >> 16) & 0xF == 0b1010 and board.reg(gpiob + 0x24) & 0xFF == 0x44
-    assert board.reg(gpiob + 4) & 0x300 == 0x300
+    assert (b.peek(GPIOA) >> 12) & 3 == 2 and (b.peek(GPIOA + 0x20) >> 24) & 0xF == 2
+    assert (b.peek(GPIOA) >> 18) & 0xF == 0b1010 and b.peek(GPIOA + 0x24) & 0xFF0 == 0x770
+    assert (b.peek(GPIOB) >> 16) & 0xF == 0b1010 and b.peek(GPIOB + 0x24) & 0xFF == 0x44
+    assert b.peek(GPIOB + 4) & 0x300 == 0x300
+    # nothing the models check was violated (a wrong FREQ/TRISE, too few wait states, a reserved bit...),
+    # apart from the fallback path's documented PWR access before its clock is on (clock.c)
+    assert [n for n in b.notes() if "clock off" not in n] == []
+    # the debugger's access refuses what is not there in one line
+    from host.vboard.elf import VBoardError
+    with pytest.raises(VBoardError, match="^call no_such_function: no such function in board_selftest.elf$"):
+        b.call("no_such_function")
+    with pytest.raises(VBoardError, match="^peek 0x40007800: no register model there$"):
+        b.peek(0x40007800)
 
 
-def test_emulated_clock_fallback(elf, tmp_path):
+def test_emulated_clock_fallback(vboard):
     """HSE never ready: the bounded wait ends, the board runs on HSI 16 MHz and every
     peripheral is set up for 16 MHz."""
-    b = EmulatedBoard(elf, tmp_path, hse_ok=False)
-    b.boot()
-    assert b.diag()["clock_status"] == -2                                   # BOARD_CLOCK_FALLBACK_HSE
-    assert b.reg(RCC_CFGR) & 0xFFF3 == 0 and b.reg(RCC_CR) & (1 << 16) == 0
+    b = vboard(hse_ok=False)
+    assert b.board_diag()["clock_status"] == -2                             # BOARD_CLOCK_FALLBACK_HSE
+    assert b.peek(RCC_CFGR) & 0xFFF3 == 0 and b.peek(RCC_CR) & (1 << 16) == 0
+    assert b.rcc.tree()["sysclk_hz"] == 16_000_000
     # TIM5 (micros) divides by 17, not 16: on HSI the time base counts slow, never fast (systick.c)
-    assert (b.reg(TIM3 + 0x28), b.reg(TIM5 + 0x28), b.reg(0xE000E014)) == (15, 16, 15_999)
+    assert (b.peek(TIM3 + 0x28), b.peek(TIM5 + 0x28), b.peek(0xE000E014)) == (15, 16, 15_999)
     # on HSI the ESC pin stays a GPIO output driven low (no pulses), and the clock is an init error
-    assert (b.reg(0x40020000) >> 12) & 3 == 1 and b.diag()["init_errors"] & (1 << 6)
-    assert b.reg(USART1 + 8) == 1667
-    assert (b.reg(I2C1 + 4), b.reg(I2C1 + 0x1C), b.reg(I2C1 + 0x20)) == (16, 80, 17)
+    assert (b.peek(GPIOA) >> 12) & 3 == 1 and b.board_diag()["init_errors"] & (1 << 6)
+    assert b.tim[3].output() is None and b.gpio[0].level(6) == 0
+    assert b.peek(USART1 + 8) == 1667
+    assert (b.peek(I2C1 + 4), b.peek(I2C1 + 0x1C), b.peek(I2C1 + 0x20)) == (16, 80, 17)
 
 
 def test_emulated_i2c_transfers(board):
-    ctx = board.elf.sym("s_i2c")
-    board.uc.mem_write(SCRATCH, bytes([0xA0, 0x1E]))
-    stops = board.model.i2c["stops"]
-    assert board.call("board_i2c_write", ctx, MS5837, SCRATCH, 2) == 0      # e.g. PROM read cmd
-    assert board.model.i2c["tx"] == [0xA0, 0x1E] and board.model.i2c["stops"] == stops + 1
-    for n in (1, 2, 3, 7):
-        board.uc.mem_write(SCRATCH, bytes(8))
-        stops = board.model.i2c["stops"]
-        assert board.call("board_i2c_read", ctx, MS5837, SCRATCH, n) == 0, n
-        assert bytes(board.uc.mem_read(SCRATCH, n)) == bytes(0x11 + i for i in range(n)), n
-        assert bytes(board.uc.mem_read(SCRATCH + n, 1)) == b"\0", n   # nothing beyond n
-        assert board.model.i2c["stops"] == stops + 1, n
-        assert board.reg(I2C1) & 0xC00 == 0                          # ACK, POS left off
+    """board_i2c_write and board_i2c_read against the MS5837 model on I2C1: bytes in order, reads of 1, 2, 3
+    and 7 bytes (the 1-, 2- and N-byte procedures of RM0090 27.3.3) with exactly n bytes stored, one STOP
+    per transfer, ACK/POS left off; a NACKed address, and bad arguments without bus traffic."""
+    from host.ms5837_model import ms5837_timing
+
+    b = board
+    ctx, i2c, sensor = b.image.sym("s_i2c"), b.i2c, b.sensor
+    # two commands in one write: the PROM reads of word 2, then word 1 (the sensor keeps the last)
+    poke(b, SCRATCH, [0xA4, 0xA2])
+    stops, n_log = i2c.stops, len(sensor.log)
+    assert b.call("board_i2c_write", ctx, MS5837, SCRATCH, 2) == BUS_OK
+    assert [cmd for _, op, cmd in sensor.log[n_log:]] == [0xA4, 0xA2] and i2c.stops == stops + 1
+    d1 = 0x5A3C96                                        # the next pressure conversion's 24 bits
+    sensor.d1_override = d1
+    for n, cmd, data in [(2, 0xA2, sensor.prom[1].to_bytes(2, "big")), (1, 0xA8, sensor.prom[4].to_bytes(2, "big")),
+                         (3, 0x00, d1.to_bytes(3, "big")), (7, 0x00, d1.to_bytes(3, "big"))]:
+        if cmd == 0x00:                                  # D1 at OSR 256, then the ADC read command
+            poke(b, SCRATCH, [0x40])
+            assert b.call("board_i2c_write", ctx, MS5837, SCRATCH, 1) == BUS_OK
+            t_done = b.t_us + ms5837_timing()[0][256]
+            b.park(lambda: b.t_us >= t_done, 5_000, "the conversion")
+        poke(b, SCRATCH, [cmd])
+        assert b.call("board_i2c_write", ctx, MS5837, SCRATCH, 1) == BUS_OK
+        poke(b, SCRATCH, bytes(8))
+        stops = i2c.stops
+        assert b.call("board_i2c_read", ctx, MS5837, SCRATCH, n) == BUS_OK, n
+        # the sensor's bytes, then 0xFF for those it does not drive (SDA released)
+        assert mem(b, SCRATCH, n) == (data + b"\xff" * 8)[:n], n
+        assert mem(b, SCRATCH + n, 1) == b"\0", n        # nothing beyond n
+        assert i2c.stops == stops + 1 and i2c.state == "idle", n
+        assert b.peek(I2C1) & 0xC00 == 0, n              # ACK, POS left off
+    assert sensor.violations == [] and sensor.early_reads == 0
     # Address not acknowledged: ABC_BUS_ENACK (-1), STOP sent, AF cleared, counted.
-    assert board.call("board_i2c_read", ctx, 0x77, SCRATCH, 3) == 0xFFFFFFFF
-    assert board.model.i2c["af"] is False and board.model.i2c["phase"] == "idle"
-    assert board.diag()["i2c_nack"] == 1
+    nack = b.board_diag()["i2c_nack"]
+    stops = i2c.stops
+    assert b.call("board_i2c_read", ctx, 0x77, SCRATCH, 3) == BUS_ENACK
+    assert not i2c.sr1 & (1 << 10) and i2c.state == "idle" and i2c.stops == stops + 1
+    assert b.board_diag()["i2c_nack"] == nack + 1
     # Bad arguments: ABC_BUS_EBUS (-3) without bus traffic.
-    assert board.call("board_i2c_write", ctx, MS5837, SCRATCH, 0) == 0xFFFFFFFD
-    assert board.call("board_i2c_read", 0, MS5837, SCRATCH, 1) == 0xFFFFFFFD
+    starts = i2c.transfers
+    assert b.call("board_i2c_write", ctx, MS5837, SCRATCH, 0) == BUS_EBUS
+    assert b.call("board_i2c_read", 0, MS5837, SCRATCH, 1) == BUS_EBUS
+    assert i2c.transfers == starts
 
 
-def test_emulated_i2c_timeout_recovers(elf, tmp_path):
-    """A slave that never answers: ABC_BUS_ETIMEOUT (-2) within the flag bound, then a bus
-    recovery (SCL pulses, STOP, peripheral reset and re-init)."""
-    b = EmulatedBoard(elf, tmp_path, slave_stuck=True)
-    b.boot()
-    recoveries = b.diag()["i2c_recoveries"]
-    t0 = b.model.us
-    assert b.call("board_i2c_read", b.elf.sym("s_i2c"), MS5837, SCRATCH, 3) == 0xFFFFFFFE
-    d = b.diag()
-    assert d["i2c_timeout"] == 1 and d["i2c_recoveries"] == recoveries + 1
-    assert b.model.us - t0 >= 2000                                           # BOARD_I2C_FLAG_TIMEOUT_US
-    assert (b.reg(I2C1 + 0x1C), b.reg(I2C1 + 0x20), b.reg(I2C1) & 1) == (225, 46, 1)
+def test_emulated_i2c_timeout_recovers(board):
+    """A slave that never answers (the sensor holds SCL after its address: no ADDR, no AF):
+    ABC_BUS_ETIMEOUT (-2) after the flag bound (one wait, not more), then a bus recovery (SCL pulses, STOP,
+    peripheral reset and re-init), after which the sensor reads again."""
+    b = board
+    ctx, flag_us = b.image.sym("s_i2c"), config_value("BOARD_I2C_FLAG_TIMEOUT_US")
+    d0 = b.board_diag()
+    b.sensor.faults.timeout = 1
+    t0 = b.t_us
+    assert b.call("board_i2c_read", ctx, MS5837, SCRATCH, 3) == BUS_ETIMEOUT
+    dt = b.t_us - t0
+    d = b.board_diag()
+    assert d["i2c_timeout"] == d0["i2c_timeout"] + 1 and d["i2c_recoveries"] == d0["i2c_recoveries"] + 1
+    assert flag_us <= dt <= flag_us + 500, dt                        # BOARD_I2C_FLAG_TIMEOUT_US, + the recovery
+    assert (b.peek(I2C1 + 0x1C), b.peek(I2C1 + 0x20), b.peek(I2C1) & 1) == (225, 46, 1)
+    poke(b, SCRATCH, [0xA2])
+    assert b.call("board_i2c_write", ctx, MS5837, SCRATCH, 1) == BUS_OK
+    assert b.call("board_i2c_read", ctx, MS5837, SCRATCH, 2) == BUS_OK
+    assert mem(b, SCRATCH, 2) == b.sensor.prom[1].to_bytes(2, "big")
 
 
 def test_emulated_uart_rings(board):
-    irq = f"USART{config_value('BOARD_UART_USART')}_IRQHandler"
-    # Drain what the self-test queued at start, one TXE interrupt per byte.
-    while board.reg(USART1 + 0xC) & 0x80:
-        board.call(irq)
-    assert bytes(board.model.uart_tx).startswith(b"\r\nabc-depth board self-test")
-    board.model.uart_tx.clear()
+    """The USART1 rings with the real TXE/RXNE interrupts at 9600 baud: a write that does not fit is dropped
+    whole and counted; one that fits leaves in order, and TXEIE goes off when the ring is empty; received
+    bytes wait in the RX ring for board_uart_read."""
+    b = board
+    usart = b.usart
+    txeie = lambda: b.peek(USART1 + 0xC) & 0x80              # noqa: E731
+    sent = lambda: not txeie() and usart.sr & 0x40             # noqa: E731  ring empty, last frame out (TC)
+    # the banner the self-test queued at start leaves through the TXE interrupt, one byte each
+    idle(b, sent, 200_000, "the banner")
+    assert bytes(usart.tx_bytes) == BANNER
     size = config_value("BOARD_UART_TX_BUF_SIZE")
     payload = bytes(i & 0xFF for i in range(size + 100))
-    board.uc.mem_write(SCRATCH, payload)
+    poke(b, SCRATCH, payload)
     # a write that does not fit is dropped whole (never blocks), counted as a frame and as bytes
-    assert board.call("board_uart_write", SCRATCH, len(payload)) == 0
-    assert board.diag()["uart_tx_dropped"] == len(payload) and board.diag()["uart_tx_frames_dropped"] == 1
+    assert b.call("board_uart_write", SCRATCH, len(payload)) == 0
+    assert b.board_diag()["uart_tx_dropped"] == len(payload) and b.board_diag()["uart_tx_frames_dropped"] == 1
     payload = payload[:size - 1]
-    assert board.call("board_uart_write", SCRATCH, len(payload)) == size - 1   # one that fits: all of it
-    assert board.reg(USART1 + 0xC) & 0x80                                     # TXEIE on
-    for _ in range(size + 5):
-        board.call(irq)
-        if not board.reg(USART1 + 0xC) & 0x80:
-            break
-    assert bytes(board.model.uart_tx) == payload
-    assert not board.reg(USART1 + 0xC) & 0x80                                 # TXEIE off when empty
-    # Receive: each RXNE interrupt moves one byte into the ring; board_uart_read drains it.
-    board.model.uart_rx = list(b"depth 0.65")
-    for _ in range(10):
-        board.call(irq)
-    assert board.call("board_uart_read", SCRATCH, 4) == 4
-    assert bytes(board.uc.mem_read(SCRATCH, 4)) == b"dept"
-    assert board.call("board_uart_read", SCRATCH, 64) == 6
-    assert bytes(board.uc.mem_read(SCRATCH, 6)) == b"h 0.65"
-    assert board.call("board_uart_read", SCRATCH, 64) == 0
+    assert b.call("board_uart_write", SCRATCH, len(payload)) == size - 1   # one that fits: all of it
+    assert txeie()                                                        # TXEIE on
+    idle(b, sent, 1.2e6 * size * 10 / 9600, "the ring drained")
+    assert bytes(usart.tx_bytes[len(BANNER):]) == payload
+    assert not txeie()                                                    # TXEIE off when empty
+    # Receive: each RXNE interrupt moves one byte into the ring; board_uart_read drains it. The thread is
+    # parked meanwhile: the self-test's loop would read (and echo) the bytes itself.
+    usart.give(b"depth 0.65")
+    b.park(lambda: not usart.rx_queue and not usart.sr & 0x20, 50_000, "the received bytes")
+    assert b.call("board_uart_read", SCRATCH, 4) == 4
+    assert mem(b, SCRATCH, 4) == b"dept"
+    assert b.call("board_uart_read", SCRATCH, 64) == 6
+    assert mem(b, SCRATCH, 6) == b"h 0.65"
+    assert b.call("board_uart_read", SCRATCH, 64) == 0
+    assert b.board_diag()["uart_rx_dropped"] == 0 and usart.rx_overruns == 0
 
 
 def test_emulated_pwm_clamp_and_failsafe(board):
+    """board_pwm_write_us clamps to the band and counts what it clamped; a fault (a store into the MPU stack
+    guard with PRIMASK set, escalated to HardFault) sets the ESC to neutral first, lets the pulse in progress
+    end, holds the line low and resets; the next boot reports the cause."""
+    from host.vboard.elf import VBoardError
+
+    b = board
     lo, hi = config_value("BOARD_PWM_MIN_US"), config_value("BOARD_PWM_MAX_US")
-    clamped = board.diag()["pwm_clamped"]
+    clamped = b.board_diag()["pwm_clamped"]
     for ask, want in [(1500, 1500), (lo, lo), (hi, hi), (lo - 1, lo), (hi + 1, hi), (0, lo),
                       (65535, hi), (1480, 1480)]:
-        assert board.call("board_pwm_write_us", ask) == want
-        assert board.reg(TIM3 + 0x34) == want
-    assert board.diag()["pwm_clamped"] == clamped + 4
-    # A fault lands in Default_Handler: the ESC goes to neutral and the core spins (watchdog).
-    board.call("board_pwm_write_us", hi)
-    board.uc.emu_start(board.elf.sym("HardFault_Handler") | 1, 0, count=10_000)
-    assert board.reg(TIM3 + 0x34) == 1500
+        assert b.call("board_pwm_write_us", ask) == want
+        assert b.peek(TIM3 + 0x34) == want
+    assert b.board_diag()["pwm_clamped"] == clamped + 4
+    assert b.call("board_pwm_write_us", hi) == hi
+    tim3, writes = b.tim[3], []
+    b.park(lambda: tim3.sync() or (tim3.output() or (0, 0))[1] == hi, 50_000, "the pulse at the band's top")
+    tim3.on_ccr1.append(lambda v: writes.append(v))
+    t_fault = b.m.now_ps()
+    with pytest.raises(VBoardError, match=r"reset \(software\)"):
+        b.call("board_diag", b.image.sym("__stack_guard_start__"), primask=True)
+    guard = b.image.sym("__stack_guard_start__")
+    assert [a for _, a, _ in b.scs.mpu_faults] == [guard]           # the store the MPU refused
+    assert writes[:1] == [1500]                                    # neutral first (board_pwm_failsafe)
+    t_reset = b.m.reset_log[-1][0]
+    before = [o for t, o in tim3.trace if t_fault <= t < t_reset]
+    assert before and before[-1] is None                           # the line held low before the reset
+    assert [c for c in tim3.cut_pulses if c[0] >= t_fault] == []   # the pulse in progress was not cut
+    boot(b)
+    d = b.board_diag()
+    assert d["fault_cause"] == BOARD_FAULT_HARD and d["fault_resets"] == 1  # HardFault: escalated, PRIMASK set
+    assert d["fault_cfsr"] & 0x82 == 0x82                          # DACCVIOL, MMARVALID (CFSR kept by the handler)
+    assert d["reset_flags"] & (1 << 28)                            # SFTRSTF
