@@ -198,6 +198,9 @@ int board_init(void)
     if (board_uart_init() != 0) {
         errors |= BOARD_INIT_ERR_UART;
     }
+    if (board_flash_bor_init() < 0) {
+        errors |= BOARD_INIT_ERR_BOR;
+    }
     if (board_watchdog_start() != 0) {
         errors |= BOARD_INIT_ERR_IWDG;
     }

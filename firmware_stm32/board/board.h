@@ -29,6 +29,8 @@ extern "C" {
 #define BOARD_INIT_ERR_I2C      (1u << 3)
 #define BOARD_INIT_ERR_UART     (1u << 4)
 #define BOARD_INIT_ERR_IWDG     (1u << 5)
+#define BOARD_INIT_ERR_BOR      (1u << 7)   /* BOR level 3 not set: the parameter log is
+                                             * not written (flash.c)                    */
 #define BOARD_INIT_ERR_CLOCK    (1u << 6)   /* the HSE/PLL did not come up: running on HSI,
                                              * ESC output held (no control on HSI, pwm.c) */
 
@@ -189,6 +191,10 @@ void board_watchdog_stretch(void);
 #define BOARD_PARAM_SECTOR_BYTES (128u * 1024u)
 int board_flash_erase_sector(uint32_t snb);
 int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n);
+
+/* Brown-out reset level 3 (option bytes, RM0090 3.7.2) programmed when not set; from board_init.
+ * 0 already set, 1 written now, -1 failed (board_flash_* then refuse every write). */
+int board_flash_bor_init(void);
 
 /* ---- Faults (board.c) ----------------------------------------------------------------------- */
 

@@ -27,8 +27,16 @@ static int wait_idle(void)
     return -1;
 }
 
+static bool bor_level3(void)
+{
+    return (FLASH_OPTCR & FLASH_OPTCR_BOR_LEV_MASK) == FLASH_OPTCR_BOR_LEV3;
+}
+
 static int unlock(void)
 {
+    if (!bor_level3()) {
+        return -1;                               /* below 2.7 V x32 programming is out of spec: no writes */
+    }
     if (wait_idle() != 0 && (FLASH_SR & FLASH_SR_BSY) != 0u) {
         return -1;
     }
@@ -101,4 +109,39 @@ int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n)
     }
     lock();
     return r;
+}
+
+/* Brown-out reset at level 3 (BOR_LEV = 00: reset below 2.70 V; RM0090 3.7.1, 5.2.2): the factory
+ * value 11 (off) lets the part run down to 1.8 V, where x32 programming and 5 wait states at 180 MHz
+ * are out of specification. Programmed once, at the first boot that finds it unset (RM0090 3.7.2:
+ * OPTKEY1/OPTKEY2 into OPTKEYR, the new value into OPTCR, OPTSTRT, wait BSY); a read-modify-write
+ * that keeps RDP, nWRP and the user bits. 0 when already set, 1 when written now, -1 on a failure
+ * (then the flash writes above refuse: the parameter log is not written below 2.7 V). */
+int board_flash_bor_init(void)
+{
+    uint32_t reg;
+    int r;
+    if (bor_level3()) {
+        return 0;
+    }
+    FLASH_SR = FLASH_SR_ERRORS | FLASH_SR_EOP;
+    if (wait_idle() != 0) {
+        return -1;
+    }
+    if ((FLASH_OPTCR & FLASH_OPTCR_OPTLOCK) != 0u) {
+        FLASH_OPTKEYR = FLASH_OPTKEY1;
+        FLASH_OPTKEYR = FLASH_OPTKEY2;
+    }
+    if ((FLASH_OPTCR & FLASH_OPTCR_OPTLOCK) != 0u) {
+        return -1;
+    }
+    if (board_watchdog_hw_option()) {
+        board_watchdog_stretch();                /* the core stalls while the option bytes are written */
+    }
+    reg = FLASH_OPTCR & ~(FLASH_OPTCR_BOR_LEV_MASK | FLASH_OPTCR_OPTSTRT | FLASH_OPTCR_OPTLOCK);
+    FLASH_OPTCR = reg | FLASH_OPTCR_BOR_LEV3;
+    FLASH_OPTCR = reg | FLASH_OPTCR_BOR_LEV3 | FLASH_OPTCR_OPTSTRT;
+    r = wait_idle();
+    FLASH_OPTCR |= FLASH_OPTCR_OPTLOCK;
+    return (r == 0 && bor_level3()) ? 1 : -1;
 }

@@ -183,6 +183,13 @@
 #define FLASH_ACR_DCRST          (1u << 12)   /* write only while DCEN = 0 */
 #define FLASH_OPTCR              MMIO32(FLASH_R_BASE + 0x14u)
 #define FLASH_OPTCR_WDG_SW       (1u << 5)    /* option byte: 0 = hardware watchdog (IWDG on from reset) */
+#define FLASH_OPTCR_OPTLOCK      (1u << 0)    /* set: OPTCR locked (reset value 1; OPTKEYR clears it, RM0090 3.7.2) */
+#define FLASH_OPTCR_OPTSTRT      (1u << 1)    /* program the option bytes from OPTCR (BSY meanwhile) */
+#define FLASH_OPTCR_BOR_LEV_MASK (3u << 2)    /* BOR_LEV: 00 level 3 (2.70-3.60 V) ... 11 off (factory) */
+#define FLASH_OPTCR_BOR_LEV3     (0u << 2)
+#define FLASH_OPTKEYR            MMIO32(FLASH_R_BASE + 0x08u)
+#define FLASH_OPTKEY1            0x08192A3Bu  /* FLASH_OPTKEYR unlock sequence (RM0090 3.7.2) */
+#define FLASH_OPTKEY2            0x4C5D6E7Fu
 #define FLASH_KEYR               MMIO32(FLASH_R_BASE + 0x04u)
 #define FLASH_SR                 MMIO32(FLASH_R_BASE + 0x0Cu)
 #define FLASH_CR                 MMIO32(FLASH_R_BASE + 0x10u)

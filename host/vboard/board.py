@@ -43,7 +43,8 @@ class VirtualBoard:
     def __init__(self, elf: str | Path = DEFAULT_ELF, water=None, sensor_model: str = "30BA",
                  lsi_hz: int = 32_000, hse_hz: int = 8_000_000, omit: tuple = (), hse_ok: bool = True,
                  hsi_hz: int = 16_000_000, hw_watchdog: bool = False, param_file=None,
-                 uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1, flash_timing="typ"):
+                 uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1, flash_timing="typ",
+                 bor_lev: int = 0b11):
         from host.ms5837_model import MS5837Model
 
         self.image = load_image(elf)
@@ -56,7 +57,8 @@ class VirtualBoard:
         self.rcc = RCC(m, hse_hz=hse_hz, lsi_hz=lsi_hz, hsi_hz=hsi_hz, hse_ok=hse_ok)
         m.map_periph(0x40023800, 0x400, self.rcc)
         self.param_flash = ParamFlash(param_file)
-        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash, timing=flash_timing)
+        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash, timing=flash_timing,
+                                 bor_lev=bor_lev)
         self.param_flash.iface = self.flash
         m.map_periph(0x40023C00, 0x400, self.flash)
         for off in range(0, PARAM[1], 0x1000):    # the parameter sectors: reads and programming through the model

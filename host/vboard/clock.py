@@ -205,7 +205,7 @@ class RCC(Reg):
 
 class FlashIface(Reg):
     """Embedded flash interface, RM0090 section 3.9: ACR (LATENCY, PRFTEN, ICEN, DCEN, ICRST, DCRST), OPTCR
-    read-only, and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
+    and OPTKEYR (the option bytes: BOR_LEV, WDG_SW; RM0090 3.7), and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
     unlocks CR; a wrong key locks it until reset and is a bus error: the run stops), SR (EOP, OPERR,
     WRPERR, PGAERR, PGPERR, PGSERR rc_w1; BSY), CR (PG, SER, SNB, PSIZE, STRT, EOPIE, ERRIE, LOCK).
     STRT with SER erases sector SNB (sectors 10 and 11 only: an erase of the image's sectors stops the
@@ -220,7 +220,11 @@ class FlashIface(Reg):
     TIMING = {"typ": {"program_us": 16.0, "erase_128k_us": 1_000_000.0},
               "max": {"program_us": 100.0, "erase_128k_us": 2_000_000.0}}
 
-    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ"):
+    OPTKEY1, OPTKEY2 = 0x08192A3B, 0x4C5D6E7F
+    # the option-byte write (OPTSTRT until BSY clears): RM0090 3.7.2 gives no time; this model's assumption
+    OPT_US = 20_000.0
+
+    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ", bor_lev=0b11):
         super().__init__(m)
         rcc.flash = self
         self.param = param
@@ -232,7 +236,13 @@ class FlashIface(Reg):
         self.busy = []                  # (t_start_ps, t_end_ps, what) of every operation: BSY set in between
         # OPTCR as loaded from the option bytes (RM0090 3.9.10): reset value 0x0FFFAAED, WDG_SW
         # (bit 5) 0 when the hardware watchdog option is programmed
-        self.optcr = 0x0FFFAAED & ~(0x20 if hw_watchdog else 0)
+        # bits 3:2 BOR_LEV: 11 (off) from the factory, 00 level 3 (RM0090 3.7.1, 3.9.10). The option bytes
+        # themselves (`opt_bytes`) keep across resets; OPTCR is reloaded from them at every reset with
+        # OPTLOCK set, and an OPTSTRT programs them from OPTCR (RM0090 3.7.2). `opt_writes`: (t_ps, value)
+        if not 0 <= bor_lev <= 3:
+            raise ValueError(f"bor_lev: 0..3, the FLASH_OPTCR BOR_LEV bits (got {bor_lev!r})")
+        self.opt_bytes = (0x0FFFAAED & ~(0x20 if hw_watchdog else 0) & ~0xC) | (bor_lev << 2)
+        self.opt_writes = []
         self.reset("power-on")
 
     def reset(self, cause):
@@ -243,6 +253,8 @@ class FlashIface(Reg):
         self.erases = self.programs = 0
         self.bsy_until = 0              # ps: BSY reads 1 until then
         self.cache_resets = []          # (t_ps, "I" or "D"): ICRST/DCRST set with the cache off
+        self.optcr = self.opt_bytes | 0x1          # OPTLOCK set (its reset value)
+        self._optkey = 0
         self.m.set_cpi(ws=0)
 
     def read(self, off, size):
@@ -274,6 +286,21 @@ class FlashIface(Reg):
                 m = self.m
                 raise Stop("FLASH_KEYR wrong key sequence (bus error, CR locked until reset)", m.pc,
                            m.image.symbolize(m.pc), f"0x{value:08x}")
+            return
+        if off == 0x08:                 # OPTKEYR
+            if self._optkey == 0 and value == self.OPTKEY1:
+                self._optkey = 1
+            elif self._optkey == 1 and value == self.OPTKEY2:
+                self._optkey = 0
+                self.optcr &= ~0x1
+            else:
+                self._optkey = -1
+                m = self.m
+                raise Stop("FLASH_OPTKEYR wrong key sequence (bus error, OPTCR locked until reset)", m.pc,
+                           m.image.symbolize(m.pc), f"0x{value:08x}")
+            return
+        if off == 0x14:                 # OPTCR
+            self._write_optcr(value)
             return
         if off == 0x0C:                 # SR: rc_w1
             self.sr &= ~(value & 0xF3)
@@ -313,6 +340,26 @@ class FlashIface(Reg):
         self.acr = value                # ICRST/DCRST stay as written (RM0090 3.9.1): the firmware clears them
         # the wait states count on every instruction while the ART instruction cache is off
         self.m.set_cpi(ws=0 if value & (1 << 9) else value & 0xF)
+
+    def _write_optcr(self, value):
+        """OPTCR (RM0090 3.9.10): ignored while OPTLOCK is set; OPTLOCK written 1 locks it again; OPTSTRT
+        programs the option bytes from it (BSY meanwhile, the core stalled as for any flash operation). A change
+        of RDP away from 0xAA (read protection: level 2 is irreversible) stops the run."""
+        m = self.m
+        if self.optcr & 0x1:
+            self.note("FLASH_OPTCR written while OPTLOCK is set (RM0090 3.7.2: ignored)")
+            return
+        if m.now_ps() < self.bsy_until:
+            self.note("FLASH_OPTCR written while BSY (RM0090 3.7.2: check BSY first)")
+        self.optcr = (value & 0xCFFFFFFF) | (self.optcr & 0x30000000)   # bits 29:28 reserved
+        if value & 0x2:                 # OPTSTRT
+            if (value >> 8) & 0xFF != (self.opt_bytes >> 8) & 0xFF:
+                raise Stop("FLASH option bytes: RDP changed (read protection)", m.pc, m.image.symbolize(m.pc),
+                           f"RDP 0x{(value >> 8) & 0xFF:02x}")
+            self.optcr &= ~0x2
+            self.opt_bytes = self.optcr & ~0x3
+            self.opt_writes.append((m.now_ps(), self.opt_bytes))
+            self._operation(self.OPT_US, "option bytes")
 
     def program(self, addr_off: int, size: int, value: int) -> None:
         """A write of `size` bytes at `addr_off` into the parameter sectors (ParamFlash forwards it)."""

@@ -29,7 +29,11 @@ def test_check_figures_of_the_default_build(booted):
     assert abs(fig["uart_baud"] - 9600) <= 0.02 * 9600
     assert abs(fig["i2c_hz"] - 100_000) <= 5000
     assert fig["watchdog_timeout_ms"] == 500.0
-    assert 0 < fig["boot_ms"] < 20 and fig["first_sample_ms"] is not None and fig["first_sample_ms"] > fig["boot_ms"]
+    # a factory part (BOR_LEV = 11): this first boot also writes the option bytes once (BOR level 3,
+    # test_review4.py), a stall of the model's option-write time; the boot itself stays below 20 ms
+    opt_ms = sum(t1 - t0 for t0, t1, what in b.flash.busy if what == "option bytes") / 1e9
+    assert opt_ms == b.flash.OPT_US / 1000
+    assert 0 < fig["boot_ms"] - opt_ms < 20 and fig["first_sample_ms"] is not None and fig["first_sample_ms"] > fig["boot_ms"]
     assert check_problems(fig, load_profile(), b) == []
 
 

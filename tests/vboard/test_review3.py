@@ -262,7 +262,9 @@ def test_fault_reset_never_cuts_a_pulse(elf):
     entry = b.image.func_range("board_fault_reset")[0]
     in_pulse, waits = 0, []
     for k in range(FAULTS):
-        while tim3.output() is None:
+        # pulses on the pin, and no flash operation stalling the core (the first boot of a factory part writes
+        # the option bytes, item 8: no instruction, the fault path neither, runs meanwhile, as on the silicon)
+        while tim3.output() is None or m.now_ps() < b.flash.bsy_until:
             b.run_us(b.t_us + 200)
         b.run_us(b.t_us + rng.uniform(0.0, tim3.output()[0]))
         out = tim3.output()
