@@ -84,7 +84,8 @@ typedef enum {
     BOARD_CLOCK_FALLBACK_ODSWRDY = -4,  /* over-drive switch ready did not come           */
     BOARD_CLOCK_FALLBACK_PLL     = -5,  /* PLLRDY did not come                            */
     BOARD_CLOCK_FALLBACK_FLASH   = -6,  /* flash latency did not read back                */
-    BOARD_CLOCK_FALLBACK_SWITCH  = -7   /* SWS did not report the PLL                     */
+    BOARD_CLOCK_FALLBACK_SWITCH  = -7,  /* SWS did not report the PLL                     */
+    BOARD_CLOCK_FALLBACK_HSE_FREQ = -8  /* the crystal is not BOARD_HSE_HZ (against HSI)  */
 } board_clock_status_t;
 
 /* Run SYSCLK at BOARD_SYSCLK_HZ from the PLL on HSE (voltage scale 1, over-drive, flash wait

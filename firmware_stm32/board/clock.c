@@ -56,6 +56,49 @@ static bool wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want)
     return false;
 }
 
+/* The crystal's frequency against HSI, before the PLL multiplies it (a 25 MHz crystal on the 8 MHz
+ * setting would run the PLL at 3 times its limits). TIM11 CH1 captures HSE_RTC = HSE / RTCPRE
+ * (TIM11_OR TI1_RMP = 11, RM0090 19.6 (TIM11_OR); RTCPRE 31 keeps it below 1 MHz for any crystal up to 31 MHz,
+ * RM0090 6.3.3) every 8 edges, its counter on the HSI-driven APB2 (all dividers 1 here): two successive
+ * captures are HSI * 31 * 8 / HSE ticks apart (496 at 8 MHz). Accepted within 1/8 of that: HSI is
+ * factory-trimmed to 1 % at 25 C and drifts by a few percent over temperature (DS9405, HSI table). */
+#define HSE_CHECK_RTCPRE 31u
+#define HSE_CHECK_EDGES (HSE_CHECK_RTCPRE * 8u)
+#define HSE_CHECK_TICKS ((uint32_t)(((uint64_t)BOARD_HSI_HZ * HSE_CHECK_EDGES + BOARD_HSE_HZ / 2u) / BOARD_HSE_HZ))
+
+static bool hse_matches_hsi(void)
+{
+    uint32_t reg;
+    uint32_t c[2] = {0u, 0u};
+    uint32_t k;
+    uint32_t ticks;
+    bool got = true;
+
+    board_rcc_enable(&RCC_APB2ENR, RCC_APB2ENR_TIM11EN);
+    reg = RCC_CFGR;
+    reg &= ~RCC_CFGR_RTCPRE_MASK;
+    reg |= RCC_CFGR_RTCPRE(HSE_CHECK_RTCPRE);
+    RCC_CFGR = reg;
+    TIM_OR(TIM11_BASE) = 3u;
+    TIM_PSC(TIM11_BASE) = 0u;
+    TIM_ARR(TIM11_BASE) = 0xFFFFu;
+    TIM_CCMR1(TIM11_BASE) = TIM_CCMR1_CC1S_TI1 | TIM_CCMR1_IC1PSC_8;
+    TIM_CCER(TIM11_BASE) = TIM_CCER_CC1E;
+    TIM_CR1(TIM11_BASE) = TIM_CR1_CEN;
+    for (k = 0u; k < 2u && got; ++k) {
+        got = wait_bits(&TIM_SR(TIM11_BASE), TIM_SR_CC1IF, TIM_SR_CC1IF);
+        c[k] = TIM_CCR(TIM11_BASE, 1u);            /* the read clears CC1IF */
+    }
+    TIM_CR1(TIM11_BASE) = 0u;
+    TIM_CCER(TIM11_BASE) = 0u;
+    TIM_OR(TIM11_BASE) = 0u;
+    reg = RCC_APB2ENR;
+    reg &= ~RCC_APB2ENR_TIM11EN;
+    RCC_APB2ENR = reg;
+    ticks = (c[1] - c[0]) & 0xFFFFu;
+    return got && ticks >= HSE_CHECK_TICKS - HSE_CHECK_TICKS / 8u && ticks <= HSE_CHECK_TICKS + HSE_CHECK_TICKS / 8u;
+}
+
 /* Back to HSI 16 MHz, dividers 1, PLL/HSE/over-drive off, wait states for 16 MHz. */
 static board_clock_status_t fall_back_to_hsi(board_clock_status_t why)
 {
@@ -132,6 +175,9 @@ board_clock_status_t board_clock_init(void)
     RCC_CR = reg;
     if (!wait_bits(&RCC_CR, RCC_CR_HSERDY, RCC_CR_HSERDY)) {
         return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_HSE);
+    }
+    if (!hse_matches_hsi()) {
+        return fall_back_to_hsi(BOARD_CLOCK_FALLBACK_HSE_FREQ);
     }
     reg = RCC_CR;
     reg |= RCC_CR_CSSON;                          /* clock security system on the running HSE */

@@ -39,6 +39,7 @@
 /* APB1 */
 #define TIM2_BASE           0x40000000u
 #define TIM3_BASE           0x40000400u
+#define TIM11_BASE          0x40014800u   /* APB2; CH1 can capture HSE_RTC (TIM11_OR, RM0090 19.6) */
 #define TIM4_BASE           0x40000800u
 #define TIM5_BASE           0x40000C00u
 #define IWDG_BASE           0x40003000u
@@ -134,6 +135,9 @@
 #define RCC_CFGR_PPRE2_MASK      (0x7u << RCC_CFGR_PPRE2_SHIFT)
 #define RCC_CFGR_PPRE2(v)        (((uint32_t)(v) << RCC_CFGR_PPRE2_SHIFT) & RCC_CFGR_PPRE2_MASK)
 #define RCC_CFGR_PPRE2_DIV2      RCC_CFGR_PPRE2(0x4u)
+#define RCC_CFGR_RTCPRE_SHIFT    16           /* HSE_RTC = HSE / RTCPRE (2..31; 0, 1: no clock) */
+#define RCC_CFGR_RTCPRE_MASK     (0x1Fu << RCC_CFGR_RTCPRE_SHIFT)
+#define RCC_CFGR_RTCPRE(v)       (((uint32_t)(v) << RCC_CFGR_RTCPRE_SHIFT) & RCC_CFGR_RTCPRE_MASK)
 
 /* RCC_AHB1ENR */
 #define RCC_AHB1ENR_GPIOEN(n)    (1u << (n))         /* GPIOAEN (bit 0) .. GPIOKEN (bit 10) */
@@ -155,6 +159,7 @@
 
 /* RCC_APB2ENR */
 #define RCC_APB2ENR_USART1EN     (1u << 4)
+#define RCC_APB2ENR_TIM11EN      (1u << 18)
 #define RCC_APB2ENR_USART6EN     (1u << 5)
 
 /* RCC_CSR */
@@ -277,6 +282,11 @@
 #define TIM_CNT(base)            MMIO32((base) + 0x24u)
 #define TIM_PSC(base)            MMIO32((base) + 0x28u)
 #define TIM_ARR(base)            MMIO32((base) + 0x2Cu)
+#define TIM_OR(base)             MMIO32((base) + 0x50u)   /* TIM11: TI1_RMP bits 1:0, 11 = HSE_RTC */
+#define TIM_SR_CC1IF             (1u << 1)
+#define TIM_CCER_CC1E            (1u << 0)
+#define TIM_CCMR1_CC1S_TI1       (1u << 0)    /* CC1 input, IC1 on TI1 */
+#define TIM_CCMR1_IC1PSC_8       (3u << 2)    /* capture every 8 events */
 #define TIM_CCR(base, ch)        MMIO32((base) + 0x34u + 4u * ((uint32_t)(ch) - 1u))  /* ch 1..4 */
 
 /* TIMx_CR1 */

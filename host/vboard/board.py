@@ -16,7 +16,7 @@ from .af_table import af_for
 from .i2c import I2C, BusFaults, SensorBridge
 from .clock import PWR, RCC, FlashIface, ParamFlash
 from .core import PARAM
-from .periph import GPIO, IWDG, TIM
+from .periph import GPIO, IWDG, TIM, TIM11
 from .scs import DBGMCU, SCS
 from .usart import USART
 
@@ -76,6 +76,8 @@ class VirtualBoard:
         self.tim = {n: TIM(m, self.rcc, n, n - 2) for n in (2, 3, 4, 5)}
         for n, t in self.tim.items():
             m.map_periph(0x40000000 + 0x400 * (n - 2), 0x400, t)
+        self.tim11 = TIM11(m, self.rcc)             # the crystal check's capture of HSE_RTC (clock.c)
+        m.map_periph(0x40014800, 0x400, self.tim11)
         self.iwdg = IWDG(m, self.rcc, hw=hw_watchdog)
         m.map_periph(0x40003000, 0x400, self.iwdg)
         self.water = water or (lambda: (101325.0, 1500))

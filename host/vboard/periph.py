@@ -463,3 +463,93 @@ class IWDG(Reg):
         else:
             self.rlr_a = self.rlr
         self.sr &= ~bit
+
+
+class TIM11(Reg):
+    """TIM11 as the crystal check uses it (RM0090 19.6): CH1 input capture of HSE_RTC = HSE / RTCPRE
+    (TIM11_OR TI1_RMP = 11; RCC_CFGR RTCPRE, RM0090 6.3.3) with the IC1 prescaler (CCMR1 IC1PSC), the
+    counter at the APB2 timer clock / (PSC + 1) up to ARR. Captures are computed when SR or CCR1 is read:
+    HSE_RTC edges at k * RTCPRE / f_HSE from power-on (only while the HSE is ready), every IC1PSC-th edge
+    after CC1E captures CNT, sets CC1IF (CC1OF when CC1IF was still set); a CCR1 read clears CC1IF. The
+    counter's clock is taken as constant from CEN on (the check runs on HSI with the dividers at 1)."""
+
+    name = "TIM11"
+
+    def __init__(self, m, rcc):
+        super().__init__(m, rcc, 0x44, 18)
+        self.captures = []             # (t_ps, ccr) of every capture the image read
+        self.reset("power-on")
+
+    def reset(self, cause):
+        self.r = {0x00: 0, 0x0C: 0, 0x10: 0, 0x14: 0, 0x18: 0, 0x20: 0, 0x24: 0, 0x28: 0, 0x2C: 0xFFFF,
+                  0x34: 0, 0x50: 0}
+        self.t_cen = None
+        self.n_cc1e = None             # index of the last HSE_RTC edge before CC1E was set
+        self.j_seen = 0                # captures accounted for (CC1IF/CCR1)
+
+    def _edge_ps(self):
+        rtcpre = (self.rcc.regs[0x08] >> 16) & 0x1F
+        if rtcpre < 2 or not self.rcc.hse_rdy or self.r[0x50] & 3 != 3:
+            return None
+        return rtcpre * 1e12 / self.rcc.hse_hz
+
+    def _cnt_at(self, t_ps):
+        if self.t_cen is None:
+            return self.r[0x24]
+        f = self.rcc.tree()["tim_apb2_hz"] / (self.r[0x28] + 1)
+        return int((t_ps - self.t_cen) * f / 1e12) % (self.r[0x2C] + 1)
+
+    def _update(self):
+        """Captures up to now: CC1IF, CC1OF and CCR1."""
+        per = self._edge_ps()
+        if per is None or self.n_cc1e is None or not self.r[0x18] & 3 == 1:
+            return
+        psc = 1 << ((self.r[0x18] >> 2) & 3)
+        now = self.m.now_ps()
+        j = int((now / per - self.n_cc1e) // psc)
+        if j > self.j_seen:
+            if self.r[0x10] & 0x2 or j > self.j_seen + 1:
+                self.r[0x10] |= 1 << 9        # CC1OF
+            self.r[0x10] |= 0x2               # CC1IF
+            t_cap = (self.n_cc1e + j * psc) * per
+            self.r[0x34] = self._cnt_at(t_cap)
+            self.j_seen = j
+
+    def read(self, off, size):
+        if off not in self.r:
+            self.bad("read", off)
+        if not self.clocked():
+            return 0
+        if off in (0x10, 0x34):
+            self._update()
+        if off == 0x24:
+            return self._cnt_at(self.m.now_ps())
+        v = self.r[off]
+        if off == 0x34:
+            self.r[0x10] &= ~0x2              # reading CCR1 clears CC1IF
+            self.captures.append((self.m.now_ps(), v))
+        return v
+
+    def write(self, off, size, value):
+        if off not in self.r:
+            self.bad("write", off, value)
+        if not self.clocked():
+            return
+        now = self.m.now_ps()
+        if off == 0x10:
+            self._update()
+            self.r[0x10] &= value              # rc_w0
+            return
+        if off == 0x00:
+            if value & 1 and self.t_cen is None:
+                self.t_cen = now
+            elif not value & 1:
+                self.r[0x24], self.t_cen = self._cnt_at(now), None
+        if off == 0x20:
+            if value & 1 and not self.r[0x20] & 1:
+                per = self._edge_ps()
+                self.n_cc1e = None if per is None else int(now // per)
+                self.j_seen = 0
+            elif not value & 1:
+                self.n_cc1e = None
+        self.r[off] = value & 0xFFFF

@@ -304,7 +304,7 @@ def test_missing_toolchain_message(tmp_path):
 # (VirtualBoard.peek, .call, .park); g_board_diag is read through the ELF's DWARF layout of board_diag_t.
 # --------------------------------------------------------------------------------------------
 RCC_CR, RCC_PLLCFGR, RCC_CFGR = 0x40023800, 0x40023804, 0x40023808
-PWR_CR, FLASH_ACR, FLASH_OPTCR = 0x40007000, 0x40023C00, 0x40023C14
+PWR_CR, FLASH_ACR, FLASH_OPTCR, RCC_APB2ENR = 0x40007000, 0x40023C00, 0x40023C14, 0x40023844
 TIM3, TIM5, USART1, I2C1, IWDG = 0x40000400, 0x40000C00, 0x40011000, 0x40005400, 0x40003000
 GPIOA, GPIOB = 0x40020000, 0x40020400
 SCRATCH = 0x2002F000          # top of SRAM, far above the self-test's .bss (VirtualBoard checks _ebss)
@@ -369,7 +369,9 @@ def test_emulated_bringup_registers(board):
     b = board
     pll_fields = 0x3F | (0x1FF << 6) | (3 << 16) | (1 << 22) | (0xF << 24)
     assert b.peek(RCC_PLLCFGR) == (0x24003010 & ~pll_fields) | 8 | (360 << 6) | (1 << 22) | (8 << 24)
-    assert b.peek(RCC_CFGR) == 2 | (2 << 2) | (0b101 << 10) | (0b100 << 13)  # SW = SWS = PLL, AHB/1, APB1/4, APB2/2
+    # SW = SWS = PLL, AHB/1, APB1/4, APB2/2; RTCPRE 31 as the crystal check left it (clock.c, HSE_RTC unused)
+    assert b.peek(RCC_CFGR) == 2 | (2 << 2) | (0b101 << 10) | (0b100 << 13) | (31 << 16)
+    assert b.peek(RCC_APB2ENR) & (1 << 18) == 0                              # TIM11 off again after the check
     assert b.peek(FLASH_ACR) == 5 | (1 << 8) | (1 << 9) | (1 << 10)          # 5 WS, prefetch, I/D caches
     assert b.peek(FLASH_OPTCR) == 0x0FFFAAED & ~0xC                          # BOR level 3 programmed, OPTLOCK set
     assert b.peek(PWR_CR) & 0x3C000 == 0x3C000                               # VOS scale 1, ODEN, ODSWEN

@@ -70,3 +70,71 @@ def test_bor_already_set_is_not_rewritten(elf):
     b = VirtualBoard(elf, bor_lev=0)
     _boot(b)
     assert b.flash.opt_writes == [] and b.board_diag()["init_errors"] == 0
+
+
+# ---- item 9: the crystal's frequency against HSI ---------------------------------------------------------
+
+HSI_HZ = 16_000_000
+HSE_CHECK_EDGES = 31 * 8       # clock.c: HSE_RTC = HSE / 31 (RTCPRE), captured every 8 edges
+CLOCK_FALLBACK_HSE_FREQ = -8   # board.h BOARD_CLOCK_FALLBACK_HSE_FREQ
+BOARD_INIT_ERR_CLOCK = 1 << 6
+
+
+def test_tim11_model_captures_hse_rtc_at_the_crystal_frequency(elf):
+    """The model change: the virtual board's crystal frequency (hse_hz) drives HSE_RTC, which TIM11 CH1
+    captures; two successive captures the image read are HSI * 248 / HSE counts apart (8 MHz: 496; 12 MHz:
+    331), the board otherwise set up as configured (8 MHz)."""
+    from host.vboard.board import VirtualBoard
+
+    for hse_hz in (8_000_000, 12_000_000):
+        b = VirtualBoard(elf, hse_hz=hse_hz)
+        b.run_us(30_000)
+        caps = b.tim11.captures
+        assert len(caps) == 2, caps
+        want = HSI_HZ * HSE_CHECK_EDGES / hse_hz
+        assert abs(((caps[1][1] - caps[0][1]) & 0xFFFF) - want) <= 1, (hse_hz, caps, want)
+        assert (caps[1][0] - caps[0][0]) / 1e12 >= HSE_CHECK_EDGES / hse_hz   # read a capture period apart
+
+
+def _run_with_crystal(elf, hse_hz):
+    from host.vboard.loop import ElfLoop, parse_mavlink
+    from host.plant import load_plant
+    from codegen.profile import load_profile
+
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf, board_args={"hse_hz": hse_hz})
+    lp.run_until_us(1000)
+    lp.set_setpoint(0.8)                        # the controller asks for thrust
+    lp.run_until_us(3_000_000)
+    texts = [m.text for m in parse_mavlink(bytes(lp.board.usart.tx_bytes)) if m.get_type() == "STATUSTEXT"]
+    return lp, texts
+
+
+def test_a_25_mhz_crystal_runs_on_hsi_and_says_so(elf):
+    """A 25 MHz crystal fitted on the 8 MHz setting: the PLL would run from 6.25 MHz at PLLM 4 (VCO 1125
+    MHz, SYSCLK 562.5 MHz). The image measures the crystal against HSI (159 counts, not 496), never starts
+    the PLL, runs on HSI with the thruster held (no pulses on PA6) and reports it: clock_status -8, the
+    init error, STATUSTEXT "on the backup clock". The old image ran the PLL from it (the model's notes)."""
+    lp, texts = _run_with_crystal(elf, 25_000_000)
+    b = lp.board
+    d = b.board_diag()
+    assert d["clock_status"] == CLOCK_FALLBACK_HSE_FREQ and d["init_errors"] & BOARD_INIT_ERR_CLOCK
+    assert b.rcc.tree()["sysclk_hz"] == HSI_HZ and not b.rcc.regs[0] & (1 << 24)      # PLL off
+    caps = b.tim11.captures
+    assert abs(((caps[1][1] - caps[0][1]) & 0xFFFF) - HSI_HZ * HSE_CHECK_EDGES / 25_000_000) <= 1
+    assert not [n for n in b.notes() if "PLL" in n or "above its maximum" in n], b.notes()
+    assert all(o is None for _, o in b.tim[3].trace)                                    # no pulses
+    assert texts.count("ABC: on the backup clock (HSI): thruster held") == 1
+
+
+def test_the_8_mhz_crystal_runs_the_pll_as_before(elf):
+    """The configured 8 MHz crystal: the check passes (496 counts) and the board runs at 180 MHz from the
+    PLL, no fallback, no backup-clock message, pulses on PA6."""
+    lp, texts = _run_with_crystal(elf, 8_000_000)
+    b = lp.board
+    d = b.board_diag()
+    assert d["clock_status"] == 0 and d["init_errors"] == 0
+    assert b.rcc.tree()["sysclk_hz"] == 180_000_000
+    caps = b.tim11.captures
+    assert ((caps[1][1] - caps[0][1]) & 0xFFFF) == HSI_HZ * HSE_CHECK_EDGES // 8_000_000
+    assert any(o is not None for _, o in b.tim[3].trace)
+    assert not [t for t in texts if "backup clock" in t]
