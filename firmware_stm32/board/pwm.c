@@ -17,7 +17,8 @@
  * (ABC_HAL_FLAG_CLOCK_FALLBACK and ABC_HAL_FLAG_INIT_ERROR; the app marks APP_FAULT_HAL).
  * DBGMCU_APB1_FZ.DBG_TIMx_STOP freezes the counter while a debugger halts the core, so a
  * halted core does not keep the last pulse running: the line holds its level and no edges come
- * (signal loss for the ESC).
+ * (signal loss for the ESC). A halt inside a pulse holds the line high: with the ESC powered, debug
+ * through firmware_stm32/debug/esc_halt.cfg (OpenOCD lets that pulse end, then sends none; docs/board.md).
  */
 #include "board.h"
 #include "board_periph.h"

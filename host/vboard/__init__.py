@@ -3,7 +3,8 @@
 Modules: elf (the image), core (Cortex-M4F on Unicorn: memory map, time, exceptions, WFI),
 native (instruction counter, batched registers), scs (SysTick, NVIC, SCB, DBGMCU), clock (RCC,
 FLASH, PWR), periph (GPIO, TIM2-5, IWDG), i2c (I2C1 and
-the MS5837 behind it), usart (USART1), board (the assembly and `--check`), loop (the plant in
+the MS5837 behind it), usart (USART1), board (the assembly, `--check`, a debugger's access), debug_script (a debugger's
+OpenOCD event handlers), loop (the plant in
 the loop, the host-port comparison, the MAVLink bridge). docs/virtual_board.md says what is
 modelled and from which RM0090 sections.
 """

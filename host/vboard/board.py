@@ -22,6 +22,8 @@ from .usart import USART
 
 # what `make firmware` writes, under the working directory (as the CLI says)
 DEFAULT_ELF = Path("build") / "firmware" / "abc-depth.elf"
+# the OpenOCD handlers that keep the ESC line safe in a debug halt (issue 24 item 4; debug_halt(script=...))
+ESC_HALT_SCRIPT = firmware_dir() / "debug" / "esc_halt.cfg"
 BOARD_CONFIG = firmware_dir() / "board" / "board_config.h"
 G = 9.80665
 
@@ -97,6 +99,7 @@ class VirtualBoard:
         tim3_af = af_for("PA6", "TIM3_CH1")           # DS9405 table 12 (af_table.py)
         self.tim[3].pin_ok = lambda: ga.mode(6) == 2 and ga.af(6) == tim3_af
         ga.on_config.append(lambda: (self.tim[3].sync(), self.tim[3]._record()))   # PA6 taken from (or given to) the timer
+        self.debug_env: dict = {}                 # the debugger script's globals (debug_script.py)
         self.t_main = None
         self.loop_entries = 0
         self.hang_next = False
@@ -128,31 +131,53 @@ class VirtualBoard:
         """The crystal stops at emulated time t_us (RCC.fail_hse: CSS, NMI, switch to HSI)."""
         self.m.at(int(t_us * 1e6), self.rcc.fail_hse)
 
-    def debug_halt(self, dur_us: float) -> None:
+    def debug_halt(self, dur_us: float, script=None, script_delay_us: float = 0.0) -> None:
         """A debugger halts the core for dur_us (C_HALT): no instructions run, time and the bus go on.
-        DBGMCU_APB1_FZ decides what stops with it (RM0090 38.16.4): DBG_TIMx_STOP freezes TIM2..5,
-        DBG_IWDG_STOP the watchdog; everything else runs (SysTick stops with the core, ARMv7-M C1.6.1:
-        its wraps pend at most one tick)."""
+        DBGMCU_APB1_FZ decides what stops with it (RM0090 38.16.4): DBG_TIMx_STOP freezes TIM2..5 (the count
+        stops and the output keeps its level: TIM.freeze), DBG_IWDG_STOP the watchdog (as set at the halt);
+        everything else runs (SysTick stops with the core, ARMv7-M C1.6.1: its wraps pend at most one tick).
+        `script`: the debugger's OpenOCD event handlers (debug_script.py, e.g. ESC_HALT_SCRIPT), "halted" run
+        script_delay_us after the halt (OpenOCD sees a breakpoint's halt at its next poll), "resumed" at the end;
+        a timer whose DBG_TIMx_STOP they change freezes or runs from then on."""
+        from . import debug_script
+
         m = self.m
         t0, dur = m.now_ps(), int(dur_us * 1e6)
+        handlers = debug_script.load(script) if script is not None else None
         fz = self.dbgmcu.regs[0x8]
-        frozen = [t for n, t in self.tim.items() if fz >> (n - 2) & 1]
-        for t in frozen:
-            t.debug_halt(t0, dur)
+        for n, t in self.tim.items():
+            if fz >> (n - 2) & 1:
+                t.freeze(t0)
         if fz >> 12 & 1 and self.iwdg.running and self.iwdg.deadline is not None:
             self.iwdg.deadline += dur
         t_end = t0 + dur
-        while True:
-            t_next = m.next_event_t()
-            if t_next is None or t_next > t_end:
-                break
-            m.skip_to(t_next)
-            m._dispatch_due()
-            if m._reset_req:
-                break
-        m.skip_to(t_end)
-        for t in frozen:
-            t.debug_resume(m.now_ps())
+        t_script = min(t_end, t0 + int(script_delay_us * 1e6)) if handlers else None
+
+        def advance(t_to):
+            while not m._reset_req:
+                t_next = m.next_event_t()
+                if t_next is None or t_next > t_to:
+                    break
+                m.skip_to(t_next)
+                m._dispatch_due()
+            m.skip_to(t_to)
+
+        if handlers:
+            advance(t_script)
+            if not m._reset_req:
+                debug_script.run(handlers["halted"], self, self.debug_env)
+                fz = self.dbgmcu.regs[0x8]
+                for n, t in self.tim.items():                  # the freeze as the handlers left it
+                    if fz >> (n - 2) & 1:
+                        if not t.halted:
+                            t.freeze(m.now_ps())
+                    else:
+                        t.unfreeze(m.now_ps())
+        advance(t_end)
+        for t in self.tim.values():
+            t.unfreeze(m.now_ps())
+        if handlers:
+            debug_script.run(handlers["resumed"], self, self.debug_env)
 
     # ---- running -------------------------------------------------------------------------------
     @property
@@ -194,6 +219,28 @@ class VirtualBoard:
             return model.read((addr & 0xFFF) - base, 4) & 0xFFFFFFFF
         except Stop as s:
             raise VBoardError(f"peek 0x{addr:08x}: {s.kind} {s.detail}") from None
+        finally:
+            m.debug_access = False
+
+    def poke(self, addr: int, value: int) -> None:
+        """A 32-bit write as a debugger makes it over the bus: memory, or the register model at addr."""
+        m = self.m
+        page = m._pages.get(addr & ~0xFFF)
+        if page is None:
+            try:
+                m.write_u32(addr, value)
+            except m.U.UcError:
+                raise VBoardError(f"poke 0x{addr:08x}: nothing mapped there") from None
+            return
+        ent = page[(addr & 0xFFF) >> 10]
+        if ent is None:
+            raise VBoardError(f"poke 0x{addr:08x}: no register model there")
+        model, base = ent
+        m.debug_access = True
+        try:
+            model.write((addr & 0xFFF) - base, 4, int(value) & 0xFFFFFFFF)
+        except Stop as s:
+            raise VBoardError(f"poke 0x{addr:08x}: {s.kind} {s.detail}") from None
         finally:
             m.debug_access = False
 

@@ -139,6 +139,7 @@ class TIM(Reg):
         # (t_ps, high_us, pulse_us): CH1 pulses cut short on the pin -- the output stopped (a reset, the pin
         # taken from the timer, the counter stopped) while the pin was high, after high_us of pulse_us
         self.cut_pulses: list = []
+        self.held: list = []             # [t_from_ps, t_to_ps, level] of every debug freeze (freeze())
         if not hasattr(rcc, "timers"):
             rcc.timers = []
         rcc.timers.append(self)
@@ -177,7 +178,7 @@ class TIM(Reg):
         return (self.psc_a + 1) * PS / self.f
 
     def _ticks(self, t):
-        if not (self.cr1 & 1) or not self.f:
+        if not (self.cr1 & 1) or not self.f or self.halted:
             return 0
         return int((t - self.t0) * self.f // ((self.psc_a + 1) * PS))
 
@@ -219,18 +220,28 @@ class TIM(Reg):
 
     halted = False
 
-    def debug_halt(self, t_ps, dur_ps):
-        """DBGMCU DBG_TIMx_STOP with the core halted for dur_ps from t_ps: the counter stops (no pulses,
-        the line keeps its level), and goes on from the same count afterwards."""
+    def freeze(self, t_ps):
+        """DBGMCU DBG_TIMx_STOP with the core halted (RM0090 38.16.4): the counter stops, and the output with
+        it keeps the level it had -- high for the whole halt when the halt came within a pulse. No edges
+        meanwhile (output() None); `held` lists [t_from_ps, t_to_ps, level] of every freeze."""
         self.sync(t_ps)
+        level = 0
+        if self.output() is not None:
+            level = int(self.cnt(t_ps) < min(self.ccr_a[0], self.arr_a + 1))
         if self.cr1 & 1 and self.f:
             self.cnt0 = self.cnt(t_ps)
-            self.t0 = t_ps + dur_ps
+            self.t0 = t_ps
         self.halted = True
+        self.held.append([t_ps, None, level])
         self._record(t_ps)
 
-    def debug_resume(self, t_ps):
+    def unfreeze(self, t_ps):
+        """The counter goes on from the count it stopped at (the core resumed, or DBG_TIMx_STOP cleared)."""
+        if not self.halted:
+            return
+        self.t0 = t_ps
         self.halted = False
+        self.held[-1][1] = t_ps
         self._record(t_ps)
 
     def output(self):

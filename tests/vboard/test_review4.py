@@ -1,6 +1,6 @@
-"""Issue 24, the remaining board items on the virtual board: the brown-out level (item 8) and the crystal
-frequency checked against HSI before the PLL starts (item 9). Each model change is shown on its own, then
-the image's behaviour that it makes visible.
+"""Issue 24, the remaining board items on the virtual board: the brown-out level (item 8), the crystal
+frequency checked against HSI before the PLL starts (item 9) and the ESC line in a debug halt (item 4). Each
+model change is shown on its own, then the image's behaviour that it makes visible.
 """
 from host.vboard.clock import FlashIface
 
@@ -138,3 +138,114 @@ def test_the_8_mhz_crystal_runs_the_pll_as_before(elf):
     assert ((caps[1][1] - caps[0][1]) & 0xFFFF) == HSI_HZ * HSE_CHECK_EDGES // 8_000_000
     assert any(o is not None for _, o in b.tim[3].trace)
     assert not [t for t in texts if "backup clock" in t]
+
+
+# ---- item 4: a debug halt and the ESC line ---------------------------------------------------------------
+
+HALTS = 300
+TIM3_CCR1, DBGMCU_APB1_FZ = 0x40000434, 0xE0042008
+
+
+def _halting_board(elf):
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(100_000)                       # booted, neutral pulses on PA6
+    tim3 = b.tim[3]
+    assert tim3.output() == (20_000.0, 1500.0) and b.dbgmcu.regs[0x8] & 0x2   # DBG_TIM3_STOP (pwm.c)
+    return b, tim3
+
+
+def test_tim_freeze_holds_the_line_level(elf):
+    """The model change: with DBG_TIM3_STOP a halted core freezes TIM3 and its output keeps the level it had
+    (RM0090 38.16.4): high for the whole halt when the halt came within a pulse, low otherwise; no edges
+    meanwhile, and after the resume the pulse goes on from its count (it lasted its width plus the halt).
+    300 halts at random phases: each held level is the one at the halt, about 7.5 % of them high (1500 of
+    20,000 us at 50 Hz). The old model only said "no pulses", which cannot tell the two apart."""
+    import random
+
+    b, tim3 = _halting_board(elf)
+    rng = random.Random(44)
+    high = 0
+    for _ in range(HALTS):
+        b.run_us(b.t_us + rng.uniform(0.0, 20_000.0))
+        in_pulse = tim3.cnt() < 1500
+        n = len(tim3.trace)
+        t0 = b.m.now_ps()
+        b.debug_halt(rng.uniform(25_000.0, 60_000.0))
+        t_from, t_to, level = tim3.held[-1]
+        assert (t_from, t_to) == (t0, b.m.now_ps()) and level == int(in_pulse)
+        assert [o for t, o in tim3.trace[n:] if t < t_to] == [None]             # no edges while halted
+        high += level
+    print(f"\n{HALTS} halts at random phases: {high} held the ESC line high ({100 * high / HALTS:.1f} %)")
+    assert 0.03 * HALTS < high < 0.13 * HALTS
+    assert tim3.cut_pulses == [] and b.m.reset_log == []
+
+
+def test_esc_halt_script_ends_the_pulses_without_cutting_one(elf):
+    """The debugger's handlers (firmware_stm32/debug/esc_halt.cfg) run by the virtual board's debugger at each
+    halt and resume: at 300 random phases no halt holds the line for any time, the pulse in progress ends at
+    its width (no pulse cut short), the frames after it have none (CCR1 0: signal loss for the ESC), and on
+    resume CCR1 and DBG_TIM3_STOP are as before, the next frame's pulse the old width. Without the handlers
+    the same phases hold the line high (the test above)."""
+    import random
+
+    from host.vboard.board import ESC_HALT_SCRIPT
+
+    b, tim3 = _halting_board(elf)
+    rng = random.Random(45)
+    in_pulse = 0
+    for _ in range(HALTS):
+        b.run_us(b.t_us + rng.uniform(0.0, 20_000.0))
+        tim3.sync()
+        before = tim3.output()
+        in_pulse += tim3.cnt() < before[1]
+        ccr1 = b.peek(TIM3_CCR1)
+        n, t0 = len(tim3.trace), b.m.now_ps()
+        b.debug_halt(rng.uniform(25_000.0, 60_000.0), script=ESC_HALT_SCRIPT)
+        t1 = b.m.now_ps()
+        assert tim3.held[-1][0] == tim3.held[-1][1] == t0                # released at once
+        assert b.peek(TIM3_CCR1) == ccr1 and b.peek(DBGMCU_APB1_FZ) & 0x2
+        b.run_us(b.t_us + 20_000.0)                                     # the next update loads CCR1 again
+        during = [o for t, o in tim3.trace[n:] if t0 < t < t1]
+        assert during and during[-1] == (20_000.0, 0.0), during           # no pulses by the halt's end
+        tim3.sync()
+        assert tim3.output() == before
+    print(f"\n{HALTS} halts with esc_halt.cfg, {in_pulse} inside a pulse: none held the line, "
+          f"pulses cut short: {len(tim3.cut_pulses)}")
+    assert in_pulse > 0.03 * HALTS
+    assert tim3.cut_pulses == [] and b.m.reset_log == []
+
+
+def test_esc_halt_script_after_the_poll_latency(elf):
+    """OpenOCD sees a breakpoint's halt at its next poll: a halt within a pulse holds the line high until the
+    handlers run (here 10 ms later), then the pulse goes on to its width (a longer pulse, never a shorter one)
+    and no pulse follows."""
+    from host.vboard.board import ESC_HALT_SCRIPT
+
+    b, tim3 = _halting_board(elf)
+    while not 200 < tim3.cnt() < 1000:
+        b.run_us(b.t_us + 100.0)
+    t0 = b.m.now_ps()
+    b.debug_halt(50_000.0, script=ESC_HALT_SCRIPT, script_delay_us=10_000.0)
+    t_from, t_to, level = tim3.held[-1]
+    assert t_from == t0 and abs(t_to - (t0 + 10 * PS_PER_MS)) < PS_PER_MS // 1000 and level == 1
+    b.run_us(b.t_us + 20_000.0)
+    tim3.sync()
+    assert tim3.cut_pulses == [] and tim3.output() == (20_000.0, 1500.0)
+
+
+def test_debugger_script_refuses_what_it_does_not_know(tmp_path):
+    """The virtual board's debugger reads only the script's subset of OpenOCD's Tcl: anything else is one line
+    naming the file and line."""
+    import pytest
+
+    from host.vboard.debug_script import load
+    from host.vboard.elf import VBoardError
+
+    bad = tmp_path / "bad.cfg"
+    bad.write_text("$_TARGETNAME configure -event halted {\n    mww 0x40000434 0\n    reset halt\n}\n")
+    with pytest.raises(VBoardError, match=r"^bad.cfg:3: not understood by the virtual board's debugger: reset halt$"):
+        load(bad)
+    with pytest.raises(VBoardError, match="no such debugger script"):
+        load(tmp_path / "missing.cfg")
