@@ -232,8 +232,8 @@ int pstore_save(pstore_t *s, uint32_t layout, const uint32_t *vals, uint32_t n, 
     const uint32_t size = abc_hal_param_sector_size();
     const uint32_t bytes = 4u * (HDR_WORDS + n + 1u);
     uint32_t sec = s->active, other;
-    if (n > PSTORE_MAX_VALUES) {
-        return -1;
+    if (n > PSTORE_MAX_VALUES || size == 0u) {
+        return -1;                               /* size 0: no parameter flash on this part (said at boot) */
     }
     if (s->free_off[sec] != PSTORE_NONE && s->free_off[sec] + bytes <= size) {
         return write_record(s, sec, s->free_off[sec], layout, vals, n);

@@ -37,7 +37,8 @@ typedef struct {
 pstore_status_t pstore_load(pstore_t *s, uint32_t layout, uint32_t *out, uint32_t n);
 
 /* Append a record of n values. Returns 0 when written and read back, 1 when that needs a sector erase
- * and may_erase is 0 (nothing written: call again later), < 0 on a flash error. */
+ * and may_erase is 0 (nothing written: call again later), < 0 on a flash error or when there is no
+ * parameter flash (abc_hal_param_sector_size() 0: nothing tried, nothing counted). */
 int pstore_save(pstore_t *s, uint32_t layout, const uint32_t *vals, uint32_t n, int may_erase);
 
 /* CRC-32 (reflected, polynomial 0xEDB88320, initial and final 0xFFFFFFFF) of n bytes, continuing crc. */

@@ -593,7 +593,7 @@ void telem_poll(telem_t *t, app_t *app)
         abc_hal_status(&hs);
         /* why this boot is not an ordinary one: told once each, one STATUSTEXT per second */
         t->boot_notes = hs.flags & (ABC_HAL_FLAG_WATCHDOG_RESET | ABC_HAL_FLAG_FAULT_RESET |
-                                    ABC_HAL_FLAG_CLOCK_FALLBACK);
+                                    ABC_HAL_FLAG_CLOCK_FALLBACK | ABC_HAL_FLAG_PARAM_MAP);
         t->boot_watchdog_resets = hs.watchdog_resets;
     }
     if (t->boot_notes != 0u && text_ready(t, now)) {
@@ -606,9 +606,12 @@ void telem_poll(telem_t *t, app_t *app)
             append_u32(text, sizeof(text), t->boot_watchdog_resets);
             send_text(t, MAV_SEVERITY_CRITICAL, text);
             t->boot_notes &= ~ABC_HAL_FLAG_WATCHDOG_RESET;
-        } else {
+        } else if ((t->boot_notes & ABC_HAL_FLAG_CLOCK_FALLBACK) != 0u) {
             send_text(t, MAV_SEVERITY_CRITICAL, "ABC: on the backup clock (HSI): thruster held");
             t->boot_notes &= ~ABC_HAL_FLAG_CLOCK_FALLBACK;
+        } else {
+            send_text(t, MAV_SEVERITY_ERROR, "ABC: params: flash map unknown, not stored");
+            t->boot_notes &= ~ABC_HAL_FLAG_PARAM_MAP;
         }
         text_used(t, now);
     }

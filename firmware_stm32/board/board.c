@@ -198,6 +198,7 @@ int board_init(void)
     if (board_uart_init() != 0) {
         errors |= BOARD_INIT_ERR_UART;
     }
+    (void)board_flash_map_init();                 /* an unknown map: no parameter log (ABC_HAL_FLAG_PARAM_MAP) */
     if (board_flash_bor_init() < 0) {
         errors |= BOARD_INIT_ERR_BOR;
     }

@@ -184,13 +184,26 @@ void board_watchdog_refresh(void);
  * every fetch from flash (code and vectors) for up to seconds; board_watchdog_start() restores it. */
 void board_watchdog_stretch(void);
 
-/* Parameter flash (flash.c): sectors BOARD_PARAM_SECTOR0 and + 1 of BOARD_PARAM_SECTOR_BYTES at
- * BOARD_PARAM_BASE (the linker script keeps the image out of them). Erase and program: unlock
- * (FLASH_KEYR), x32, wait BSY, check and clear the SR errors, lock again. 0 or -1. */
-#define BOARD_PARAM_SECTOR0 10u
-#define BOARD_PARAM_BASE 0x080C0000u
+/* Parameter flash (flash.c): two sectors of BOARD_PARAM_SECTOR_BYTES chosen at boot from the part's
+ * flash map (F_SIZE and FLASH_OPTCR.DB1M, RM0090 3.3 tables 5-7, 39.2), in bank 2 where there is one:
+ *   1 MB, DB1M = 0 (one bank):  sectors 10, 11 at 0x080C0000 (SNB 10, 11), the code's bank;
+ *   1 MB, DB1M = 1 (two banks): sectors 18, 19 at 0x080C0000 (SNB 22, 23), bank 2;
+ *   2 MB (two banks):           sectors 22, 23 at 0x081C0000 (SNB 26, 27), bank 2.
+ * Any other map: none (board_flash_map() is NULL, every log access refuses). The image stays in the first
+ * 512 KB (the linker script): bank 1 on every map. Erase and program: unlock (FLASH_KEYR), x32, wait BSY,
+ * check and clear the SR errors, lock again. 0 or -1. */
 #define BOARD_PARAM_SECTOR_BYTES (128u * 1024u)
-int board_flash_erase_sector(uint32_t snb);
+#define BOARD_PARAM_SECTORS 2u
+typedef struct {
+    uint32_t base;              /* address of the first sector (the second follows it)        */
+    uint8_t  snb[BOARD_PARAM_SECTORS];  /* their FLASH_CR.SNB codes                          */
+    uint8_t  own_bank;          /* 1: in a bank of their own (the code runs during an erase)  */
+} board_flash_map_t;
+/* Read F_SIZE and DB1M and choose the sectors (board_init); 0, or -1 for an unknown map. */
+int board_flash_map_init(void);
+/* The map board_flash_map_init found, or NULL when it is unknown (the log is refused). */
+const board_flash_map_t *board_flash_map(void);
+int board_flash_erase_param(uint32_t s);   /* sector s (0 or 1) of the map */
 int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n);
 
 /* Brown-out reset level 3 (option bytes, RM0090 3.7.2) programmed when not set; from board_init.

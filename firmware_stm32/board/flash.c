@@ -6,10 +6,11 @@
  * flags of an earlier operation (write 1); x32 parallelism (PSIZE = 10, for 2.7-3.6 V); erase: SER
  * with SNB, then STRT; program: PG, then one 32-bit write per word at its address; wait BSY after
  * each; check OPERR/WRPERR/PGAERR/PGPERR/PGSERR; clear PG/SER and set LOCK again. The CPU stalls on
- * every fetch from flash while an operation runs (one bank on the 1 MB part): a word program takes
- * microseconds, a 128 KB sector erase up to seconds, so the erase lengthens the watchdog first and
- * restores it after (iwdg.c); the PWM timer keeps its output meanwhile, received UART bytes may be
- * lost to overrun (the ground station retries).
+ * every fetch from the bank an operation runs in: with the log in the code's bank (the 1 MB part with
+ * DB1M = 0) a word program takes microseconds, a 128 KB sector erase up to seconds, so the erase
+ * lengthens the watchdog first and restores it after (iwdg.c); the PWM timer keeps its output
+ * meanwhile, received UART bytes may be lost to overrun (the ground station retries). The sectors come
+ * from the part's flash map (board_flash_map_init, board.h), in bank 2 where there is one.
  */
 #include "board.h"
 #include "board_periph.h"
@@ -70,12 +71,38 @@ static void cache_reset(void)
     FLASH_ACR = acr;
 }
 
-int board_flash_erase_sector(uint32_t snb)
+static board_flash_map_t s_map;      /* base 0: unknown */
+
+int board_flash_map_init(void)
+{
+    static const board_flash_map_t maps[3] = {
+        {0x080C0000u, {10u, 11u}, 0u},    /* 1 MB, one bank: sectors 10, 11 */
+        {0x080C0000u, {22u, 23u}, 1u},    /* 1 MB, DB1M: bank 2 sectors 18, 19 (SNB = sector + 4) */
+        {0x081C0000u, {26u, 27u}, 1u},    /* 2 MB: bank 2 sectors 22, 23 */
+    };
+    uint32_t kb = FLASH_SIZE_KB;
+    uint32_t k = kb == 2048u ? 2u : kb != 1024u ? 3u : (FLASH_OPTCR & FLASH_OPTCR_DB1M) != 0u ? 1u : 0u;
+    if (k > 2u) {
+        s_map.base = 0u;
+        return -1;
+    }
+    s_map = maps[k];
+    return 0;
+}
+
+const board_flash_map_t *board_flash_map(void)
+{
+    return s_map.base != 0u ? &s_map : (const board_flash_map_t *)0;
+}
+
+int board_flash_erase_param(uint32_t s)
 {
     int r;
-    if (snb < BOARD_PARAM_SECTOR0 || snb > BOARD_PARAM_SECTOR0 + 1u) {
+    uint32_t snb;
+    if (s_map.base == 0u || s >= BOARD_PARAM_SECTORS) {
         return -1;                               /* only the parameter sectors, never the image's */
     }
+    snb = s_map.snb[s];
     if (unlock() != 0) {
         lock();
         return -1;
@@ -94,8 +121,8 @@ int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n)
 {
     uint32_t i;
     int r = 0;
-    if ((addr & 3u) != 0u || addr < BOARD_PARAM_BASE ||
-        addr + 4u * n > BOARD_PARAM_BASE + 2u * BOARD_PARAM_SECTOR_BYTES) {
+    if ((addr & 3u) != 0u || s_map.base == 0u || addr < s_map.base ||
+        addr + 4u * n > s_map.base + BOARD_PARAM_SECTORS * BOARD_PARAM_SECTOR_BYTES) {
         return -1;
     }
     if (unlock() != 0) {

@@ -80,6 +80,9 @@ void abc_hal_status(abc_hal_status_t *out)
     if (d.fault_cause != BOARD_FAULT_NONE) {
         out->flags |= ABC_HAL_FLAG_FAULT_RESET;
     }
+    if (board_flash_map() == (const board_flash_map_t *)0) {
+        out->flags |= ABC_HAL_FLAG_PARAM_MAP;
+    }
     out->uart_tx_dropped = d.uart_tx_dropped;   /* bytes; frames: board_diag uart_tx_frames_dropped */
     out->uart_rx_dropped = d.uart_rx_dropped;
     out->bus_errors = d.i2c_nack + d.i2c_timeout + d.i2c_bus_error;
@@ -88,21 +91,23 @@ void abc_hal_status(abc_hal_status_t *out)
     out->pwm_us = d.pwm_us;
 }
 
-/* ---- parameter storage: flash sectors 10 and 11 (board.h, flash.c) ---- */
+/* ---- parameter storage: the two sectors of the flash map (board.h, flash.c); none when it is unknown ---- */
 uint32_t abc_hal_param_sector_size(void)
 {
-    return BOARD_PARAM_SECTOR_BYTES;
+    return board_flash_map() != (const board_flash_map_t *)0 ? BOARD_PARAM_SECTOR_BYTES : 0u;
 }
 
 int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n)
 {
+    const board_flash_map_t *map = board_flash_map();
     const volatile uint8_t *src;
     uint8_t *dst = (uint8_t *)buf;
     uint32_t i;
-    if (s >= ABC_HAL_PARAM_SECTORS || off > BOARD_PARAM_SECTOR_BYTES || n > BOARD_PARAM_SECTOR_BYTES - off) {
+    if (map == (const board_flash_map_t *)0 || s >= ABC_HAL_PARAM_SECTORS || off > BOARD_PARAM_SECTOR_BYTES ||
+        n > BOARD_PARAM_SECTOR_BYTES - off) {
         return -1;
     }
-    src = (const volatile uint8_t *)(BOARD_PARAM_BASE + s * BOARD_PARAM_SECTOR_BYTES + off);  /* memory mapped */
+    src = (const volatile uint8_t *)(map->base + s * BOARD_PARAM_SECTOR_BYTES + off);  /* memory mapped */
     if (((off | n | (uint32_t)(uintptr_t)buf) & 3u) == 0u) {
         const volatile uint32_t *sw = (const volatile uint32_t *)src;   /* aligned: one bus read a word */
         uint32_t *dw = (uint32_t *)buf;
@@ -122,16 +127,17 @@ int abc_hal_param_erase(uint32_t s)
     if (s >= ABC_HAL_PARAM_SECTORS) {
         return -1;
     }
-    return board_flash_erase_sector(BOARD_PARAM_SECTOR0 + s);
+    return board_flash_erase_param(s);
 }
 
 int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)
 {
-    if (s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u || off > BOARD_PARAM_SECTOR_BYTES ||
-        n > (BOARD_PARAM_SECTOR_BYTES - off) / 4u) {
+    const board_flash_map_t *map = board_flash_map();
+    if (map == (const board_flash_map_t *)0 || s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u ||
+        off > BOARD_PARAM_SECTOR_BYTES || n > (BOARD_PARAM_SECTOR_BYTES - off) / 4u) {
         return -1;
     }
-    return board_flash_program(BOARD_PARAM_BASE + s * BOARD_PARAM_SECTOR_BYTES + off, words, n);
+    return board_flash_program(map->base + s * BOARD_PARAM_SECTOR_BYTES + off, words, n);
 }
 
 /* The 96-bit unique device id, factory programmed at 0x1FFF7A10 (RM0090 section 39.1). */

@@ -188,6 +188,8 @@
 #define FLASH_ACR_DCRST          (1u << 12)   /* write only while DCEN = 0 */
 #define FLASH_OPTCR              MMIO32(FLASH_R_BASE + 0x14u)
 #define FLASH_OPTCR_WDG_SW       (1u << 5)    /* option byte: 0 = hardware watchdog (IWDG on from reset) */
+#define FLASH_OPTCR_DB1M         (1u << 30)   /* option byte: 1 MB parts in two banks of 512 KB (RM0090 3.9.10) */
+#define FLASH_SIZE_KB            (*(volatile const uint16_t *)0x1FFF7A22u)  /* F_SIZE (RM0090 39.2) */
 #define FLASH_OPTCR_OPTLOCK      (1u << 0)    /* set: OPTCR locked (reset value 1; OPTKEYR clears it, RM0090 3.7.2) */
 #define FLASH_OPTCR_OPTSTRT      (1u << 1)    /* program the option bytes from OPTCR (BSY meanwhile) */
 #define FLASH_OPTCR_BOR_LEV_MASK (3u << 2)    /* BOR_LEV: 00 level 3 (2.70-3.60 V) ... 11 off (factory) */

@@ -29,6 +29,8 @@ extern "C" {
 #define ABC_HAL_FLAG_INIT_ERROR     (1u << 2)  /* a peripheral failed to initialise          */
 #define ABC_HAL_FLAG_FAULT_RESET    (1u << 3)  /* the last reset was made by a fault handler
                                                 * (STM32: stack guard, HardFault, clock security) */
+#define ABC_HAL_FLAG_PARAM_MAP      (1u << 4)  /* no parameter flash: the part's flash map is
+                                                * unknown (STM32: F_SIZE, DB1M), nothing stored */
 
 typedef struct {
     uint32_t flags;            /* ABC_HAL_FLAG_*                                        */
@@ -77,8 +79,9 @@ void abc_hal_status(abc_hal_status_t *out);
 void abc_hal_idle(void);
 
 /* ---- parameter storage: ABC_HAL_PARAM_SECTORS erasable sectors kept apart from the code ----
- * STM32F429: flash sectors 10 and 11 (128 KB each at 0x080C0000 and 0x080E0000, outside the image's
- * region in the linker script); host port and virtual board: a file. Main loop only. */
+ * STM32F429: two 128 KB flash sectors chosen from the part's flash map, in bank 2 where there is one
+ * (board.h), outside the image's region in the linker script; a size of 0 when the map is unknown
+ * (every access refuses, ABC_HAL_FLAG_PARAM_MAP); host port: a file. Main loop only. */
 #define ABC_HAL_PARAM_SECTORS 2u
 
 /* Bytes per sector (a multiple of 4). */

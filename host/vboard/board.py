@@ -14,8 +14,7 @@ from .core import PS, Machine, Stop
 from .elf import VBoardError, load_image
 from .af_table import af_for
 from .i2c import I2C, BusFaults, SensorBridge
-from .clock import PWR, RCC, FlashIface, ParamFlash
-from .core import PARAM
+from .clock import PWR, RCC, FlashIface, FlashMap, ParamFlash
 from .periph import GPIO, IWDG, TIM, TIM11
 from .scs import DBGMCU, SCS
 from .usart import USART
@@ -46,11 +45,12 @@ class VirtualBoard:
                  lsi_hz: int = 32_000, hse_hz: int = 8_000_000, omit: tuple = (), hse_ok: bool = True,
                  hsi_hz: int = 16_000_000, hw_watchdog: bool = False, param_file=None,
                  uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1, flash_timing="typ",
-                 bor_lev: int = 0b11):
+                 bor_lev: int = 0b11, flash_kb: int = 1024, db1m: bool = False):
         from host.ms5837_model import MS5837Model
 
         self.image = load_image(elf)
-        m = self.m = Machine(self.image)
+        self.flash_map = fmap = FlashMap(flash_kb, db1m)   # the part's flash: F_SIZE, DB1M (clock.py)
+        m = self.m = Machine(self.image, flash_bytes=flash_kb * 1024, param=fmap.param)
         m.set_cpi(cpi)                            # cycles per instruction (core.py Machine.set_cpi)
         self.scs = SCS(m)
         m.map_periph(0xE000E000, 0x1000, self.scs)
@@ -60,16 +60,18 @@ class VirtualBoard:
         m.map_periph(0x40023800, 0x400, self.rcc)
         self.param_flash = ParamFlash(param_file)
         self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash, timing=flash_timing,
-                                 bor_lev=bor_lev)
+                                 bor_lev=bor_lev, fmap=fmap)
         self.param_flash.iface = self.flash
         m.map_periph(0x40023C00, 0x400, self.flash)
-        for off in range(0, PARAM[1], 0x1000):    # the parameter sectors: reads and programming through the model
-            m.map_periph(PARAM[0] + off, 0x1000, self.param_flash.page(off))
+        if fmap.param is not None:                # the parameter sectors: reads and programming through the model
+            for off in range(0, fmap.param[1], 0x1000):
+                m.map_periph(fmap.param[0] + off, 0x1000, self.param_flash.page(off))
         # the 96-bit unique device id (RM0090 39.1, 0x1FFF7A10): a fixed, documented value on the virtual board
         if len(uid) != 12:
             raise ValueError("uid: 12 bytes")
         m.uc.mem_map(0x1FFF7000, 0x1000, m.U.UC_PROT_READ)
         m.uc.mem_write(0x1FFF7A10, bytes(uid))
+        m.uc.mem_write(0x1FFF7A22, flash_kb.to_bytes(2, "little"))   # F_SIZE, KB (RM0090 39.2)
         self.pwr = PWR(m, self.rcc)
         m.map_periph(0x40007000, 0x400, self.pwr)
         self.gpio = [GPIO(m, self.rcc, n) for n in range(11)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .core import Stop
+from .elf import VBoardError
 from .periph import Reg
 
 HPRE = {8: 2, 9: 4, 10: 8, 11: 16, 12: 64, 13: 128, 14: 256, 15: 512}
@@ -203,6 +204,63 @@ class RCC(Reg):
             self.pll_rdy = True
 
 
+class FlashMap:
+    """The part's flash organisation (RM0090 3.3, tables 5-7): `kb` (F_SIZE at 0x1FFF7A22, RM0090 39.2) and the
+    DB1M option bit (1 MB parts only). Banks of sectors 16 KB x 4, 64 KB, 128 KB x 7 (a 1 MB bank) from their
+    base; FLASH_CR.SNB numbers bank 1's sectors 0-11 as 0-11 and bank 2's sectors 12-23 as 16-27 (RM0090 3.9.7):
+      512 KB:          one bank, sectors 0-7 (STM32F429xE): no room for the parameter log
+      1 MB, DB1M = 0:  one bank, sectors 0-11; the log's sectors 10, 11 (0x080C0000) share the code's bank
+      1 MB, DB1M = 1:  bank 1 sectors 0-7, bank 2 sectors 12-19 from 0x08080000; the log in 18, 19 (0x080C0000)
+      2 MB:            bank 1 sectors 0-11, bank 2 sectors 12-23 from 0x08100000; the log in 22, 23 (0x081C0000)
+    `sectors`: snb -> (address, bytes, bank); `log`: the two SNBs whose 256 KB the ParamFlash keeps, or None."""
+
+    SIZES = [16, 16, 16, 16, 64] + [128] * 7
+
+    def __init__(self, kb: int = 1024, db1m: bool = False):
+        if kb not in (512, 1024, 2048):
+            raise VBoardError(f"flash_kb: 512, 1024 or 2048 (the STM32F42x flash sizes modelled; got {kb!r})")
+        self.kb, self.db1m = kb, bool(db1m)
+        self.sectors = {}
+        if kb == 512:
+            self._bank(0, 0x08000000, 8, 1)
+        elif kb == 1024 and not self.db1m:
+            self._bank(0, 0x08000000, 12, 1)
+        elif kb == 1024:
+            self._bank(0, 0x08000000, 8, 1)
+            self._bank(16, 0x08080000, 8, 2)
+        else:
+            self._bank(0, 0x08000000, 12, 1)
+            self._bank(16, 0x08100000, 12, 2)
+        if kb == 512:
+            self.log = None
+        else:
+            top = sorted(self.sectors)[-2:]                   # the last two 128 KB sectors of the last bank
+            self.log = tuple(top)
+        self.dual = kb == 2048 or (kb == 1024 and self.db1m)
+
+    def _bank(self, snb0, base, n, bank):
+        a = base
+        for k in range(n):
+            self.sectors[snb0 + k] = (a, self.SIZES[k] * 1024, bank)
+            a += self.SIZES[k] * 1024
+
+    @property
+    def param(self):
+        """(base, bytes) of the log's two sectors, or None."""
+        return (self.sectors[self.log[0]][0], 2 * 128 * 1024) if self.log else None
+
+    def describe(self) -> str:
+        if self.kb == 1024:
+            return f"1 MB, DB1M = {int(self.db1m)}"
+        return "2 MB" if self.kb == 2048 else "512 KB"
+
+    def bank_of(self, addr: int) -> int:
+        for a, size, bank in self.sectors.values():
+            if a <= addr < a + size:
+                return bank
+        return 0
+
+
 class FlashIface(Reg):
     """Embedded flash interface, RM0090 section 3.9: ACR (LATENCY, PRFTEN, ICEN, DCEN, ICRST, DCRST), OPTCR
     and OPTKEYR (the option bytes: BOR_LEV, WDG_SW; RM0090 3.7), and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
@@ -224,10 +282,11 @@ class FlashIface(Reg):
     # the option-byte write (OPTSTRT until BSY clears): RM0090 3.7.2 gives no time; this model's assumption
     OPT_US = 20_000.0
 
-    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ", bor_lev=0b11):
+    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ", bor_lev=0b11, fmap=None):
         super().__init__(m)
         rcc.flash = self
         self.param = param
+        self.map = fmap if fmap is not None else FlashMap()
         if isinstance(timing, str):
             if timing not in self.TIMING:
                 raise ValueError(f"flash_timing: 'typ', 'max' or a dict of program_us, erase_128k_us (got {timing!r})")
@@ -241,7 +300,9 @@ class FlashIface(Reg):
         # OPTLOCK set, and an OPTSTRT programs them from OPTCR (RM0090 3.7.2). `opt_writes`: (t_ps, value)
         if not 0 <= bor_lev <= 3:
             raise ValueError(f"bor_lev: 0..3, the FLASH_OPTCR BOR_LEV bits (got {bor_lev!r})")
-        self.opt_bytes = (0x0FFFAAED & ~(0x20 if hw_watchdog else 0) & ~0xC) | (bor_lev << 2)
+        # bit 30 DB1M: the 1 MB part in two banks (RM0090 3.9.10)
+        self.opt_bytes = (0x0FFFAAED & ~(0x20 if hw_watchdog else 0) & ~0xC) | (bor_lev << 2) | \
+            ((1 << 30) if self.map.db1m else 0)
         self.opt_writes = []
         self.reset("power-on")
 
@@ -316,13 +377,17 @@ class FlashIface(Reg):
                 self.cr &= ~(1 << 16)
                 if self.cr & 0x2:       # SER
                     snb = (self.cr >> 3) & 0x1F
-                    if self.param is None or snb not in (10, 11):
-                        m = self.m
+                    m = self.m
+                    if snb not in self.map.sectors:
+                        raise Stop(f"FLASH erase of a sector this part does not have ({self.map.describe()})", m.pc,
+                                   m.image.symbolize(m.pc), f"SNB {snb}")
+                    if self.param is None or self.map.log is None or snb not in self.map.log:
                         raise Stop("FLASH erase of a sector outside the parameter sectors", m.pc,
                                    m.image.symbolize(m.pc), f"SNB {snb}")
-                    self.param.erase(snb - 10)
+                    self.param.erase(self.map.log.index(snb))
                     self.erases += 1
-                    self._operation(self.erase_us, f"erase sector {snb}")
+                    self._operation(self.erase_us, f"erase sector {snb - 4 if snb >= 16 else snb}",
+                                    self.map.sectors[snb][2])
             return
         if off != 0:
             self.bad("write", off, value)
@@ -372,23 +437,30 @@ class FlashIface(Reg):
             return
         self.param.program(addr_off, size, value)
         self.programs += 1
-        self._operation(self.program_us, "program")
+        self._operation(self.program_us, "program", self.map.bank_of(self.map.param[0] + addr_off))
 
-    def _operation(self, dur_us, what):
+    def _operation(self, dur_us, what, bank=1):
         """An erase or program of dur_us: BSY set meanwhile (RM0090 3.9.5); EOP at the end only with EOPIE
         (RM0090 3.9.5: "set only if the end of operation interrupts are enabled"). The core stalls on every
-        fetch from the bank being written (RM0090 3.5.3, 3.5.4): the parameter sectors are in bank 1 with the
-        code on the 1 MB single-bank part, so no instruction runs until the operation ends."""
+        fetch from the bank being written (RM0090 3.5.3, 3.5.4): the code is in bank 1, so an operation there
+        (the option bytes, the log on the 1 MB single-bank map) runs no instruction until it ends; one in bank 2
+        (the log on a dual-bank map) lets the code run, and only a read of bank 2 waits (`busy_bank`)."""
         m = self.m
         t0 = max(m.now_ps(), self.bsy_until)
         self.bsy_until = t0 + int(dur_us * 1e6)
+        self.busy_bank = bank
         self.busy.append((t0, self.bsy_until, what))
         if self.cr & (1 << 24):
             m.at(self.bsy_until, lambda: setattr(self, "sr", self.sr | 0x1))
-        if self.same_bank_as_code:
+        if bank == 1:
             m.stall_until(self.bsy_until)
 
-    same_bank_as_code = True            # the 1 MB single-bank map (DB1M = 0): sectors 10, 11 share bank 1
+    busy_bank = 1
+
+    def read_waits(self, addr: int) -> None:
+        """A data read of the flash at addr: while an operation runs in its bank, it waits for the end."""
+        if self.m.now_ps() < self.bsy_until and self.map.bank_of(addr) == self.busy_bank and not self.m.debug_access:
+            self.m.stall_until(self.bsy_until)
 
 
 class ParamFlash:
@@ -431,6 +503,8 @@ class ParamFlash:
 
             def read(self, off, size):
                 o = base_off + off
+                if flash.iface is not None:
+                    flash.iface.read_waits(flash.iface.map.param[0] + o)
                 return int.from_bytes(flash.data[o:o + size], "little")
 
             def write(self, off, size, value):

@@ -65,7 +65,9 @@ class Machine:
 
     EXC_SYSTICK = 15
 
-    def __init__(self, image: Image):
+    def __init__(self, image: Image, flash_bytes: int = FLASH[1], param=PARAM):
+        """flash_bytes: the part's flash (1 or 2 MB, or 512 KB) from 0x08000000; param: (base, size) of the
+        parameter log's sectors, served by a model (map_periph), or None."""
         import unicorn
         from unicorn import arm_const as A
         from unicorn.unicorn_py3.unicorn import uclib
@@ -73,19 +75,29 @@ class Machine:
         self.U, self.A, self.image = unicorn, A, image
         uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
         uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
-        uc.mem_map(FLASH[0], PARAM[0] - FLASH[0], unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC)
+        flash_end = FLASH[0] + flash_bytes
+        self.param = param
+        code_end = param[0] if param else flash_end
+        rx = unicorn.UC_PROT_READ | unicorn.UC_PROT_EXEC
+        uc.mem_map(FLASH[0], code_end - FLASH[0], rx)
+        if param and param[0] + param[1] < flash_end:           # erased flash after the log (a 2 MB part)
+            uc.mem_map(param[0] + param[1], flash_end - param[0] - param[1], rx)
+            uc.mem_write(param[0] + param[1], b"\xff" * (flash_end - param[0] - param[1]))
         uc.mem_map(SRAM[0], SRAM[1])
         uc.mem_map(CCM[0], CCM[1], unicorn.UC_PROT_READ | unicorn.UC_PROT_WRITE)
         flash = bytearray(b"\xff" * FLASH[1])
+        img_end = min(code_end, FLASH[0] + FLASH[1])
         for paddr, data in image.segments:
-            if not (FLASH[0] <= paddr and paddr + len(data) <= FLASH[0] + FLASH[1]):
+            if not (FLASH[0] <= paddr and paddr + len(data) <= min(flash_end, FLASH[0] + FLASH[1])):
                 raise VBoardError(f"{image.path.name}: a load segment at 0x{paddr:08x} is outside the flash")
-            if paddr + len(data) > PARAM[0]:
+            if paddr + len(data) > img_end:
                 raise VBoardError(f"{image.path.name}: a load segment at 0x{paddr:08x} reaches into the parameter "
-                                  f"sectors at 0x{PARAM[0]:08x} (firmware_stm32/ld/stm32f429_memory.ld keeps them free)")
+                                  f"sectors at 0x{img_end:08x} (firmware_stm32/ld/stm32f429_memory.ld keeps them free)")
             flash[paddr - FLASH[0]: paddr - FLASH[0] + len(data)] = data
         self.flash = bytes(flash)
-        uc.mem_write(FLASH[0], self.flash[:PARAM[0] - FLASH[0]])
+        uc.mem_write(FLASH[0], self.flash[:img_end - FLASH[0]])
+        if code_end > img_end:
+            uc.mem_write(img_end, b"\xff" * (code_end - img_end))
         self.uc = uc
         self._pages: dict[int, list] = {}
         self.mmio_last, self.mmio_repeat = None, 0   # consecutive reads of one address (poll loops)

@@ -2,6 +2,10 @@
 frequency checked against HSI before the PLL starts (item 9) and the ESC line in a debug halt (item 4). Each
 model change is shown on its own, then the image's behaviour that it makes visible.
 """
+import struct
+
+import pytest
+
 from host.vboard.clock import FlashIface
 
 PS_PER_MS = 10**9
@@ -238,8 +242,6 @@ def test_esc_halt_script_after_the_poll_latency(elf):
 def test_debugger_script_refuses_what_it_does_not_know(tmp_path):
     """The virtual board's debugger reads only the script's subset of OpenOCD's Tcl: anything else is one line
     naming the file and line."""
-    import pytest
-
     from host.vboard.debug_script import load
     from host.vboard.elf import VBoardError
 
@@ -249,3 +251,120 @@ def test_debugger_script_refuses_what_it_does_not_know(tmp_path):
         load(bad)
     with pytest.raises(VBoardError, match="no such debugger script"):
         load(tmp_path / "missing.cfg")
+
+
+# ---- item 5: the flash map (F_SIZE, DB1M) and the parameter log's sectors --------------------------------
+
+# name: (flash_kb, db1m, the log's SNBs, its base, its sectors, in the code's bank)
+MAPS = {"1M": (1024, False, (10, 11), 0x080C0000, (10, 11), True),
+        "1M-DB1M": (1024, True, (22, 23), 0x080C0000, (18, 19), False),
+        "2M": (2048, False, (26, 27), 0x081C0000, (22, 23), False)}
+FAST_ERASE = {"program_us": 16.0, "erase_128k_us": 100_000.0}   # the tests' erase: 100 ms (DS9405: 1-2 s)
+
+
+def test_flash_model_sector_maps():
+    """The model change: the flash organisation of each part (RM0090 3.3 tables 5-7): SNB -> address, size and
+    bank; bank 2's sectors 12-23 have SNB 16-27; the 512 KB part has no room for the log; other sizes are
+    refused in one line."""
+    from host.vboard.clock import FlashMap
+    from host.vboard.elf import VBoardError
+
+    for name, (kb, db1m, log, base, _, one_bank) in MAPS.items():
+        fm = FlashMap(kb, db1m)
+        assert fm.log == log and fm.param == (base, 256 * 1024) and fm.dual == (not one_bank), name
+        assert [fm.sectors[s][2] for s in log] == [1 if one_bank else 2] * 2, name
+        assert sum(size for _, size, _ in fm.sectors.values()) == kb * 1024, name
+    assert FlashMap(1024, True).sectors[16] == (0x08080000, 16 * 1024, 2)   # sector 12: bank 2's first
+    assert FlashMap(2048).sectors[16] == (0x08100000, 16 * 1024, 2) and 12 not in FlashMap(2048).sectors
+    assert FlashMap(512).log is None and max(FlashMap(512).sectors) == 7
+    with pytest.raises(VBoardError, match=r"^flash_kb: 512, 1024 or 2048"):
+        FlashMap(1536)
+
+
+def _full_sector_log(path):
+    """Sector 0 full of good records, sector 1 not blank: the next PARAM_SET erases sector 1 first."""
+    from host.vboard.clock import ParamFlash
+    from tests.vboard.test_review3 import full_log
+
+    full_log(path, 1)
+    data = bytearray(path.read_bytes())
+    data[ParamFlash.SECTOR:ParamFlash.SECTOR + 8] = b"\x00" * 8
+    path.write_bytes(bytes(data))
+
+
+def _param_session(elf, pfile, board_args, msgs, until_us):
+    from pymavlink.dialects.v20 import common as m2
+    from codegen.profile import load_profile
+    from host.plant import load_plant
+    from host.vboard.loop import ElfLoop, parse_mavlink
+
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf, board_args={"param_file": pfile, **board_args})
+    lp.boot()
+    lp.run_until_us(4_000_000)
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    for msg in msgs:
+        lp.board.usart.give(msg.pack(gcs))
+    lp.run_until_us(until_us)
+    assert lp.board.m.fault is None, lp.board.m.fault
+    return lp, parse_mavlink(bytes(lp.board.usart.tx_bytes))
+
+
+def test_the_image_reads_f_size_and_db1m(elf):
+    """What the image finds: F_SIZE at 0x1FFF7A22 (KB) and FLASH_OPTCR.DB1M as each part has them."""
+    from host.vboard.board import VirtualBoard
+
+    for kb, db1m in ((1024, False), (1024, True), (2048, False), (512, False)):
+        b = VirtualBoard(elf, flash_kb=kb, db1m=db1m)
+        assert b.peek(0x1FFF7A20) >> 16 == kb
+        assert bool(b.peek(0x40023C14) >> 30 & 1) == db1m
+        b.run_us(30_000)
+        assert b.t_main is not None and b.m.fault is None
+
+
+@pytest.mark.parametrize("name", list(MAPS))
+def test_the_log_rolls_over_into_the_maps_sectors(elf, tmp_path, name):
+    """Each map: a PARAM_SET that needs a sector erase (sector 0 full, sector 1 not blank) erases the map's
+    second log sector (11; 19 of bank 2 with DB1M; 23 of bank 2 on 2 MB), writes the record there, and a new
+    board on the same flash reads it back. The core stalls for the erase only where the log shares the code's
+    bank; on the dual-bank maps the code runs through it. The old image erased SNB 11 whatever the map: on
+    DB1M a sector that does not exist (the run stops), on 2 MB the code's own bank (a stall)."""
+    from pymavlink.dialects.v20 import common as m2
+
+    kb, db1m, log, base, sectors, one_bank = MAPS[name]
+    f = tmp_path / "flash.bin"
+    _full_sector_log(f)
+    args = {"flash_kb": kb, "db1m": db1m, "flash_timing": FAST_ERASE}
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    lp, out = _param_session(elf, f, args, [disarm, m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9)],
+                             5_000_000)
+    b = lp.board
+    (t0, t1, what), = [x for x in b.flash.busy if x[2].startswith("erase")]
+    assert what == f"erase sector {sectors[1]}"
+    stalled = [s for s in b.m.stalls if s[1] - s[0] >= (t1 - t0) - 10**6]
+    assert bool(stalled) == one_bank, b.m.stalls
+    assert [round(m.param_value, 6) for m in out if m.get_type() == "PARAM_VALUE"
+            and m.param_id == "GATE_NOISE_M"][-1] == 0.006
+    raw = f.read_bytes()[128 * 1024:]
+    assert struct.unpack("<I", raw[:4])[0] >> 16 == 0xA5C0                    # the record in sector 1 of the log
+    lp, out = _param_session(elf, f, args, [m2.MAVLink_param_request_read_message(1, 1, b"GATE_NOISE_M", -1)],
+                             4_500_000)
+    assert [round(m.param_value, 6) for m in out if m.get_type() == "PARAM_VALUE"
+            and m.param_id == "GATE_NOISE_M"][-1] == 0.006
+
+
+def test_an_unknown_flash_map_refuses_the_log(elf):
+    """A 512 KB part (F_SIZE 512: no sectors 10, 11): the image uses no parameter flash at all, says so once
+    ("flash map unknown, not stored"), and a PARAM_SET still applies in RAM and is answered. The old image read
+    the log at 0x080C0000, which this part does not have: the run stopped there."""
+    from pymavlink.dialects.v20 import common as m2
+
+    lp, out = _param_session(elf, None, {"flash_kb": 512},
+                             [m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9)], 6_000_000)
+    b = lp.board
+    texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert texts.count("ABC: params: flash map unknown, not stored") == 1
+    assert not [t for t in texts if "flash write failed" in t]
+    assert [round(m.param_value, 6) for m in out if m.get_type() == "PARAM_VALUE"
+            and m.param_id == "GATE_NOISE_M"][-1] == 0.006
+    assert [w for _, _, w in b.flash.busy if w != "option bytes"] == [] and b.flash.programs == 0
+    assert b.board_diag()["init_errors"] == 0
