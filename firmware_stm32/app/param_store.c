@@ -153,6 +153,7 @@ pstore_status_t pstore_load(pstore_t *s, uint32_t layout, uint32_t *out, uint32_
     s->seq = 0u;
     s->active = 0u;
     s->skipped_bad = 0u;
+    s->erasing = 0u;
     order[0] = first_seq(1u, size, rec) > first_seq(0u, size, rec) ? 1u : 0u;
     order[1] = order[0] ^ 1u;
     for (k = 0u; k < ABC_HAL_PARAM_SECTORS; ++k) {
@@ -227,19 +228,47 @@ static int blank(uint32_t sec)
     return 1;
 }
 
+/* the erase of sector `sec` started (or running): 1 while it runs, 0 when it ended well (the sector is
+ * free from its start), < 0 when it failed */
+static int erase_done(pstore_t *s, uint32_t sec)
+{
+    int b = abc_hal_param_busy();
+    if (b > 0) {
+        s->erasing = (uint8_t)(sec + 1u);
+        return 1;
+    }
+    s->erasing = 0u;
+    if (b < 0) {
+        s->errors += 1u;
+        return -1;
+    }
+    s->free_off[sec] = 0u;
+    return 0;
+}
+
+int pstore_erasing(const pstore_t *s)
+{
+    return s->erasing != 0u;
+}
+
 int pstore_save(pstore_t *s, uint32_t layout, const uint32_t *vals, uint32_t n, int may_erase)
 {
     const uint32_t size = abc_hal_param_sector_size();
     const uint32_t bytes = 4u * (HDR_WORDS + n + 1u);
     uint32_t sec = s->active, other;
+    int r;
     if (n > PSTORE_MAX_VALUES || size == 0u) {
         return -1;                               /* size 0: no parameter flash on this part (said at boot) */
     }
-    if (s->free_off[sec] != PSTORE_NONE && s->free_off[sec] + bytes <= size) {
-        return write_record(s, sec, s->free_off[sec], layout, vals, n);
-    }
     other = sec ^ 1u;
-    if (s->free_off[other] != 0u || !blank(other)) {  /* not blank (or an erase was cut short): erase first */
+    if (s->erasing != 0u) {                      /* an erase started by an earlier call */
+        r = erase_done(s, (uint32_t)s->erasing - 1u);
+        if (r != 0) {
+            return r;
+        }
+    } else if (s->free_off[sec] != PSTORE_NONE && s->free_off[sec] + bytes <= size) {
+        return write_record(s, sec, s->free_off[sec], layout, vals, n);
+    } else if (s->free_off[other] != 0u || !blank(other)) {  /* not blank (or an erase was cut short) */
         if (!may_erase) {
             return 1;
         }
@@ -248,7 +277,10 @@ int pstore_save(pstore_t *s, uint32_t layout, const uint32_t *vals, uint32_t n, 
             s->errors += 1u;
             return -1;
         }
-        s->free_off[other] = 0u;
+        r = erase_done(s, other);                /* a port that erases at once, or a stalled core: done */
+        if (r != 0) {
+            return r;
+        }
     }
     return write_record(s, other, 0u, layout, vals, n);
 }

@@ -31,15 +31,21 @@ typedef struct {
     uint32_t writes, erases, errors;
     uint8_t active;           /* the sector of the newest good record (appends go there) */
     uint8_t skipped_bad;      /* a damaged record was skipped while loading */
+    uint8_t erasing;          /* 1 + the sector being erased (abc_hal_param_busy), or 0 */
 } pstore_t;
 
 /* Find the newest good record of `layout` with n values; copy them to out (left untouched otherwise). */
 pstore_status_t pstore_load(pstore_t *s, uint32_t layout, uint32_t *out, uint32_t n);
 
-/* Append a record of n values. Returns 0 when written and read back, 1 when that needs a sector erase
- * and may_erase is 0 (nothing written: call again later), < 0 on a flash error or when there is no
- * parameter flash (abc_hal_param_sector_size() 0: nothing tried, nothing counted). */
+/* Append a record of n values. Returns 0 when written and read back; 1 when nothing was written yet:
+ * it needs a sector erase and may_erase is 0, or the erase it started (or one still running) has not
+ * ended (call again later, with the newest values: the record goes in once the erase is over); < 0 on a
+ * flash error or when there is no parameter flash (abc_hal_param_sector_size() 0: nothing tried,
+ * nothing counted). */
 int pstore_save(pstore_t *s, uint32_t layout, const uint32_t *vals, uint32_t n, int may_erase);
+
+/* 1 while an erase pstore_save started has not been seen to end (pstore_save must be called again). */
+int pstore_erasing(const pstore_t *s);
 
 /* CRC-32 (reflected, polynomial 0xEDB88320, initial and final 0xFFFFFFFF) of n bytes, continuing crc. */
 uint32_t pstore_crc32(uint32_t crc, const uint8_t *p, uint32_t n);

@@ -282,8 +282,8 @@ int32_t params_find(const char *id)
 
 void params_flush(int may_erase)
 {
-    if (g_pending && may_erase) {
-        (void)store(1);
+    if (g_pending && (may_erase || pstore_erasing(&g_store))) {
+        (void)store(may_erase);                  /* an erase that runs is polled to its end, then the record */
     }
 }
 

@@ -66,7 +66,8 @@ const char *params_name(uint32_t idx);
 /* Index of the parameter called id (param_id, 16 chars, not necessarily NUL-terminated), or -1. */
 int32_t params_find(const char *id);
 
-/* A record that needed an erase while the thruster was running: write it now if may_erase. */
+/* A record not written yet: it needed an erase while the thruster was running (written now if may_erase),
+ * or its erase is still running (polled; written once it is over). Once a superloop pass. */
 void params_flush(int may_erase);
 
 #ifdef ABC_SIGNING

@@ -203,7 +203,14 @@ typedef struct {
 int board_flash_map_init(void);
 /* The map board_flash_map_init found, or NULL when it is unknown (the log is refused). */
 const board_flash_map_t *board_flash_map(void);
-int board_flash_erase_param(uint32_t s);   /* sector s (0 or 1) of the map */
+/* Start erasing sector s (0 or 1) of the map and return: 0, or -1 (no map, an erase already running,
+ * unlock refused). In the code's bank the core stalls from its next fetch until the erase ends (the
+ * watchdog is lengthened first and restored by board_flash_poll); in bank 2 the code runs on. */
+int board_flash_erase_start(uint32_t s);
+/* 1 while the erase runs; then once 0 (or -1 on a flash error) as it is ended (lock, cache reset, the
+ * watchdog's timeout again); 0 with none running. Main loop. */
+int board_flash_poll(void);
+/* Program words (refused while an erase runs): 0 or -1. */
 int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n);
 
 /* Brown-out reset level 3 (option bytes, RM0090 3.7.2) programmed when not set; from board_init.

@@ -95,11 +95,13 @@ const board_flash_map_t *board_flash_map(void)
     return s_map.base != 0u ? &s_map : (const board_flash_map_t *)0;
 }
 
-int board_flash_erase_param(uint32_t s)
+static uint8_t s_erasing;         /* 1: an erase was started; board_flash_poll ends it */
+static uint8_t s_stretched;       /* the watchdog was lengthened for it (an erase in the code's bank) */
+
+int board_flash_erase_start(uint32_t s)
 {
-    int r;
     uint32_t snb;
-    if (s_map.base == 0u || s >= BOARD_PARAM_SECTORS) {
+    if (s_map.base == 0u || s >= BOARD_PARAM_SECTORS || s_erasing != 0u) {
         return -1;                               /* only the parameter sectors, never the image's */
     }
     snb = s_map.snb[s];
@@ -107,13 +109,33 @@ int board_flash_erase_param(uint32_t s)
         lock();
         return -1;
     }
-    board_watchdog_stretch();
+    s_stretched = s_map.own_bank == 0u ? 1u : 0u;
+    if (s_stretched != 0u) {
+        board_watchdog_stretch();                /* the core stalls on its next fetch until the erase ends */
+    }
     FLASH_CR = (FLASH_CR & ~FLASH_CR_SNB_MASK) | FLASH_CR_SER | ((snb << FLASH_CR_SNB_SHIFT) & FLASH_CR_SNB_MASK);
     FLASH_CR |= FLASH_CR_STRT;
-    r = wait_idle();
+    s_erasing = 1u;
+    return 0;
+}
+
+int board_flash_poll(void)
+{
+    int r;
+    if (s_erasing == 0u) {
+        return 0;
+    }
+    if ((FLASH_SR & FLASH_SR_BSY) != 0u) {
+        return 1;
+    }
+    r = (FLASH_SR & FLASH_SR_ERRORS) != 0u ? -1 : 0;
     lock();
     cache_reset();
-    (void)board_watchdog_start();                /* the profile's timeout again */
+    if (s_stretched != 0u) {
+        (void)board_watchdog_start();            /* the profile's timeout again */
+        s_stretched = 0u;
+    }
+    s_erasing = 0u;
     return r;
 }
 
@@ -121,7 +143,7 @@ int board_flash_program(uint32_t addr, const uint32_t *words, uint32_t n)
 {
     uint32_t i;
     int r = 0;
-    if ((addr & 3u) != 0u || s_map.base == 0u || addr < s_map.base ||
+    if (s_erasing != 0u || (addr & 3u) != 0u || s_map.base == 0u || addr < s_map.base ||
         addr + 4u * n > s_map.base + BOARD_PARAM_SECTORS * BOARD_PARAM_SECTOR_BYTES) {
         return -1;
     }

@@ -127,7 +127,12 @@ int abc_hal_param_erase(uint32_t s)
     if (s >= ABC_HAL_PARAM_SECTORS) {
         return -1;
     }
-    return board_flash_erase_param(s);
+    return board_flash_erase_start(s);
+}
+
+int abc_hal_param_busy(void)
+{
+    return board_flash_poll();
 }
 
 int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)

@@ -90,9 +90,15 @@ uint32_t abc_hal_param_sector_size(void);
 /* Copy n bytes at byte offset off of sector s into buf; 0, or < 0 when out of range. */
 int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n);
 
-/* Erase sector s (every byte 0xFF). Blocks until done (STM32: up to seconds for 128 KB; the port keeps
- * the watchdog from firing meanwhile); 0, or < 0 on a flash error. */
+/* Start erasing sector s (every byte 0xFF); 0 when started, < 0 when refused (or an erase runs). It is
+ * over when abc_hal_param_busy() no longer returns 1. STM32: 1-2 s for 128 KB; in a bank of its own the
+ * code runs on meanwhile, in the code's bank the core stalls until it ends (the port keeps the watchdog
+ * from firing); host port: done at once. Nothing else may touch the sectors until it is over. */
 int abc_hal_param_erase(uint32_t s);
+
+/* 1 while an erase runs; 0 when none does (it ended well, or none was started); < 0 once, when the
+ * erase that just ended failed. Polls the flash and ends the erase (lock, caches); main loop only. */
+int abc_hal_param_busy(void);
 
 /* Program n 32-bit words at byte offset off (a multiple of 4) of sector s, in order, into erased
  * flash; 0, or < 0 on a flash error. */

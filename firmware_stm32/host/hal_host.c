@@ -177,6 +177,11 @@ int abc_hal_param_erase(uint32_t s)
     return 0;
 }
 
+int abc_hal_param_busy(void)
+{
+    return 0;                                   /* the erase above is done when it returns */
+}
+
 int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)
 {
     uint32_t i, k;

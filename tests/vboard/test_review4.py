@@ -368,3 +368,80 @@ def test_an_unknown_flash_map_refuses_the_log(elf):
             and m.param_id == "GATE_NOISE_M"][-1] == 0.006
     assert [w for _, _, w in b.flash.busy if w != "option bytes"] == [] and b.flash.programs == 0
     assert b.board_diag()["init_errors"] == 0
+
+
+# ---- item 6: the erase does not stop the superloop where the log has a bank of its own --------------------
+
+LSI_MAX_HZ = 47_000             # DS9405: the LSI's maximum, the watchdog's shortest timeout (340 ms)
+
+
+def test_erase_in_bank_2_loses_no_uplink_byte(elf, tmp_path):
+    """A 1 MB part with DB1M, the flash at DS9405's maximum (2 s a 128 KB sector) and the fastest LSI: a
+    PARAM_SET that needs a sector erase starts it in bank 2 and returns; the superloop goes on (sensor, control
+    steps, telemetry, the watchdog refreshed at its own timeout, nothing stretched) and polls BSY. 320 bytes
+    of uplink (ten PARAM_REQUEST_READs, more than the 128-byte RX ring) sent during the erase are all read and
+    answered, none overrun; a second PARAM_SET during the erase is applied and answered at once, and the record
+    written after the erase holds it. The blocking erase (the old flash.c) kept the superloop in its BSY loop
+    for the 2 s: the ring filled and the rest of the burst was lost."""
+    from pymavlink.dialects.v20 import common as m2
+    from codegen.profile import load_profile
+    from host.plant import load_plant
+    from host.vboard.clock import ParamFlash
+    from host.vboard.loop import ElfLoop, telem_counters
+
+    f = tmp_path / "flash.bin"
+    _full_sector_log(f)
+    lp = ElfLoop(load_profile(), load_plant(), 0.5, elf,
+                 board_args={"param_file": f, "flash_kb": 1024, "db1m": True, "flash_timing": "max",
+                             "lsi_hz": LSI_MAX_HZ})
+    lp.boot()
+    lp.run_until_us(4_000_000)
+    b = lp.board
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    disarm = m2.MAVLink_command_long_message(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    b.usart.give(disarm.pack(gcs) + m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9).pack(gcs))
+    b.wait_for(lambda: [x for x in b.flash.busy if x[2].startswith("erase")], 1_000_000, "the erase")
+    (t0, t1, what), = [x for x in b.flash.busy if x[2].startswith("erase")]
+    assert what == "erase sector 19" and (t1 - t0) / PS_PER_MS == 2000.0
+    n_tx, loops0, d0, ore0 = len(b.usart.tx_bytes), b.loop_entries, b.board_diag(), b.usart.rx_overruns
+    rx0 = telem_counters(b)["rx_frames"]
+    reads = b"".join(m2.MAVLink_param_request_read_message(1, 1, b"", k).pack(gcs) for k in range(10))
+    assert len(reads) > 128
+    b.usart.give(reads + m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.007, 9).pack(gcs))
+    lp.run_until_us(t1 / 1e6 - 100_000)                     # still erasing
+    pv = _sent(b, n_tx, "PARAM_VALUE")
+    d, frames = b.board_diag(), telem_counters(b)["rx_frames"] - rx0
+    print(f"\nerase 2000 ms in bank 2: {b.loop_entries - loops0} superloop passes during it, {len(reads)} uplink "
+          f"bytes in {frames} frames read, {len(pv)} PARAM_VALUEs, {b.usart.rx_overruns - ore0} overruns; "
+          f"watchdog slack {b.iwdg.min_slack_ps / PS_PER_MS:.0f} ms")
+    assert b.flash.bsy_until > b.m.now_ps()                 # the erase still runs
+    assert frames == 11                                      # every frame of the burst read
+    assert b.usart.rx_overruns == ore0 and d["uart_rx_dropped"] == d0["uart_rx_dropped"]
+    assert [round(m.param_value, 6) for m in pv if m.param_id == "GATE_NOISE_M"][-1] == 0.007   # the second set
+    assert b.loop_entries - loops0 > 1000                     # the superloop ran (1 kHz) through the erase
+    assert not [s for s in b.m.stalls if s[1] > t0 and s[1] - s[0] > 10**9]   # no stall of the erase's length
+    lp.run_until_us(t1 / 1e6 + 4_000_000)
+    assert set(range(10)) <= {m.param_index for m in _sent(b, n_tx, "PARAM_VALUE")}   # every read answered (paced)
+    assert b.m.reset_log == [] and b.iwdg.expiries == 0
+    assert b.iwdg.timeout_ps() < 400 * PS_PER_MS              # never stretched (340 ms at 47 kHz)
+    raw = f.read_bytes()[ParamFlash.SECTOR:]
+    magic, seq, n = struct.unpack("<3I", raw[:12])
+    assert magic >> 16 == 0xA5C0                              # the record, after the erase, in sector 19
+    i_noise = _noise_index()
+    assert round(struct.unpack("<f", raw[12 + 4 * i_noise:16 + 4 * i_noise])[0], 6) == 0.007
+    assert b.flash.cache_resets and b.flash.erases == 1
+
+
+def _sent(b, start, kind):
+    """The frames of type kind the image sent from byte `start` of its USART output (which may be inside a frame)."""
+    from pymavlink.dialects.v20 import common as m2
+
+    rx = m2.MAVLink(None)
+    rx.robust_parsing = True
+    return [m for m in rx.parse_buffer(bytes(b.usart.tx_bytes[start:])) or [] if m.get_type() == kind]
+
+
+def _noise_index():
+    from codegen.contract import PARAMS
+
+    return [q.name for q in PARAMS].index("GATE_NOISE_M")
