@@ -29,6 +29,8 @@ extern "C" {
 #define ABC_HAL_FLAG_INIT_ERROR     (1u << 2)  /* a peripheral failed to initialise          */
 #define ABC_HAL_FLAG_FAULT_RESET    (1u << 3)  /* the last reset was made by a fault handler
                                                 * (STM32: stack guard, HardFault, clock security) */
+#define ABC_HAL_FLAG_PARAM_MAP      (1u << 4)  /* no parameter flash: the part's flash map is
+                                                * unknown (STM32: F_SIZE, DB1M), nothing stored */
 
 typedef struct {
     uint32_t flags;            /* ABC_HAL_FLAG_*                                        */
@@ -77,8 +79,9 @@ void abc_hal_status(abc_hal_status_t *out);
 void abc_hal_idle(void);
 
 /* ---- parameter storage: ABC_HAL_PARAM_SECTORS erasable sectors kept apart from the code ----
- * STM32F429: flash sectors 10 and 11 (128 KB each at 0x080C0000 and 0x080E0000, outside the image's
- * region in the linker script); host port and virtual board: a file. Main loop only. */
+ * STM32F429: two 128 KB flash sectors chosen from the part's flash map, in bank 2 where there is one
+ * (board.h), outside the image's region in the linker script; a size of 0 when the map is unknown
+ * (every access refuses, ABC_HAL_FLAG_PARAM_MAP); host port: a file. Main loop only. */
 #define ABC_HAL_PARAM_SECTORS 2u
 
 /* Bytes per sector (a multiple of 4). */
@@ -87,9 +90,15 @@ uint32_t abc_hal_param_sector_size(void);
 /* Copy n bytes at byte offset off of sector s into buf; 0, or < 0 when out of range. */
 int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n);
 
-/* Erase sector s (every byte 0xFF). Blocks until done (STM32: up to seconds for 128 KB; the port keeps
- * the watchdog from firing meanwhile); 0, or < 0 on a flash error. */
+/* Start erasing sector s (every byte 0xFF); 0 when started, < 0 when refused (or an erase runs). It is
+ * over when abc_hal_param_busy() no longer returns 1. STM32: 1-2 s for 128 KB; in a bank of its own the
+ * code runs on meanwhile, in the code's bank the core stalls until it ends (the port keeps the watchdog
+ * from firing); host port: done at once. Nothing else may touch the sectors until it is over. */
 int abc_hal_param_erase(uint32_t s);
+
+/* 1 while an erase runs; 0 when none does (it ended well, or none was started); < 0 once, when the
+ * erase that just ended failed. Polls the flash and ends the erase (lock, caches); main loop only. */
+int abc_hal_param_busy(void);
 
 /* Program n 32-bit words at byte offset off (a multiple of 4) of sector s, in order, into erased
  * flash; 0, or < 0 on a flash error. */

@@ -14,14 +14,15 @@ from .core import PS, Machine, Stop
 from .elf import VBoardError, load_image
 from .af_table import af_for
 from .i2c import I2C, BusFaults, SensorBridge
-from .clock import PWR, RCC, FlashIface, ParamFlash
-from .core import PARAM
-from .periph import GPIO, IWDG, TIM
+from .clock import PWR, RCC, FlashIface, FlashMap, ParamFlash
+from .periph import GPIO, IWDG, TIM, TIM11
 from .scs import DBGMCU, SCS
 from .usart import USART
 
 # what `make firmware` writes, under the working directory (as the CLI says)
 DEFAULT_ELF = Path("build") / "firmware" / "abc-depth.elf"
+# the OpenOCD handlers that keep the ESC line safe in a debug halt (issue 24 item 4; debug_halt(script=...))
+ESC_HALT_SCRIPT = firmware_dir() / "debug" / "esc_halt.cfg"
 BOARD_CONFIG = firmware_dir() / "board" / "board_config.h"
 G = 9.80665
 
@@ -43,11 +44,13 @@ class VirtualBoard:
     def __init__(self, elf: str | Path = DEFAULT_ELF, water=None, sensor_model: str = "30BA",
                  lsi_hz: int = 32_000, hse_hz: int = 8_000_000, omit: tuple = (), hse_ok: bool = True,
                  hsi_hz: int = 16_000_000, hw_watchdog: bool = False, param_file=None,
-                 uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1, flash_timing="typ"):
+                 uid: bytes = b"ABCDEPTHVBRD", cpi: int = 1, flash_timing="typ",
+                 bor_lev: int = 0b11, flash_kb: int = 1024, db1m: bool = False):
         from host.ms5837_model import MS5837Model
 
         self.image = load_image(elf)
-        m = self.m = Machine(self.image)
+        self.flash_map = fmap = FlashMap(flash_kb, db1m)   # the part's flash: F_SIZE, DB1M (clock.py)
+        m = self.m = Machine(self.image, flash_bytes=flash_kb * 1024, param=fmap.param)
         m.set_cpi(cpi)                            # cycles per instruction (core.py Machine.set_cpi)
         self.scs = SCS(m)
         m.map_periph(0xE000E000, 0x1000, self.scs)
@@ -56,16 +59,19 @@ class VirtualBoard:
         self.rcc = RCC(m, hse_hz=hse_hz, lsi_hz=lsi_hz, hsi_hz=hsi_hz, hse_ok=hse_ok)
         m.map_periph(0x40023800, 0x400, self.rcc)
         self.param_flash = ParamFlash(param_file)
-        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash, timing=flash_timing)
+        self.flash = FlashIface(m, self.rcc, hw_watchdog=hw_watchdog, param=self.param_flash, timing=flash_timing,
+                                 bor_lev=bor_lev, fmap=fmap)
         self.param_flash.iface = self.flash
         m.map_periph(0x40023C00, 0x400, self.flash)
-        for off in range(0, PARAM[1], 0x1000):    # the parameter sectors: reads and programming through the model
-            m.map_periph(PARAM[0] + off, 0x1000, self.param_flash.page(off))
+        if fmap.param is not None:                # the parameter sectors: reads and programming through the model
+            for off in range(0, fmap.param[1], 0x1000):
+                m.map_periph(fmap.param[0] + off, 0x1000, self.param_flash.page(off))
         # the 96-bit unique device id (RM0090 39.1, 0x1FFF7A10): a fixed, documented value on the virtual board
         if len(uid) != 12:
             raise ValueError("uid: 12 bytes")
         m.uc.mem_map(0x1FFF7000, 0x1000, m.U.UC_PROT_READ)
         m.uc.mem_write(0x1FFF7A10, bytes(uid))
+        m.uc.mem_write(0x1FFF7A22, flash_kb.to_bytes(2, "little"))   # F_SIZE, KB (RM0090 39.2)
         self.pwr = PWR(m, self.rcc)
         m.map_periph(0x40007000, 0x400, self.pwr)
         self.gpio = [GPIO(m, self.rcc, n) for n in range(11)]
@@ -74,6 +80,8 @@ class VirtualBoard:
         self.tim = {n: TIM(m, self.rcc, n, n - 2) for n in (2, 3, 4, 5)}
         for n, t in self.tim.items():
             m.map_periph(0x40000000 + 0x400 * (n - 2), 0x400, t)
+        self.tim11 = TIM11(m, self.rcc)             # the crystal check's capture of HSE_RTC (clock.c)
+        m.map_periph(0x40014800, 0x400, self.tim11)
         self.iwdg = IWDG(m, self.rcc, hw=hw_watchdog)
         m.map_periph(0x40003000, 0x400, self.iwdg)
         self.water = water or (lambda: (101325.0, 1500))
@@ -93,6 +101,7 @@ class VirtualBoard:
         tim3_af = af_for("PA6", "TIM3_CH1")           # DS9405 table 12 (af_table.py)
         self.tim[3].pin_ok = lambda: ga.mode(6) == 2 and ga.af(6) == tim3_af
         ga.on_config.append(lambda: (self.tim[3].sync(), self.tim[3]._record()))   # PA6 taken from (or given to) the timer
+        self.debug_env: dict = {}                 # the debugger script's globals (debug_script.py)
         self.t_main = None
         self.loop_entries = 0
         self.hang_next = False
@@ -124,31 +133,53 @@ class VirtualBoard:
         """The crystal stops at emulated time t_us (RCC.fail_hse: CSS, NMI, switch to HSI)."""
         self.m.at(int(t_us * 1e6), self.rcc.fail_hse)
 
-    def debug_halt(self, dur_us: float) -> None:
+    def debug_halt(self, dur_us: float, script=None, script_delay_us: float = 0.0) -> None:
         """A debugger halts the core for dur_us (C_HALT): no instructions run, time and the bus go on.
-        DBGMCU_APB1_FZ decides what stops with it (RM0090 38.16.4): DBG_TIMx_STOP freezes TIM2..5,
-        DBG_IWDG_STOP the watchdog; everything else runs (SysTick stops with the core, ARMv7-M C1.6.1:
-        its wraps pend at most one tick)."""
+        DBGMCU_APB1_FZ decides what stops with it (RM0090 38.16.4): DBG_TIMx_STOP freezes TIM2..5 (the count
+        stops and the output keeps its level: TIM.freeze), DBG_IWDG_STOP the watchdog (as set at the halt);
+        everything else runs (SysTick stops with the core, ARMv7-M C1.6.1: its wraps pend at most one tick).
+        `script`: the debugger's OpenOCD event handlers (debug_script.py, e.g. ESC_HALT_SCRIPT), "halted" run
+        script_delay_us after the halt (OpenOCD sees a breakpoint's halt at its next poll), "resumed" at the end;
+        a timer whose DBG_TIMx_STOP they change freezes or runs from then on."""
+        from . import debug_script
+
         m = self.m
         t0, dur = m.now_ps(), int(dur_us * 1e6)
+        handlers = debug_script.load(script) if script is not None else None
         fz = self.dbgmcu.regs[0x8]
-        frozen = [t for n, t in self.tim.items() if fz >> (n - 2) & 1]
-        for t in frozen:
-            t.debug_halt(t0, dur)
+        for n, t in self.tim.items():
+            if fz >> (n - 2) & 1:
+                t.freeze(t0)
         if fz >> 12 & 1 and self.iwdg.running and self.iwdg.deadline is not None:
             self.iwdg.deadline += dur
         t_end = t0 + dur
-        while True:
-            t_next = m.next_event_t()
-            if t_next is None or t_next > t_end:
-                break
-            m.skip_to(t_next)
-            m._dispatch_due()
-            if m._reset_req:
-                break
-        m.skip_to(t_end)
-        for t in frozen:
-            t.debug_resume(m.now_ps())
+        t_script = min(t_end, t0 + int(script_delay_us * 1e6)) if handlers else None
+
+        def advance(t_to):
+            while not m._reset_req:
+                t_next = m.next_event_t()
+                if t_next is None or t_next > t_to:
+                    break
+                m.skip_to(t_next)
+                m._dispatch_due()
+            m.skip_to(t_to)
+
+        if handlers:
+            advance(t_script)
+            if not m._reset_req:
+                debug_script.run(handlers["halted"], self, self.debug_env)
+                fz = self.dbgmcu.regs[0x8]
+                for n, t in self.tim.items():                  # the freeze as the handlers left it
+                    if fz >> (n - 2) & 1:
+                        if not t.halted:
+                            t.freeze(m.now_ps())
+                    else:
+                        t.unfreeze(m.now_ps())
+        advance(t_end)
+        for t in self.tim.values():
+            t.unfreeze(m.now_ps())
+        if handlers:
+            debug_script.run(handlers["resumed"], self, self.debug_env)
 
     # ---- running -------------------------------------------------------------------------------
     @property
@@ -157,6 +188,144 @@ class VirtualBoard:
 
     def run_us(self, t_end_us: float) -> None:
         self.m.run_until(int(t_end_us * 1e6))
+
+    def wait_for(self, done, max_us: float, what: str, step_us: float = 100.0) -> None:
+        """Run the board until done() holds (checked every step_us of board time); VBoardError after max_us."""
+        t_end = self.t_us + max_us
+        while not done():
+            if self.t_us >= t_end:
+                raise VBoardError(f"{what}: not within {max_us:g} µs of board time")
+            self.run_us(min(t_end, self.t_us + step_us))
+
+    # ---- a debugger's access over SWD: bus reads, function calls, the thread parked ----------------
+    CALL_TRAP = 0x2002FF40            # a called function returns here (`b .`); above the image's RAM, as HANG_ADDR
+    PARK_ADDR = 0x2002FF50            # the parked thread idles here (`wfi; b.n PARK_ADDR`)
+
+    def peek(self, addr: int) -> int:
+        """The 32-bit word at addr as a debugger reads it over the bus: memory, or the register its model holds.
+        A register whose read has a side effect on the silicon (USART DR, I2C SR2, SysTick CSR's COUNTFLAG)
+        has it here too; the model's poll-loop shortcuts (time skipped on repeated status reads) do not act."""
+        m = self.m
+        page = m._pages.get(addr & ~0xFFF)
+        if page is None:
+            try:
+                return m.read_u32(addr)
+            except m.U.UcError:
+                raise VBoardError(f"peek 0x{addr:08x}: nothing mapped there") from None
+        ent = page[(addr & 0xFFF) >> 10]
+        if ent is None:
+            raise VBoardError(f"peek 0x{addr:08x}: no register model there")
+        model, base = ent
+        m.debug_access = True
+        try:
+            return model.read((addr & 0xFFF) - base, 4) & 0xFFFFFFFF
+        except Stop as s:
+            raise VBoardError(f"peek 0x{addr:08x}: {s.kind} {s.detail}") from None
+        finally:
+            m.debug_access = False
+
+    def poke(self, addr: int, value: int) -> None:
+        """A 32-bit write as a debugger makes it over the bus: memory, or the register model at addr."""
+        m = self.m
+        page = m._pages.get(addr & ~0xFFF)
+        if page is None:
+            try:
+                m.write_u32(addr, value)
+            except m.U.UcError:
+                raise VBoardError(f"poke 0x{addr:08x}: nothing mapped there") from None
+            return
+        ent = page[(addr & 0xFFF) >> 10]
+        if ent is None:
+            raise VBoardError(f"poke 0x{addr:08x}: no register model there")
+        model, base = ent
+        m.debug_access = True
+        try:
+            model.write((addr & 0xFFF) - base, 4, int(value) & 0xFFFFFFFF)
+        except Stop as s:
+            raise VBoardError(f"poke 0x{addr:08x}: {s.kind} {s.detail}") from None
+        finally:
+            m.debug_access = False
+
+    def call(self, name: str, *args: int, primask: bool = False, max_us: float = 1_000_000.0) -> int:
+        """Call the image's function `name` with up to four word arguments, as a debugger does (GDB's `call`):
+        the thread's registers are saved, r0-r3 = args, LR = CALL_TRAP, SP below the thread's, PRIMASK as
+        given; the board runs (time, peripherals and interrupts go on) until the function returns; the thread's
+        registers are restored and r0 is returned (as an unsigned word). VBoardError when it has not returned
+        within max_us of board time, or when the board reset meanwhile (then nothing is restored)."""
+        if len(args) > 4:
+            raise VBoardError(f"call {name}: at most 4 arguments (got {len(args)})")
+        if name not in self.image.symbols:
+            raise VBoardError(f"call {name}: no such function in {self.image.path.name}")
+        self._done = False
+        self._trap_code(self.CALL_TRAP, b"\xfe\xe7", lambda: (setattr(self, "_done", True), self.m.request_halt()))
+        return self._borrow(self.image.func_range(name)[0], args, lambda: self._done, max_us, f"call {name}",
+                            primask)
+
+    def park(self, done, max_us: float, what: str = "park") -> None:
+        """The thread idles in WFI (a debugger's call of `for (;;) __WFI();` with PRIMASK clear) while the
+        interrupts and peripherals run, until done() holds (checked every 100 µs of board time); then the thread
+        goes on where it was. The superloop does not run meanwhile (nor refresh the watchdog)."""
+        self._trap_code(self.PARK_ADDR, b"\x30\xbf\xfd\xe7", None)
+        self._borrow(self.PARK_ADDR, (), done, max_us, what, False)
+
+    def _trap_code(self, addr: int, code: bytes, on_hit) -> None:
+        m = self.m
+        ebss = self.image.symbols.get("_ebss", (0, 0))[0]
+        if ebss > addr:
+            raise VBoardError(f"{self.image.path.name}: its RAM reaches 0x{ebss:08x}, over the debugger's 0x{addr:08x}")
+        m.uc.mem_write(addr, code)
+        hooked = getattr(self, "_traps", None)
+        if hooked is None:
+            hooked = self._traps = {}
+        if addr not in hooked:
+            hooked[addr] = None
+            if code[:2] == b"\x30\xbf":                       # a WFI: the core model's sleep applies to it
+                m.wfi_addrs.add(addr)
+                m.add_code_hook(addr, m._on_wfi)
+            else:
+                m.add_code_hook(addr, lambda: hooked[addr] and hooked[addr]())
+        if on_hit is not None:
+            hooked[addr] = on_hit
+
+    def _borrow(self, pc: int, args, done, max_us: float, what: str, primask: bool):
+        m, A, uc = self.m, self.m.A, self.m.uc
+        t_thread = self.t_us + 10_000.0
+        while m.active:                       # an interrupt handler is running: let it return first
+            if self.t_us >= t_thread:
+                raise VBoardError(f"{what}: the core stays in exception {m.active[-1][0]} (not Thread mode) "
+                                  "for 10 ms of board time")
+            self.run_us(self.t_us + 1.0)
+        names = [f"R{i}" for i in range(13)] + ["SP", "LR", "PC", "XPSR", "PRIMASK", "BASEPRI", "FPSCR"] + \
+            [f"S{i}" for i in range(32)]
+        ids = [getattr(A, f"UC_ARM_REG_{n}") for n in names]
+        saved = [uc.reg_read(i) for i in ids]
+        sleeping, resets = m.sleeping, m.resets
+        sp = saved[13]
+        for k, v in enumerate(args):
+            uc.reg_write(getattr(A, f"UC_ARM_REG_R{k}"), int(v) & 0xFFFFFFFF)
+        uc.reg_write(A.UC_ARM_REG_SP, (sp - 8) & ~7)
+        uc.reg_write(A.UC_ARM_REG_LR, self.CALL_TRAP | 1)
+        uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
+        uc.reg_write(A.UC_ARM_REG_PRIMASK, int(bool(primask)))
+        uc.reg_write(A.UC_ARM_REG_BASEPRI, 0)
+        uc.reg_write(A.UC_ARM_REG_PC, pc | 1)
+        m.sleeping = False
+        t_end = self.t_us + max_us
+        try:
+            while not done():
+                if m.resets != resets:
+                    cause = m.reset_log[-1][1] if m.reset_log else "?"
+                    raise VBoardError(f"{what}: the board reset ({cause}) before it was done")
+                if self.t_us >= t_end:
+                    raise VBoardError(f"{what}: not done within {max_us:g} µs of board time")
+                self.run_us(min(t_end, self.t_us + 100.0))
+            r0 = uc.reg_read(A.UC_ARM_REG_R0)
+        finally:
+            if m.resets == resets:
+                for i, v in zip(ids, saved):
+                    uc.reg_write(i, v)
+                m.sleeping = sleeping
+        return r0 & 0xFFFFFFFF
 
     # ---- the firmware's RAM (debug info: what a debugger would read over SWD) -------------------------
     def app_field(self, name: str, signed: bool = True) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .core import Stop
+from .elf import VBoardError
 from .periph import Reg
 
 HPRE = {8: 2, 9: 4, 10: 8, 11: 16, 12: 64, 13: 128, 14: 256, 15: 512}
@@ -132,7 +133,11 @@ class RCC(Reg):
             if self.regs[0] & (1 << 24):
                 self.note("RCC_PLLCFGR written while the PLL is on (RM0090 6.3.2)")
                 return
-            self.regs[4] = value & 0x0F437FFF
+            # bits 31:28, 23, 21:18 and 15 are reserved, kept at their reset value (0x24003010 has bit 29 set)
+            if value & 0xF0BC8000 != 0x20000000:
+                self.note(f"RCC_PLLCFGR reserved bits written 0x{value & 0xF0BC8000:08x}, not their reset value "
+                          "0x20000000 (RM0090 6.3.2: keep at reset value)")
+            self.regs[4] = (value & 0x0F437FFF) | 0x20000000
         elif off == 0x08:
             sw = value & 3
             ready = {0: True, 1: self.hse_rdy, 2: self.pll_rdy}.get(sw, False)
@@ -199,9 +204,66 @@ class RCC(Reg):
             self.pll_rdy = True
 
 
+class FlashMap:
+    """The part's flash organisation (RM0090 3.3, tables 5-7): `kb` (F_SIZE at 0x1FFF7A22, RM0090 39.2) and the
+    DB1M option bit (1 MB parts only). Banks of sectors 16 KB x 4, 64 KB, 128 KB x 7 (a 1 MB bank) from their
+    base; FLASH_CR.SNB numbers bank 1's sectors 0-11 as 0-11 and bank 2's sectors 12-23 as 16-27 (RM0090 3.9.7):
+      512 KB:          one bank, sectors 0-7 (STM32F429xE): no room for the parameter log
+      1 MB, DB1M = 0:  one bank, sectors 0-11; the log's sectors 10, 11 (0x080C0000) share the code's bank
+      1 MB, DB1M = 1:  bank 1 sectors 0-7, bank 2 sectors 12-19 from 0x08080000; the log in 18, 19 (0x080C0000)
+      2 MB:            bank 1 sectors 0-11, bank 2 sectors 12-23 from 0x08100000; the log in 22, 23 (0x081C0000)
+    `sectors`: snb -> (address, bytes, bank); `log`: the two SNBs whose 256 KB the ParamFlash keeps, or None."""
+
+    SIZES = [16, 16, 16, 16, 64] + [128] * 7
+
+    def __init__(self, kb: int = 1024, db1m: bool = False):
+        if kb not in (512, 1024, 2048):
+            raise VBoardError(f"flash_kb: 512, 1024 or 2048 (the STM32F42x flash sizes modelled; got {kb!r})")
+        self.kb, self.db1m = kb, bool(db1m)
+        self.sectors = {}
+        if kb == 512:
+            self._bank(0, 0x08000000, 8, 1)
+        elif kb == 1024 and not self.db1m:
+            self._bank(0, 0x08000000, 12, 1)
+        elif kb == 1024:
+            self._bank(0, 0x08000000, 8, 1)
+            self._bank(16, 0x08080000, 8, 2)
+        else:
+            self._bank(0, 0x08000000, 12, 1)
+            self._bank(16, 0x08100000, 12, 2)
+        if kb == 512:
+            self.log = None
+        else:
+            top = sorted(self.sectors)[-2:]                   # the last two 128 KB sectors of the last bank
+            self.log = tuple(top)
+        self.dual = kb == 2048 or (kb == 1024 and self.db1m)
+
+    def _bank(self, snb0, base, n, bank):
+        a = base
+        for k in range(n):
+            self.sectors[snb0 + k] = (a, self.SIZES[k] * 1024, bank)
+            a += self.SIZES[k] * 1024
+
+    @property
+    def param(self):
+        """(base, bytes) of the log's two sectors, or None."""
+        return (self.sectors[self.log[0]][0], 2 * 128 * 1024) if self.log else None
+
+    def describe(self) -> str:
+        if self.kb == 1024:
+            return f"1 MB, DB1M = {int(self.db1m)}"
+        return "2 MB" if self.kb == 2048 else "512 KB"
+
+    def bank_of(self, addr: int) -> int:
+        for a, size, bank in self.sectors.values():
+            if a <= addr < a + size:
+                return bank
+        return 0
+
+
 class FlashIface(Reg):
     """Embedded flash interface, RM0090 section 3.9: ACR (LATENCY, PRFTEN, ICEN, DCEN, ICRST, DCRST), OPTCR
-    read-only, and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
+    and OPTKEYR (the option bytes: BOR_LEV, WDG_SW; RM0090 3.7), and erase/program of the parameter sectors (`param`, a ParamFlash): KEYR (KEY1 then KEY2
     unlocks CR; a wrong key locks it until reset and is a bus error: the run stops), SR (EOP, OPERR,
     WRPERR, PGAERR, PGPERR, PGSERR rc_w1; BSY), CR (PG, SER, SNB, PSIZE, STRT, EOPIE, ERRIE, LOCK).
     STRT with SER erases sector SNB (sectors 10 and 11 only: an erase of the image's sectors stops the
@@ -216,10 +278,15 @@ class FlashIface(Reg):
     TIMING = {"typ": {"program_us": 16.0, "erase_128k_us": 1_000_000.0},
               "max": {"program_us": 100.0, "erase_128k_us": 2_000_000.0}}
 
-    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ"):
+    OPTKEY1, OPTKEY2 = 0x08192A3B, 0x4C5D6E7F
+    # the option-byte write (OPTSTRT until BSY clears): RM0090 3.7.2 gives no time; this model's assumption
+    OPT_US = 20_000.0
+
+    def __init__(self, m, rcc, hw_watchdog=False, param=None, timing="typ", bor_lev=0b11, fmap=None):
         super().__init__(m)
         rcc.flash = self
         self.param = param
+        self.map = fmap if fmap is not None else FlashMap()
         if isinstance(timing, str):
             if timing not in self.TIMING:
                 raise ValueError(f"flash_timing: 'typ', 'max' or a dict of program_us, erase_128k_us (got {timing!r})")
@@ -228,7 +295,15 @@ class FlashIface(Reg):
         self.busy = []                  # (t_start_ps, t_end_ps, what) of every operation: BSY set in between
         # OPTCR as loaded from the option bytes (RM0090 3.9.10): reset value 0x0FFFAAED, WDG_SW
         # (bit 5) 0 when the hardware watchdog option is programmed
-        self.optcr = 0x0FFFAAED & ~(0x20 if hw_watchdog else 0)
+        # bits 3:2 BOR_LEV: 11 (off) from the factory, 00 level 3 (RM0090 3.7.1, 3.9.10). The option bytes
+        # themselves (`opt_bytes`) keep across resets; OPTCR is reloaded from them at every reset with
+        # OPTLOCK set, and an OPTSTRT programs them from OPTCR (RM0090 3.7.2). `opt_writes`: (t_ps, value)
+        if not 0 <= bor_lev <= 3:
+            raise ValueError(f"bor_lev: 0..3, the FLASH_OPTCR BOR_LEV bits (got {bor_lev!r})")
+        # bit 30 DB1M: the 1 MB part in two banks (RM0090 3.9.10)
+        self.opt_bytes = (0x0FFFAAED & ~(0x20 if hw_watchdog else 0) & ~0xC) | (bor_lev << 2) | \
+            ((1 << 30) if self.map.db1m else 0)
+        self.opt_writes = []
         self.reset("power-on")
 
     def reset(self, cause):
@@ -239,6 +314,8 @@ class FlashIface(Reg):
         self.erases = self.programs = 0
         self.bsy_until = 0              # ps: BSY reads 1 until then
         self.cache_resets = []          # (t_ps, "I" or "D"): ICRST/DCRST set with the cache off
+        self.optcr = self.opt_bytes | 0x1          # OPTLOCK set (its reset value)
+        self._optkey = 0
         self.m.set_cpi(ws=0)
 
     def read(self, off, size):
@@ -271,6 +348,21 @@ class FlashIface(Reg):
                 raise Stop("FLASH_KEYR wrong key sequence (bus error, CR locked until reset)", m.pc,
                            m.image.symbolize(m.pc), f"0x{value:08x}")
             return
+        if off == 0x08:                 # OPTKEYR
+            if self._optkey == 0 and value == self.OPTKEY1:
+                self._optkey = 1
+            elif self._optkey == 1 and value == self.OPTKEY2:
+                self._optkey = 0
+                self.optcr &= ~0x1
+            else:
+                self._optkey = -1
+                m = self.m
+                raise Stop("FLASH_OPTKEYR wrong key sequence (bus error, OPTCR locked until reset)", m.pc,
+                           m.image.symbolize(m.pc), f"0x{value:08x}")
+            return
+        if off == 0x14:                 # OPTCR
+            self._write_optcr(value)
+            return
         if off == 0x0C:                 # SR: rc_w1
             self.sr &= ~(value & 0xF3)
             return
@@ -285,13 +377,17 @@ class FlashIface(Reg):
                 self.cr &= ~(1 << 16)
                 if self.cr & 0x2:       # SER
                     snb = (self.cr >> 3) & 0x1F
-                    if self.param is None or snb not in (10, 11):
-                        m = self.m
+                    m = self.m
+                    if snb not in self.map.sectors:
+                        raise Stop(f"FLASH erase of a sector this part does not have ({self.map.describe()})", m.pc,
+                                   m.image.symbolize(m.pc), f"SNB {snb}")
+                    if self.param is None or self.map.log is None or snb not in self.map.log:
                         raise Stop("FLASH erase of a sector outside the parameter sectors", m.pc,
                                    m.image.symbolize(m.pc), f"SNB {snb}")
-                    self.param.erase(snb - 10)
+                    self.param.erase(self.map.log.index(snb))
                     self.erases += 1
-                    self._operation(self.erase_us, f"erase sector {snb}")
+                    self._operation(self.erase_us, f"erase sector {snb - 4 if snb >= 16 else snb}",
+                                    self.map.sectors[snb][2])
             return
         if off != 0:
             self.bad("write", off, value)
@@ -310,6 +406,26 @@ class FlashIface(Reg):
         # the wait states count on every instruction while the ART instruction cache is off
         self.m.set_cpi(ws=0 if value & (1 << 9) else value & 0xF)
 
+    def _write_optcr(self, value):
+        """OPTCR (RM0090 3.9.10): ignored while OPTLOCK is set; OPTLOCK written 1 locks it again; OPTSTRT
+        programs the option bytes from it (BSY meanwhile, the core stalled as for any flash operation). A change
+        of RDP away from 0xAA (read protection: level 2 is irreversible) stops the run."""
+        m = self.m
+        if self.optcr & 0x1:
+            self.note("FLASH_OPTCR written while OPTLOCK is set (RM0090 3.7.2: ignored)")
+            return
+        if m.now_ps() < self.bsy_until:
+            self.note("FLASH_OPTCR written while BSY (RM0090 3.7.2: check BSY first)")
+        self.optcr = (value & 0xCFFFFFFF) | (self.optcr & 0x30000000)   # bits 29:28 reserved
+        if value & 0x2:                 # OPTSTRT
+            if (value >> 8) & 0xFF != (self.opt_bytes >> 8) & 0xFF:
+                raise Stop("FLASH option bytes: RDP changed (read protection)", m.pc, m.image.symbolize(m.pc),
+                           f"RDP 0x{(value >> 8) & 0xFF:02x}")
+            self.optcr &= ~0x2
+            self.opt_bytes = self.optcr & ~0x3
+            self.opt_writes.append((m.now_ps(), self.opt_bytes))
+            self._operation(self.OPT_US, "option bytes")
+
     def program(self, addr_off: int, size: int, value: int) -> None:
         """A write of `size` bytes at `addr_off` into the parameter sectors (ParamFlash forwards it)."""
         if self.cr & 0x80000000 or not self.cr & 0x1:
@@ -321,23 +437,30 @@ class FlashIface(Reg):
             return
         self.param.program(addr_off, size, value)
         self.programs += 1
-        self._operation(self.program_us, "program")
+        self._operation(self.program_us, "program", self.map.bank_of(self.map.param[0] + addr_off))
 
-    def _operation(self, dur_us, what):
+    def _operation(self, dur_us, what, bank=1):
         """An erase or program of dur_us: BSY set meanwhile (RM0090 3.9.5); EOP at the end only with EOPIE
         (RM0090 3.9.5: "set only if the end of operation interrupts are enabled"). The core stalls on every
-        fetch from the bank being written (RM0090 3.5.3, 3.5.4): the parameter sectors are in bank 1 with the
-        code on the 1 MB single-bank part, so no instruction runs until the operation ends."""
+        fetch from the bank being written (RM0090 3.5.3, 3.5.4): the code is in bank 1, so an operation there
+        (the option bytes, the log on the 1 MB single-bank map) runs no instruction until it ends; one in bank 2
+        (the log on a dual-bank map) lets the code run, and only a read of bank 2 waits (`busy_bank`)."""
         m = self.m
         t0 = max(m.now_ps(), self.bsy_until)
         self.bsy_until = t0 + int(dur_us * 1e6)
+        self.busy_bank = bank
         self.busy.append((t0, self.bsy_until, what))
         if self.cr & (1 << 24):
             m.at(self.bsy_until, lambda: setattr(self, "sr", self.sr | 0x1))
-        if self.same_bank_as_code:
+        if bank == 1:
             m.stall_until(self.bsy_until)
 
-    same_bank_as_code = True            # the 1 MB single-bank map (DB1M = 0): sectors 10, 11 share bank 1
+    busy_bank = 1
+
+    def read_waits(self, addr: int) -> None:
+        """A data read of the flash at addr: while an operation runs in its bank, it waits for the end."""
+        if self.m.now_ps() < self.bsy_until and self.map.bank_of(addr) == self.busy_bank and not self.m.debug_access:
+            self.m.stall_until(self.bsy_until)
 
 
 class ParamFlash:
@@ -380,6 +503,8 @@ class ParamFlash:
 
             def read(self, off, size):
                 o = base_off + off
+                if flash.iface is not None:
+                    flash.iface.read_waits(flash.iface.map.param[0] + o)
                 return int.from_bytes(flash.data[o:o + size], "little")
 
             def write(self, off, size, value):
