@@ -11,6 +11,7 @@ import copy
 import csv
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -43,6 +44,23 @@ def mass_total(plant: PlantParams) -> float:
     return plant.mass + plant.added_mass
 
 
+def load_base_plant(path_or_name, flag: str = "--plant") -> PlantParams:
+    """The plant file the calibration takes the mass from: refused in one line, naming the key, when it has
+    no [vehicle] mass_kg or added_mass_kg (the fit cannot give them: docs/calibration.md, "What it assumes")."""
+    from codegen.profile import read_toml, resolve
+    from host.plant import PLANT_DIR, load_plant
+
+    path = resolve(path_or_name, PLANT_DIR, "plant")
+    data = read_toml(path, "plant")
+    veh = data.get("vehicle") if isinstance(data.get("vehicle"), dict) else {}
+    for key, what in (("mass_kg", "the vehicle's mass, weighed in air"),
+                      ("added_mass_kg", "its added mass in heave (estimated: docs/calibration.md, What it assumes)")):
+        if key not in veh:
+            raise ProfileError(f"{flag} {path.name}: no [vehicle] {key}; the fit needs {what} to turn accelerations into "
+                               f"forces; add {key} to the plant file (host/plants/paper_vehicle.toml shows the format)")
+    return load_plant(path)
+
+
 def _fit(record: Record, profile: Profile, base: PlantParams) -> Fit:
     return fit_record(record.t, record.depth, record.u, mass_total(base), cal.band(profile),
                       prior=(profile.u_l, profile.u_r), tau_prior=base.tau)
@@ -62,12 +80,18 @@ def calibrate_plant(profile: Profile, plant: PlantParams, seed: int | None = Non
 
 
 def read_log(path) -> Record:
-    """A logger CSV with columns time_s, depth_m, pwm_us (header row; extra columns ignored)."""
+    """A recorded run: the logger's CSV (columns time_s, depth_m, pwm_us; header row; extra columns such as
+    `filled` ignored), or a .tlog of the firmware's calibration (its CALREC frames, `read_tlog`)."""
+    if str(path).lower().endswith(".tlog"):
+        return read_tlog(path)
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
     except OSError as exc:
         raise ProfileError(f"--from-log {path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ProfileError(f"--from-log {path}: not a text CSV; give the logger's CSV (time_s, depth_m, pwm_us) or a "
+                           ".tlog") from None
     if not rows:
         raise ProfileError(f"--from-log {path}: empty file; give the logger's CSV (time_s, depth_m, pwm_us)")
     head = [h.strip() for h in rows[0]]
@@ -83,6 +107,59 @@ def read_log(path) -> Record:
     if data.size == 0 or not np.all(np.isfinite(data)):
         raise ProfileError(f"--from-log {path}: no rows, or a value is not finite")
     return Record(data[:, 0] - data[0, 0], data[:, 1], data[:, 2])
+
+
+def read_tlog(path, sysid: int = 1) -> Record:
+    """The calibration record in a .tlog (MAVProxy's format, `abcdepth log --tlog`): the vehicle's CALREC
+    frames decoded as `abcdepth calibrate --port` does (lost frames filled), with its CAL: texts.  A run
+    the vehicle aborted is refused as a live one is; one whose last frame is missing too."""
+    from host.telemetry.calrec import CalRecord
+    from host.telemetry.writers import text_of
+
+    p = Path(path)
+    if not p.is_file() or p.stat().st_size == 0:
+        raise ProfileError(f"--from-log {path}: no such file, or empty; give a .tlog written by abcdepth log --tlog "
+                           "during the calibration")
+    from pymavlink import mavutil
+
+    try:
+        conn = mavutil.mavlink_connection(str(p.resolve()))
+    except Exception as exc:  # noqa: BLE001 - mavutil raises anything on a foreign file
+        raise ProfileError(f"--from-log {path}: cannot read it as a .tlog ({type(exc).__name__})") from None
+    rec, texts = CalRecord(sysid), []
+    try:
+        while True:
+            try:
+                msg = conn.recv_msg()
+            except Exception:  # noqa: BLE001
+                raise ProfileError(f"--from-log {path}: garbled after {rec.frames} calibration frames; is it a "
+                                   ".tlog (8-byte timestamp + MAVLink frame records)?") from None
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == sysid:
+                tx = text_of(msg.text)
+                if tx.startswith("CAL:"):
+                    texts.append(tx)
+            rec.update(msg)
+    finally:
+        try:
+            conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+    if rec.n == 0:
+        raise ProfileError(f"--from-log {path}: no calibration record (DEBUG_FLOAT_ARRAY {cal.RECORD_NAME}) from "
+                           f"system {sysid} in it; capture the run with abcdepth log --tlog while it runs")
+    abort = next((tx for tx in texts if tx.startswith("CAL: abort") and "time cap" not in tx), None)
+    if abort is not None:
+        raise CalibrationAbort(f"--from-log {path}: the vehicle aborted this calibration ({abort}); nothing fitted, "
+                               "run it again")
+    if not rec.ended:
+        raise ProfileError(f"--from-log {path}: the record stops at sample {rec.n} without the run's last frame (the "
+                           "capture ended during the calibration); capture the whole run")
+    t, z, pwm, filled = rec.rows()
+    return Record(np.array(t), np.array(z), np.array(pwm), events=[(0.0, tx) for tx in texts])
 
 
 def calibrate_log(path, profile: Profile, base: PlantParams) -> Result:
@@ -207,5 +284,5 @@ def e1_ratio(profile: Profile, plant: PlantParams, fitted: Profile) -> dict:
     return out
 
 
-__all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "fitted_plant_dict", "fitted_profile",
+__all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "read_tlog", "load_base_plant", "fitted_plant_dict", "fitted_profile",
            "stopping_distance", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]

@@ -15,7 +15,8 @@ def add_calibrate_parser(sub) -> None:
     src = c.add_argument_group("source (one of)")
     src.add_argument("--plant", default=None, help="simulate the procedure on this plant file (path or bundled name); "
                                                    "with --from-log: the vehicle's mass and the sensor")
-    src.add_argument("--from-log", default=None, help="fit a recorded run: CSV with columns time_s, depth_m, pwm_us")
+    src.add_argument("--from-log", default=None, help="fit a recorded run: CSV with columns time_s, depth_m, pwm_us, "
+                                                      "or a .tlog of the firmware's calibration (its CALREC frames)")
     src.add_argument("--port", default=None, metavar="URL",
                      help="run the firmware's procedure on a vehicle: serial device, a pty of abcdepth vehicle --pty, "
                           "socket://host:port (with --plant: the vehicle's mass)")
@@ -57,9 +58,7 @@ def _with_abort_signals(fn):
 
 
 def cmd_calibrate(a) -> int:
-    from host.plant import load_plant
-
-    from .api import CalibrationAbort, calibrate_log, calibrate_plant, calibrate_record
+    from .api import CalibrationAbort, calibrate_log, calibrate_plant, calibrate_record, load_base_plant
     from .report import write_outputs
 
     if a.port is not None and a.from_log is not None:
@@ -81,7 +80,7 @@ def cmd_calibrate(a) -> int:
         from .live import run_live
 
         key = read_key(Path(a.key)) if a.key is not None else None
-        base = load_plant(a.plant or "paper_vehicle")
+        base = load_base_plant(a.plant or "paper_vehicle")
         live = _with_abort_signals(lambda: run_live(prof, a.port, baud=a.baud, key=key, speed=a.speed,
                                                     progress=sys.stderr))
         out = Path(a.out)
@@ -99,19 +98,22 @@ def cmd_calibrate(a) -> int:
     elif a.from_log is not None:
         if a.seed is not None:
             raise ProfileError("--seed is for a simulated run (--plant without --from-log)")
-        base = load_plant(a.plant or "paper_vehicle")
+        base = load_base_plant(a.plant or "paper_vehicle")
         if a.plant is None:
             print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
                   file=sys.stderr)
         res = calibrate_log(a.from_log, prof, base)
         source = f"log {Path(a.from_log).name}"
     else:
-        plant = load_plant(a.plant)
+        plant = load_base_plant(a.plant)
         res = calibrate_plant(prof, plant, seed=a.seed, progress=sys.stderr)
         source = f"simulated run on {plant.name}" + (f" (seed {a.seed})" if a.seed is not None else "")
     paths = write_outputs(Path(a.out), res, source)
     f = res.fit
-    print(f"calibrate: dead-zone [{f.u_l:.1f}, {f.u_r:.1f}] µs, slopes [{f.g_l:.4f}, {f.g_r:.4f}] N/µs, B {f.B:.3f} N, "
+    ci = f.ci
+    print(f"calibrate: dead-zone [{f.u_l:.1f}, {f.u_r:.1f}] µs (95 %: [{ci['u_l'][0]:.1f}, {ci['u_l'][1]:.1f}], "
+          f"[{ci['u_r'][0]:.1f}, {ci['u_r'][1]:.1f}]), slopes [{f.g_l:.4f}, {f.g_r:.4f}] N/µs (95 %: "
+          f"[{ci['g_l'][0]:.4f}, {ci['g_l'][1]:.4f}], [{ci['g_r'][0]:.4f}, {ci['g_r'][1]:.4f}]), B {f.B:.3f} N, "
           f"damping {f.d_l:.2f} N s/m + {f.d_q:.1f} N s²/m², tau {f.tau:.3f} s"
           f"{'' if f.tau_identified else ' (kept)'}; {f.duration_s:.0f} s; report: {paths['report']}", file=sys.stderr)
     if a.json:
