@@ -22,17 +22,33 @@ def profile_toml(data: dict, comment: str) -> str:
 
 
 def write_outputs(out: Path, res: Result, source: str) -> dict[str, Path]:
-    """Write every output file into `out`; return their paths by role."""
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"plant": out / "plant.toml", "profile": out / "profile.toml", "record": out / "record.csv",
-             "report": out / "report.md", "fit_png": out / "fit.png", "record_png": out / "record.png"}
-    paths["plant"].write_text(plant_toml(res.plant_dict, f"calibrated from {source} (abcdepth calibrate)"))
-    paths["profile"].write_text(profile_toml(res.profile.raw, f"{res.profile.source}: deadzone_us from "
-                                             f"abcdepth calibrate ({source})"))
-    res.record.write_csv(paths["record"])
-    _plots(res, paths)
-    paths["report"].write_text(report_md(res, source))
-    return paths
+    """Write every output file into `out`; return their paths by role.  All of them are made in a
+    temporary directory beside `out` first, then moved in: a failure leaves no half-written set."""
+    import os
+    import shutil
+
+    names = {"plant": "plant.toml", "profile": "profile.toml", "record": "record.csv", "report": "report.md",
+             "fit_png": "fit.png", "record_png": "record.png"}
+    out = Path(out)
+    tmp = out.parent / f".{out.name}.{os.getpid()}.part"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        paths = {k: tmp / v for k, v in names.items()}
+        paths["plant"].write_text(plant_toml(res.plant_dict, f"calibrated from {source} (abcdepth calibrate)"))
+        paths["profile"].write_text(profile_toml(res.profile.raw, f"{res.profile.source}: deadzone_us from "
+                                                 f"abcdepth calibrate ({source})"))
+        res.record.write_csv(paths["record"])
+        _plots(res, paths)
+        paths["report"].write_text(report_md(res, source))
+        if not out.exists():
+            os.replace(tmp, out)
+        else:
+            for v in names.values():
+                os.replace(tmp / v, out / v)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {k: out / v for k, v in names.items()}
 
 
 def _plots(res: Result, paths) -> None:
@@ -50,7 +66,7 @@ def _plots(res: Result, paths) -> None:
     ax[1].plot(s["t"], s["residual_n"], lw=0.6, color="k")
     ax[1].set_ylabel("residual, N")
     ax[2].plot(s["t"], s["disturbance_n"], lw=0.8, color="tab:red")
-    ax[2].set_ylabel("slow disturbance, N")
+    ax[2].set_ylabel("fitted disturbance, N")
     ax[2].set_xlabel("time, s")
     fig.suptitle("heave equation: data against the fit")
     fig.tight_layout()
@@ -76,26 +92,37 @@ def _plots(res: Result, paths) -> None:
 
 
 def report_md(res: Result, source: str) -> str:
-    f, sd = res.fit, res.fit.std
+    f, sd, ci = res.fit, res.fit.std, res.fit.ci
     env = cal.envelope(res.profile)
     c = res.profile.calibration
     inside = res.stopping_m <= c["margin_m"]
-    rows = [("dead-zone edge u_l", f.u_l, sd["u_l"], "µs"), ("dead-zone edge u_r", f.u_r, sd["u_r"], "µs"),
-            ("reverse slope g_l", f.g_l, sd["g_l"], "N/µs"), ("forward slope g_r", f.g_r, sd["g_r"], "N/µs"),
-            ("net buoyancy B (up +)", f.B, sd["B"], "N"), ("linear damping d_l", f.d_l, sd["d_l"], "N s/m"),
-            ("quadratic damping d_q", f.d_q, sd["d_q"], "N s²/m²"),
-            ("thruster lag tau", f.tau, sd["tau"] if f.tau_identified else float("nan"), "s")]
+    rows = [("dead-zone edge u_l", "u_l", "µs"), ("dead-zone edge u_r", "u_r", "µs"),
+            ("reverse slope g_l", "g_l", "N/µs"), ("forward slope g_r", "g_r", "N/µs"),
+            ("net buoyancy B (up +)", "B", "N"), ("linear damping d_l", "d_l", "N s/m"),
+            ("quadratic damping d_q", "d_q", "N s²/m²"), ("thruster lag tau", "tau", "s")]
     L = [f"# Calibration: {source}", "",
          f"Record: {f.duration_s:.1f} s, {f.n_rows} rows in the fit; {res.recoveries} recoveries. "
          f"Mass + added mass {f.mass_total:g} kg, assumed known ({res.mass_source}): depth and PWM alone cannot "
          "give it (scaling every force and the mass together leaves the motion unchanged), so every force "
          "parameter scales with it; the dead-zone edges and tau do not.", "",
-         "| parameter | fitted | std dev | unit |", "|---|---|---|---|"]
-    L += [f"| {n} | {v:.4g} | {s:.2g} | {u} |" for n, v, s, u in rows]
+         "| parameter | fitted | 95 % interval | std dev | unit |", "|---|---|---|---|---|"]
+    for label, n, unit in rows:
+        val = f.tau if n == "tau" else f.value(n)
+        if n == "tau" and not f.tau_identified:
+            L.append(f"| {label} | {val:.4g} (kept) | not identified | | {unit} |")
+            continue
+        lo, hi = ci.get(n, (float("nan"), float("nan")))
+        L.append(f"| {label} | {val:.4g} | [{lo:.4g}, {hi:.4g}] | {sd[n]:.2g} | {unit} |")
+    L += ["", f"Intervals: {f.as_json()['ci95']['method']} (docs/calibration.md, \"Confidence intervals\"). "
+          "The slopes are their means over the run (the fit models their slow variation).  The mass's own "
+          "uncertainty is not in them: the force parameters scale with it."]
     if not f.tau_identified:
         L += ["", f"The record does not pin tau down; the plant file's value {f.tau:g} s is kept."]
-    L += ["", f"RMS residual of the heave equation: {f.rms_residual_n:.3f} N "
-          f"(the fitted slow disturbance peaks at {f.series['dist_peak_n']:.2f} N).", "",
+    dist = f.disturbance
+    per = (f"a periodic part of {dist['amplitude_n']:.2f} N amplitude, period {dist['period_s']:.1f} s"
+           if dist.get("period_s") else "no periodic part")
+    L += ["", f"RMS residual of the heave equation: {f.rms_residual_n:.3f} N. Fitted disturbance: {per}, and a slow "
+          f"bias peaking at {dist.get('bias_peak_n', 0.0):.2f} N (together at most {f.series['dist_peak_n']:.2f} N).", "",
           "## Safety", "",
           f"Envelope [{env['min_depth_m']:g}, {env['max_depth_m']:g}] m; recoveries start at "
           f"{env['trigger_low_m']:g} m and {env['trigger_high_m']:g} m (margin {c['margin_m']:g} m).",
