@@ -32,7 +32,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from codegen import calibration as cal  # noqa: E402
 from codegen.profile import load_profile  # noqa: E402
-from host.sweep.dist import Distribution, SWEEP_DIR  # noqa: E402
 from host.sweep.runmetrics import feasibility  # noqa: E402
 
 PARAMS = ("u_l", "u_r", "g_l", "g_r")
@@ -41,17 +40,10 @@ TARGET = {"u_l": 2.0, "u_r": 2.0, "g_l": 8.0, "g_r": 8.0}
 UNIT = {"u_l": "µs", "u_r": "µs", "g_l": "%", "g_r": "%", "B": "N", "d_l": "%", "d_q": "%", "tau": "%"}
 
 
-def distribution(dist_max, dist_period, gain_var_max, gain_period) -> Distribution:
-    """The sweep's default distribution with the disturbance and the slopes' variation drawn too."""
-    from codegen.profile import read_toml
+def distribution(dist_max, dist_period, gain_var_max, gain_period):
+    from host.calibrate.api import disturbed_distribution
 
-    data = read_toml(SWEEP_DIR / "default.toml", "distribution")
-    data["name"] = "calib"
-    data["environment"] = {"disturbance_n": {"uniform": [0.0, dist_max]},
-                           "disturbance_period_s": {"uniform": list(dist_period)}}
-    data["thruster"]["gain_variation"] = {"uniform": [0.0, gain_var_max]}
-    data["thruster"]["gain_variation_period_s"] = {"uniform": list(gain_period)}
-    return Distribution(data, "calib (bench/calib_bench.py)")
+    return disturbed_distribution(dist_max, dist_period, gain_var_max, gain_period)
 
 
 def truth(pl) -> dict:

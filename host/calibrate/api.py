@@ -261,6 +261,25 @@ def stopping_distance(profile: Profile, plant: PlantParams, dist_peak_n: float =
     return STOP_FACTOR * worst + STOP_ALLOWANCE_M
 
 
+def disturbed_distribution(dist_max: float = 0.5, dist_period=(15.0, 60.0), gain_var_max: float = 0.15,
+                           gain_period=(60.0, 180.0)):
+    """The sweep's default plant distribution (host/plants/sweeps/default.toml) with a periodic disturbance
+    (amplitude uniform in [0, dist_max] N, period uniform in dist_period s) and a slow variation of both
+    thrust slopes (relative amplitude uniform in [0, gain_var_max], period uniform in gain_period s) drawn
+    too: the plant file's [environment] disturbance_n, disturbance_period_s and [thruster]
+    gain_variation, gain_variation_period_s (bench/calib_bench.py, the tests)."""
+    from codegen.profile import read_toml
+    from host.sweep.dist import SWEEP_DIR, Distribution
+
+    data = read_toml(SWEEP_DIR / "default.toml", "distribution")
+    data["name"] = "calib"
+    data["environment"] = {"disturbance_n": {"uniform": [0.0, float(dist_max)]},
+                           "disturbance_period_s": {"uniform": [float(x) for x in dist_period]}}
+    data["thruster"]["gain_variation"] = {"uniform": [0.0, float(gain_var_max)]}
+    data["thruster"]["gain_variation_period_s"] = {"uniform": [float(x) for x in gain_period]}
+    return Distribution(data, "default.toml with a disturbance and drifting slopes")
+
+
 def errors(fit: Fit, plant: PlantParams) -> dict:
     """Fit minus truth: dead-zone edges in µs, B in N, the rest in per cent of the true value."""
     pc = lambda a, b: 100.0 * (a / b - 1.0) if b else math.nan  # noqa: E731
@@ -285,4 +304,4 @@ def e1_ratio(profile: Profile, plant: PlantParams, fitted: Profile) -> dict:
 
 
 __all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "read_tlog", "load_base_plant", "fitted_plant_dict", "fitted_profile",
-           "stopping_distance", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]
+           "stopping_distance", "disturbed_distribution", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]
