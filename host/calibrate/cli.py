@@ -99,10 +99,10 @@ def cmd_calibrate(a) -> int:
         if a.seed is not None:
             raise ProfileError("--seed is for a simulated run (--plant without --from-log)")
         base = load_base_plant(a.plant or "paper_vehicle")
-        if a.plant is None:
+        res = calibrate_log(a.from_log, prof, base)
+        if a.plant is None:       # after the fit: a refusal stays one line
             print("calibrate: mass and sensor from the bundled paper_vehicle plant (give --plant for yours)",
                   file=sys.stderr)
-        res = calibrate_log(a.from_log, prof, base)
         source = f"log {Path(a.from_log).name}"
     else:
         plant = load_base_plant(a.plant)
