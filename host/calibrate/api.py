@@ -33,6 +33,7 @@ class Result:
     fit: Fit
     profile: Profile            # the profile with the fitted dead-zone
     plant_dict: dict            # the fitted plant file's data
+    dist_dict: dict             # the fit's uncertainty as a distribution file's data
     stopping_m: float           # stated stopping distance past a trigger line (from the fitted dynamics)
     excursion_m: float          # the largest excursion past a trigger line in this run (nan for a log)
     recoveries: int
@@ -184,7 +185,7 @@ def _result(rec: Record, profile: Profile, base: PlantParams, mass_source: str) 
     pd = fitted_plant_dict(base, fit)
     prof = fitted_profile(profile, fit.u_l, fit.u_r)
     stop = stopping_distance(profile, plant_from_dict(pd, src="fitted plant"), fit.series.get("dist_peak_n", 0.0))
-    return Result(rec, fit, prof, pd, stop, math.nan, sum(1 for _, e in rec.events if e.startswith("recovery")),
+    return Result(rec, fit, prof, pd, fit_distribution_dict(pd, fit), stop, math.nan, sum(1 for _, e in rec.events if e.startswith("recovery")),
                   mass_source, prof.raw["bounds"] != profile.raw["bounds"])
 
 
@@ -200,6 +201,43 @@ def fitted_plant_dict(base: PlantParams, fit: Fit) -> dict:
     d["thruster"].update(time_constant_s=round(fit.tau, 4), deadzone_us=[u_l, u_r],
                          gain_n_per_us=[round(fit.g_l, 5), round(fit.g_r, 5)])
     plant_from_dict(d, src="fitted plant")
+    return d
+
+
+def fit_distribution_dict(plant_dict: dict, fit: Fit) -> dict:
+    """A distribution file (docs/sweep.md) of the fitted plant's uncertainty: each fitted value drawn from a
+    normal with the jackknife's standard deviation (or, where 5 of them would leave the key's domain,
+    uniform over its 95 % interval clipped to it); every other key fixed at the fitted plant's value.
+    `abcdepth sweep --plants FILE` draws plants from it."""
+    from host.plant import PLANT_SCHEMA
+    from host.sweep.dist import Distribution
+
+    d = {"name": f"{plant_dict['name']}-uncertainty"}
+    for sec, vals in plant_dict.items():
+        if isinstance(vals, dict):
+            d[sec] = {k: (list(v) if isinstance(v, list) else v) for k, v in vals.items()
+                      if (sec, k) != ("environment", "seed")}
+
+    def drawn(name, domain):
+        v, sd = fit.value(name), fit.std[name]
+        lo, hi = fit.ci[name]
+        if not (math.isfinite(sd) and sd > 0):
+            return v
+        floor = {"pos": 1e-6 * abs(v), "nonneg": 0.0}.get(domain)
+        if floor is None or v - 5.0 * sd > floor:
+            return {"normal": [float(v), float(sd)]}
+        return {"uniform": [float(max(lo, floor if domain == "nonneg" else max(floor, 1e-9))), float(max(hi, v))]}
+
+    veh, th = d["vehicle"], d["thruster"]
+    veh["net_buoyancy_n"] = drawn("B", "num")
+    veh["linear_damping_n_s_per_m"] = drawn("d_l", "nonneg")
+    veh["quadratic_damping_n_s2_per_m2"] = drawn("d_q", "nonneg")
+    th["deadzone_us"] = [drawn("u_l", "num"), drawn("u_r", "num")]
+    th["gain_n_per_us"] = [drawn("g_l", "pos"), drawn("g_r", "pos")]
+    if fit.tau_identified:
+        th["time_constant_s"] = drawn("tau", "pos")
+    assert set(d) - {"name"} <= set(PLANT_SCHEMA)
+    Distribution(d, "the fit's distribution").plant(0, 0)      # valid, and draws a valid plant
     return d
 
 

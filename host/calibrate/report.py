@@ -21,14 +21,31 @@ def profile_toml(data: dict, comment: str) -> str:
     return "\n".join(out) + "\n"
 
 
+def distribution_toml(data: dict, comment: str) -> str:
+    """A distribution file's text (docs/sweep.md): numbers, pairs, and inline {normal = [m, sd]} tables."""
+    def val(v):
+        if isinstance(v, dict):
+            (k, a), = v.items()
+            return f"{{{k} = {_toml_value(a)}}}"
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return _toml_value(v)
+
+    out = [f"# {comment}", f"name = {_toml_value(data['name'])}"]
+    for sec, vals in data.items():
+        if isinstance(vals, dict):
+            out += ["", f"[{sec}]"] + [f"{k} = {val(v)}" for k, v in vals.items()]
+    return "\n".join(out) + "\n"
+
+
 def write_outputs(out: Path, res: Result, source: str) -> dict[str, Path]:
     """Write every output file into `out`; return their paths by role.  All of them are made in a
     temporary directory beside `out` first, then moved in: a failure leaves no half-written set."""
     import os
     import shutil
 
-    names = {"plant": "plant.toml", "profile": "profile.toml", "record": "record.csv", "report": "report.md",
-             "fit_png": "fit.png", "record_png": "record.png"}
+    names = {"plant": "plant.toml", "profile": "profile.toml", "dist": "plant_dist.toml", "record": "record.csv",
+             "report": "report.md", "fit_png": "fit.png", "record_png": "record.png"}
     out = Path(out)
     tmp = out.parent / f".{out.name}.{os.getpid()}.part"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -38,6 +55,9 @@ def write_outputs(out: Path, res: Result, source: str) -> dict[str, Path]:
         paths["plant"].write_text(plant_toml(res.plant_dict, f"calibrated from {source} (abcdepth calibrate)"))
         paths["profile"].write_text(profile_toml(res.profile.raw, f"{res.profile.source}: deadzone_us from "
                                                  f"abcdepth calibrate ({source})"))
+        paths["dist"].write_text(distribution_toml(res.dist_dict, f"the uncertainty of the fit of {source}: each fitted "
+                                                   "value's jackknife standard deviation (abcdepth calibrate); "
+                                                   "abcdepth sweep --plants this file"))
         res.record.write_csv(paths["record"])
         _plots(res, paths)
         paths["report"].write_text(report_md(res, source))
@@ -135,6 +155,8 @@ def report_md(res: Result, source: str) -> str:
     if np.isfinite(res.excursion_m):
         L += [f"This run's largest excursion past a trigger line: {res.excursion_m:.2f} m.", ""]
     L += ["## Outputs", "", "- `plant.toml`: the plant file with the fitted values (mass, sensor and environment kept)",
+          "- `plant_dist.toml`: the fit's uncertainty as a distribution file (each fitted value normal with its "
+          "standard deviation): `abcdepth sweep --plants plant_dist.toml`",
           "- `profile.toml`: the profile with the fitted `deadzone_us`"
           + (" (omega1, omega2 scaled down to Remark 7's bound min(u_cr - u_r, u_l - u_cl))" if res.omega_scaled else ""),
           "- `record.csv`: time_s, depth_m, pwm_us", "", "## Figures", "",

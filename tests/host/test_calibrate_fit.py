@@ -290,3 +290,24 @@ def test_read_log_reads_what_calibrate_log_fits(tmp_path, run):
     assert len(rec.t) == len(res.record.t) and np.allclose(rec.depth, res.record.depth, atol=1e-5)
     r2 = calibrate_log(tmp_path / "rec.csv", PROFILE, plant)
     assert r2.fit.u_r == pytest.approx(res.fit.u_r, abs=0.05)
+
+
+def test_the_fit_uncertainty_as_a_distribution_file(tmp_path, run):
+    """plant_dist.toml: plants drawn around the fit with its standard deviations (what a sweep or a tuning
+    over the fit's uncertainty draws from)."""
+    from host.calibrate.report import write_outputs
+    from host.sweep.dist import load_distribution
+
+    _, res = run
+    paths = write_outputs(tmp_path / "cal", res, "test")
+    dist = load_distribution(str(paths["dist"]))
+    draws = [dist.plant(1, i) for i in range(300)]
+    f = res.fit
+    for name, get in (("u_l", lambda p: p.u_l), ("u_r", lambda p: p.u_r), ("g_r", lambda p: p.g_r),
+                      ("B", lambda p: p.buoyancy)):
+        x = np.array([get(p) for p in draws])
+        sd = f.std[name]
+        assert abs(x.mean() - f.value(name)) <= 4 * sd / math.sqrt(len(x)), name
+        assert x.std() == pytest.approx(sd, rel=0.2), name
+    fixed = load_plant(str(paths["plant"]))
+    assert all(p.mass == fixed.mass and p.noise == fixed.noise and p.u_cr == fixed.u_cr for p in draws)
