@@ -48,6 +48,7 @@ SLOPE_PERIOD_S = 60.0  # the slopes' slow variation: cosines down to this period
 SLOPE_PRIOR = 0.1      # the ridge prior: standard deviation of each variation coefficient, relative to the slope
 PERIODIC = True        # the periodic disturbance term (unknown period, amplitude and phase)
 PER_MIN_S = 5.0        # its period is searched in [PER_MIN_S, the record's length]
+LAG_BLOCK = 64         # the lag's block length (samples)
 MAX_ROUNDS = 8         # rounds of the 1-D searches at most
 JACK_BLOCKS = 10       # the jackknife's segments
 #: a run sees only part of a slow variation of the slopes: the spread of the variation's mean over the run
@@ -129,14 +130,27 @@ def _conv(x: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 
 def lag(u: np.ndarray, dt: float, tau: float, v0: float = 0.0) -> np.ndarray:
-    """Thruster state v at each sample for the command u held over each period (exact first-order lag)."""
+    """Thruster state v at each sample for the command u held over each period (exact first-order lag):
+    v[k+1] = a v[k] + (1 - a) u[k], a = exp(-dt / tau); in blocks of LAG_BLOCK samples, each block a
+    matrix product and the state carried from block to block."""
     a = math.exp(-dt / tau)
-    v = np.empty_like(u)
-    x = v0
-    for k in range(len(u)):
-        v[k] = x
-        x = u[k] + (x - u[k]) * a
-    return v
+    u = np.asarray(u, dtype=float)
+    n, L = len(u), LAG_BLOCK
+    nb = -(-n // L)
+    U = np.zeros(nb * L)
+    U[:n] = u
+    U = U.reshape(nb, L)
+    j = np.arange(L)
+    # within a block: v[i] (before u[i]) = a^i v_start + (1 - a) sum_{m < i} a^(i - 1 - m) u[m]
+    E = np.where(j[:, None] > j[None, :], a ** np.maximum(j[:, None] - 1 - j[None, :], 0), 0.0) * (1.0 - a)
+    inner = U @ E.T
+    carry = (U @ ((1.0 - a) * a ** (L - 1 - j))).tolist()       # each block's own part of the next start
+    starts, x, aL = [], v0, a ** L
+    for c in carry:
+        starts.append(x)
+        x = aL * x + c
+    out = inner + np.asarray(starts)[:, None] * (a ** j)[None, :]
+    return out.reshape(-1)[:n]
 
 
 def slow_basis(t: np.ndarray, shortest_period_s: float) -> np.ndarray:

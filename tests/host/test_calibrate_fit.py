@@ -311,3 +311,14 @@ def test_the_fit_uncertainty_as_a_distribution_file(tmp_path, run):
         assert x.std() == pytest.approx(sd, rel=0.2), name
     fixed = load_plant(str(paths["plant"]))
     assert all(p.mass == fixed.mass and p.noise == fixed.noise and p.u_cr == fixed.u_cr for p in draws)
+
+
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 1000])
+@pytest.mark.parametrize("tau", [0.02, 0.1, 0.6])
+def test_the_blocked_lag_is_the_first_order_recursion(n, tau):
+    u = np.random.default_rng(n).normal(0.0, 30.0, n)
+    v, x, a = [], 2.5, math.exp(-0.05 / tau)
+    for uk in u:
+        v.append(x)
+        x = a * x + (1.0 - a) * uk
+    assert np.max(np.abs(fitmod.lag(u, 0.05, tau, 2.5) - np.array(v))) < 1e-9
