@@ -24,7 +24,11 @@ Method (equation error, with one smoothing kernel on both sides):
 4. Confidence intervals (95 %): a delete-one-block jackknife over the record's segments (JACK_BLOCKS
    contiguous stretches of equal length): the whole fit (edges, tau, P and the linear part) is
    redone without each block in turn, from the full fit's values; the spread of those fits, with
-   Student's t for JACK_BLOCKS - 1 degrees of freedom, gives each parameter's interval.
+   Student's t for JACK_BLOCKS - 1 degrees of freedom, gives each parameter's interval.  A slope's
+   interval adds, in quadrature, the part of its drift a run cannot see (DRIFT_KAPPA x the fitted
+   variation's RMS over the run).
+5. Refused (NotIdentifiable, naming the plant file's field): an edge or a slope whose interval is
+   wider than its value, and the records that cannot identify a side, the buoyancy or the damping.
 The rows where the vehicle rests at the surface (depth < SURFACE_M) are left out.
 """
 from __future__ import annotations
@@ -55,6 +59,7 @@ JACK_BLOCKS = 10       # the jackknife's segments
 #: around its long-run mean, relative to the variation's RMS seen in the run, for a random-phase sinusoid
 #: whose period lies between half and twice the run (computed: docs/calibration.md, "Confidence intervals")
 DRIFT_KAPPA = 0.38
+#: Student's t, 97.5 % quantile, for K - 1 degrees of freedom, by the number of jackknife fits K
 JACK_T95 = {k: v for k, v in zip(range(2, 21), (12.71, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
                                                 2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093))}
 NAMES = ("g_r", "g_l", "d_l", "d_q", "B", "u_r", "u_l", "tau")
@@ -466,9 +471,9 @@ def fit_record(t, depth, u, mass_total: float, band: tuple[float, float], prior:
         if jack and hi - lo > abs(full[n]):
             unit = "µs" if n.startswith("u") else "N/µs"
             raise NotIdentifiable(f"{FIELDS[n]}: fitted {full[n]:.4g} {unit}, but its 95 % interval [{lo:.4g}, {hi:.4g}] is "
-                                  "wider than the value itself: the record does not pin it down; calibrate again with "
-                                  "fewer interruptions (trim the buoyancy nearer neutral, calmer water, a wider "
-                                  "[calibration] margin_m)")
+                                  "wider than the value itself: the record does not pin it down; calibrate again in "
+                                  "calmer water, with a quieter depth reading, or with the vehicle trimmed nearer "
+                                  "neutral buoyancy (fewer recoveries)")
     # tau: an interval wider than the value, or the search's limits: not identified (the plant file's value kept)
     tau_ok = TAU_GRID[0] * 1.05 < tau < TAU_GRID[-1] / 1.05 and (not jack or ci["tau"][1] - ci["tau"][0] <= tau)
     X, y = P.columns(u_l, u_r, tau)
