@@ -92,7 +92,10 @@ class PlantParams:
 
 def plant_from_dict(data: dict, src: str = "plant") -> PlantParams:
     """Validate a parsed plant file; raise ProfileError naming the key on the first problem."""
-    check_schema(data, PLANT_SCHEMA, src)
+    try:
+        check_schema(data, PLANT_SCHEMA, src)
+    except ProfileError as exc:      # the schema check's hint names a profile; a plant file's model is this one
+        raise ProfileError(str(exc).replace("codegen/profiles/paper.toml", "host/plants/paper_vehicle.toml")) from None
     th = data["thruster"]
     if len(th["gain_n_per_us"]) != 2:
         raise ProfileError(f"{src}: [thruster] gain_n_per_us must be [reverse, forward]")

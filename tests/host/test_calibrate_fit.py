@@ -322,3 +322,14 @@ def test_the_blocked_lag_is_the_first_order_recursion(n, tau):
         v.append(x)
         x = a * x + (1.0 - a) * uk
     assert np.max(np.abs(fitmod.lag(u, 0.05, tau, 2.5) - np.array(v))) < 1e-9
+
+
+def test_a_plant_file_missing_a_key_points_at_a_plant_file():
+    import copy
+
+    from host.plant import plant_from_dict
+
+    d = copy.deepcopy(load_plant("paper_vehicle").raw)
+    del d["vehicle"]["mass_kg"]
+    with pytest.raises(ValueError, match=r"missing key \[vehicle\] mass_kg; add it \(see host/plants/paper_vehicle.toml\)"):
+        plant_from_dict(d, "x.toml")
