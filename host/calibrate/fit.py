@@ -114,7 +114,8 @@ class Fit:
                          "quadratic_damping_n_s2_per_m2": list(c["d_q"]),
                          "time_constant_s": list(c["tau"]) if self.tau_identified else None,
                          "method": f"delete-one-block jackknife over {len(self.series.get('jackknife', [])) or JACK_BLOCKS} "
-                                   "segments of the record, Student's t"},
+                                   "segments of the record, Student's t; the slopes' with, in quadrature, the part of "
+                                   "their drift a run cannot see"},
                 "disturbance": self.disturbance}
 
 
