@@ -56,6 +56,10 @@ def one(job) -> dict:
     from host.calibrate.api import calibrate_plant
 
     args, i = job
+    import host.calibrate.fit as fitmod
+
+    for k, v in args["fit"].items():       # --fit: a study of the fit's constants (development only)
+        setattr(fitmod, k, type(getattr(fitmod, k))(v))
     prof = load_profile(args["profile"])
     pl = distribution(args["dist_max"], args["dist_period"], args["gain_var_max"], args["gain_period"]).plant(args["seed"], i)
     row = {"i": i, "plant": pl.name, "class": feasibility(pl, cal.band(prof))[0], "dist": pl.dist,
@@ -99,9 +103,12 @@ def main(argv=None) -> int:
     ap.add_argument("--gain-var-max", type=float, default=0.15)
     ap.add_argument("--gain-period", type=float, nargs=2, default=(60.0, 180.0))
     ap.add_argument("--markdown", action="store_true", help="the table only, as in docs/results.md")
+    ap.add_argument("--fit", action="append", default=[], metavar="NAME=VALUE",
+                    help="a host/calibrate/fit.py constant for this study only (development)")
     a = ap.parse_args(argv)
     args = {"seed": a.seed, "profile": a.profile, "dist_max": a.dist_max, "dist_period": tuple(a.dist_period),
-            "gain_var_max": a.gain_var_max, "gain_period": tuple(a.gain_period)}
+            "gain_var_max": a.gain_var_max, "gain_period": tuple(a.gain_period),
+            "fit": {k: float(v) for k, v in (x.split("=", 1) for x in a.fit)}}
     prof = load_profile(a.profile)
     dist = distribution(a.dist_max, a.dist_period, a.gain_var_max, a.gain_period)
     idx, skipped, i = [], 0, 0
