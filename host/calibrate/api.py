@@ -11,6 +11,7 @@ import copy
 import csv
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -32,6 +33,7 @@ class Result:
     fit: Fit
     profile: Profile            # the profile with the fitted dead-zone
     plant_dict: dict            # the fitted plant file's data
+    dist_dict: dict             # the fit's uncertainty as a distribution file's data
     stopping_m: float           # stated stopping distance past a trigger line (from the fitted dynamics)
     excursion_m: float          # the largest excursion past a trigger line in this run (nan for a log)
     recoveries: int
@@ -41,6 +43,23 @@ class Result:
 
 def mass_total(plant: PlantParams) -> float:
     return plant.mass + plant.added_mass
+
+
+def load_base_plant(path_or_name, flag: str = "--plant") -> PlantParams:
+    """The plant file the calibration takes the mass from: refused in one line, naming the key, when it has
+    no [vehicle] mass_kg or added_mass_kg (the fit cannot give them: docs/calibration.md, "What it assumes")."""
+    from codegen.profile import read_toml, resolve
+    from host.plant import PLANT_DIR, load_plant
+
+    path = resolve(path_or_name, PLANT_DIR, "plant")
+    data = read_toml(path, "plant")
+    veh = data.get("vehicle") if isinstance(data.get("vehicle"), dict) else {}
+    for key, what in (("mass_kg", "the vehicle's mass, weighed in air"),
+                      ("added_mass_kg", "its added mass in heave (estimated: docs/calibration.md, What it assumes)")):
+        if key not in veh:
+            raise ProfileError(f"{flag} {path.name}: no [vehicle] {key}; the fit needs {what} to turn accelerations into "
+                               f"forces; add {key} to the plant file (host/plants/paper_vehicle.toml shows the format)")
+    return load_plant(path)
 
 
 def _fit(record: Record, profile: Profile, base: PlantParams) -> Fit:
@@ -62,12 +81,18 @@ def calibrate_plant(profile: Profile, plant: PlantParams, seed: int | None = Non
 
 
 def read_log(path) -> Record:
-    """A logger CSV with columns time_s, depth_m, pwm_us (header row; extra columns ignored)."""
+    """A recorded run: the logger's CSV (columns time_s, depth_m, pwm_us; header row; extra columns such as
+    `filled` ignored), or a .tlog of the firmware's calibration (its CALREC frames, `read_tlog`)."""
+    if str(path).lower().endswith(".tlog"):
+        return read_tlog(path)
     try:
         with open(path, newline="") as f:
             rows = list(csv.reader(f))
     except OSError as exc:
         raise ProfileError(f"--from-log {path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ProfileError(f"--from-log {path}: not a text CSV; give the logger's CSV (time_s, depth_m, pwm_us) or a "
+                           ".tlog") from None
     if not rows:
         raise ProfileError(f"--from-log {path}: empty file; give the logger's CSV (time_s, depth_m, pwm_us)")
     head = [h.strip() for h in rows[0]]
@@ -83,6 +108,59 @@ def read_log(path) -> Record:
     if data.size == 0 or not np.all(np.isfinite(data)):
         raise ProfileError(f"--from-log {path}: no rows, or a value is not finite")
     return Record(data[:, 0] - data[0, 0], data[:, 1], data[:, 2])
+
+
+def read_tlog(path, sysid: int = 1) -> Record:
+    """The calibration record in a .tlog (MAVProxy's format, `abcdepth log --tlog`): the vehicle's CALREC
+    frames decoded as `abcdepth calibrate --port` does (lost frames filled), with its CAL: texts.  A run
+    the vehicle aborted is refused as a live one is; one whose last frame is missing too."""
+    from host.telemetry.calrec import CalRecord
+    from host.telemetry.writers import text_of
+
+    p = Path(path)
+    if not p.is_file() or p.stat().st_size == 0:
+        raise ProfileError(f"--from-log {path}: no such file, or empty; give a .tlog written by abcdepth log --tlog "
+                           "during the calibration")
+    from pymavlink import mavutil
+
+    try:
+        conn = mavutil.mavlink_connection(str(p.resolve()))
+    except Exception as exc:  # noqa: BLE001 - mavutil raises anything on a foreign file
+        raise ProfileError(f"--from-log {path}: cannot read it as a .tlog ({type(exc).__name__})") from None
+    rec, texts = CalRecord(sysid), []
+    try:
+        while True:
+            try:
+                msg = conn.recv_msg()
+            except Exception:  # noqa: BLE001
+                raise ProfileError(f"--from-log {path}: garbled after {rec.frames} calibration frames; is it a "
+                                   ".tlog (8-byte timestamp + MAVLink frame records)?") from None
+            if msg is None:
+                break
+            if msg.get_type() == "BAD_DATA":
+                continue
+            if msg.get_type() == "STATUSTEXT" and msg.get_srcSystem() == sysid:
+                tx = text_of(msg.text)
+                if tx.startswith("CAL:"):
+                    texts.append(tx)
+            rec.update(msg)
+    finally:
+        try:
+            conn.close()
+        except Exception:  # noqa: BLE001
+            pass
+    if rec.n == 0:
+        raise ProfileError(f"--from-log {path}: no calibration record (DEBUG_FLOAT_ARRAY {cal.RECORD_NAME}) from "
+                           f"system {sysid} in it; capture the run with abcdepth log --tlog while it runs")
+    abort = next((tx for tx in texts if tx.startswith("CAL: abort") and "time cap" not in tx), None)
+    if abort is not None:
+        raise CalibrationAbort(f"--from-log {path}: the vehicle aborted this calibration ({abort}); nothing fitted, "
+                               "run it again")
+    if not rec.ended:
+        raise ProfileError(f"--from-log {path}: the record stops at sample {rec.n} without the run's last frame (the "
+                           "capture ended during the calibration); capture the whole run")
+    t, z, pwm, filled = rec.rows()
+    return Record(np.array(t), np.array(z), np.array(pwm), events=[(0.0, tx) for tx in texts])
 
 
 def calibrate_log(path, profile: Profile, base: PlantParams) -> Result:
@@ -107,7 +185,7 @@ def _result(rec: Record, profile: Profile, base: PlantParams, mass_source: str) 
     pd = fitted_plant_dict(base, fit)
     prof = fitted_profile(profile, fit.u_l, fit.u_r)
     stop = stopping_distance(profile, plant_from_dict(pd, src="fitted plant"), fit.series.get("dist_peak_n", 0.0))
-    return Result(rec, fit, prof, pd, stop, math.nan, sum(1 for _, e in rec.events if e.startswith("recovery")),
+    return Result(rec, fit, prof, pd, fit_distribution_dict(pd, fit), stop, math.nan, sum(1 for _, e in rec.events if e.startswith("recovery")),
                   mass_source, prof.raw["bounds"] != profile.raw["bounds"])
 
 
@@ -123,6 +201,43 @@ def fitted_plant_dict(base: PlantParams, fit: Fit) -> dict:
     d["thruster"].update(time_constant_s=round(fit.tau, 4), deadzone_us=[u_l, u_r],
                          gain_n_per_us=[round(fit.g_l, 5), round(fit.g_r, 5)])
     plant_from_dict(d, src="fitted plant")
+    return d
+
+
+def fit_distribution_dict(plant_dict: dict, fit: Fit) -> dict:
+    """A distribution file (docs/sweep.md) of the fitted plant's uncertainty: each fitted value drawn from a
+    normal with the jackknife's standard deviation (or, where 5 of them would leave the key's domain,
+    uniform over its 95 % interval clipped to it); every other key fixed at the fitted plant's value.
+    `abcdepth sweep --plants FILE` draws plants from it."""
+    from host.plant import PLANT_SCHEMA
+    from host.sweep.dist import Distribution
+
+    d = {"name": f"{plant_dict['name']}-uncertainty"}
+    for sec, vals in plant_dict.items():
+        if isinstance(vals, dict):
+            d[sec] = {k: (list(v) if isinstance(v, list) else v) for k, v in vals.items()
+                      if (sec, k) != ("environment", "seed")}
+
+    def drawn(name, domain):
+        v, sd = fit.value(name), fit.std[name]
+        lo, hi = fit.ci[name]
+        if not (math.isfinite(sd) and sd > 0):
+            return v
+        floor = {"pos": 1e-6 * abs(v), "nonneg": 0.0}.get(domain)
+        if floor is None or v - 5.0 * sd > floor:
+            return {"normal": [float(v), float(sd)]}
+        return {"uniform": [float(max(lo, floor if domain == "nonneg" else max(floor, 1e-9))), float(max(hi, v))]}
+
+    veh, th = d["vehicle"], d["thruster"]
+    veh["net_buoyancy_n"] = drawn("B", "num")
+    veh["linear_damping_n_s_per_m"] = drawn("d_l", "nonneg")
+    veh["quadratic_damping_n_s2_per_m2"] = drawn("d_q", "nonneg")
+    th["deadzone_us"] = [drawn("u_l", "num"), drawn("u_r", "num")]
+    th["gain_n_per_us"] = [drawn("g_l", "pos"), drawn("g_r", "pos")]
+    if fit.tau_identified:
+        th["time_constant_s"] = drawn("tau", "pos")
+    assert set(d) - {"name"} <= set(PLANT_SCHEMA)
+    Distribution(d, "the fit's distribution").plant(0, 0)      # valid, and draws a valid plant
     return d
 
 
@@ -184,6 +299,25 @@ def stopping_distance(profile: Profile, plant: PlantParams, dist_peak_n: float =
     return STOP_FACTOR * worst + STOP_ALLOWANCE_M
 
 
+def disturbed_distribution(dist_max: float = 0.5, dist_period=(15.0, 60.0), gain_var_max: float = 0.15,
+                           gain_period=(60.0, 180.0)):
+    """The sweep's default plant distribution (host/plants/sweeps/default.toml) with a periodic disturbance
+    (amplitude uniform in [0, dist_max] N, period uniform in dist_period s) and a slow variation of both
+    thrust slopes (relative amplitude uniform in [0, gain_var_max], period uniform in gain_period s) drawn
+    too: the plant file's [environment] disturbance_n, disturbance_period_s and [thruster]
+    gain_variation, gain_variation_period_s (bench/calib_bench.py, the tests)."""
+    from codegen.profile import read_toml
+    from host.sweep.dist import SWEEP_DIR, Distribution
+
+    data = read_toml(SWEEP_DIR / "default.toml", "distribution")
+    data["name"] = "calib"
+    data["environment"] = {"disturbance_n": {"uniform": [0.0, float(dist_max)]},
+                           "disturbance_period_s": {"uniform": [float(x) for x in dist_period]}}
+    data["thruster"]["gain_variation"] = {"uniform": [0.0, float(gain_var_max)]}
+    data["thruster"]["gain_variation_period_s"] = {"uniform": [float(x) for x in gain_period]}
+    return Distribution(data, "default.toml with a disturbance and drifting slopes")
+
+
 def errors(fit: Fit, plant: PlantParams) -> dict:
     """Fit minus truth: dead-zone edges in µs, B in N, the rest in per cent of the true value."""
     pc = lambda a, b: 100.0 * (a / b - 1.0) if b else math.nan  # noqa: E731
@@ -207,5 +341,5 @@ def e1_ratio(profile: Profile, plant: PlantParams, fitted: Profile) -> dict:
     return out
 
 
-__all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "fitted_plant_dict", "fitted_profile",
-           "stopping_distance", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]
+__all__ = ["Result", "calibrate_plant", "calibrate_log", "calibrate_record", "read_log", "read_tlog", "load_base_plant", "fitted_plant_dict", "fitted_profile",
+           "stopping_distance", "disturbed_distribution", "errors", "e1_ratio", "NotIdentifiable", "CalibrationAbort", "Faults"]
