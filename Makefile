@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: setup demo test bench firmware flash clean goldens fuzz
+.PHONY: setup demo test test-fast bench firmware flash clean goldens fuzz
 
 setup: $(VENV)/.installed
 
@@ -51,8 +51,13 @@ flash: firmware
 	else echo "flash: neither st-flash nor openocd found; install one (Debian: apt-get install stlink-tools," \
 	  "or apt-get install openocd) and connect an ST-LINK to the board's SWD pins"; exit 1; fi
 
+# everything (what CI runs, .ci/run)
 test: setup
 	$(PY) -m pytest
+
+# the edit-test loop: the tests not marked slow (tests/conftest.py SLOW), across the cores
+test-fast: setup
+	$(PY) -m pytest -m "not slow" -n auto
 
 # the uplink fuzzer (fuzz/): libFuzzer + ASan + UBSan on the host port, unsigned and signed, SECONDS each
 fuzz: setup

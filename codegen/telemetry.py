@@ -12,6 +12,7 @@ when the MAVLink C library is built.
 """
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -52,22 +53,29 @@ def common_xml() -> Path:
 
 
 def generate_mavlink(out_dir: Path) -> Path:
-    """Run mavgen (C, wire protocol 2.0) into out_dir once per pymavlink version; return the include dir."""
+    """Run mavgen (C, wire protocol 2.0) into out_dir once per pymavlink version; return the include dir.
+
+    Processes that share out_dir (parallel tests, the firmware build) take turns on a lock in it, so
+    none reads a header another one is still writing."""
+    import fcntl
+
     import pymavlink
 
     out_dir = Path(out_dir)
-    stamp = out_dir / ".pymavlink-version"
-    version = getattr(pymavlink, "__version__", "unknown")
-    if (out_dir / "common" / "mavlink.h").exists() and stamp.exists() and stamp.read_text() == version:
-        write_rx_table(out_dir)
-        return out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
-    r = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavgen", "--lang=C", "--wire-protocol=2.0",
-                        f"--output={out_dir}", str(common_xml())], capture_output=True, text=True)
-    if r.returncode != 0 or not (out_dir / "common" / "mavlink.h").exists():
-        raise ProfileError(f"mavgen failed: {(r.stderr or r.stdout).strip().splitlines()[-1:]}")
-    stamp.write_text(version)
-    write_rx_table(out_dir)
+    with open(out_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        stamp = out_dir / ".pymavlink-version"
+        version = getattr(pymavlink, "__version__", "unknown")
+        if (out_dir / "common" / "mavlink.h").exists() and stamp.exists() and stamp.read_text() == version:
+            write_rx_table(out_dir)
+            return out_dir
+        r = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavgen", "--lang=C", "--wire-protocol=2.0",
+                            f"--output={out_dir}", str(common_xml())], capture_output=True, text=True)
+        if r.returncode != 0 or not (out_dir / "common" / "mavlink.h").exists():
+            raise ProfileError(f"mavgen failed: {(r.stderr or r.stdout).strip().splitlines()[-1:]}")
+        stamp.write_text(version)
+        write_rx_table(out_dir)
     return out_dir
 
 
@@ -103,7 +111,7 @@ def write_rx_table(mavlink_dir: Path) -> Path:
             f"#define MAVLINK_MESSAGE_CRCS {{{rows}}}\n#endif\n")
     path = Path(mavlink_dir) / RX_TABLE
     if not path.exists() or path.read_text() != text:
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         tmp.write_text(text)
         tmp.replace(path)
     return path

@@ -1,5 +1,5 @@
-"""The uplink fuzzer (fuzz/fuzz_uplink.c, fuzz/run.py): a short libFuzzer run per build (slow; skipped only
-without clang), and, in every run, the standalone replay of the regression inputs and the seed corpus with
+"""The uplink fuzzer (fuzz/fuzz_uplink.c, fuzz/run.py): a short libFuzzer run per build (skipped only
+without clang), and the standalone replay of the regression inputs and the seed corpus with
 AddressSanitizer and UndefinedBehaviorSanitizer, which also shows that the harness's oracle sees the arm acks."""
 import importlib.util
 import re
@@ -44,7 +44,6 @@ def test_regression_inputs_and_seeds_replayed_with_the_sanitizers(variant):
     assert got["disarm_retry_after_command_int_arm"] == (0, 3)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["unsigned", "signed"])
 def test_a_short_libfuzzer_run_finds_nothing(variant):
     if shutil.which("clang") is None:
