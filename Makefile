@@ -55,9 +55,10 @@ flash: firmware
 test: setup
 	$(PY) -m pytest
 
-# the edit-test loop: the tests not marked slow (tests/conftest.py SLOW), across the cores
+# the edit-test loop: the tests not marked slow (tests/conftest.py SLOW), across the cores, with
+# Hypothesis's fast profile (fewer examples; HYPOTHESIS_PROFILE=default for the full counts)
 test-fast: setup
-	$(PY) -m pytest -m "not slow" -n auto
+	HYPOTHESIS_PROFILE=$(or $(HYPOTHESIS_PROFILE),fast) $(PY) -m pytest -m "not slow" -n auto
 
 # the uplink fuzzer (fuzz/): libFuzzer + ASan + UBSan on the host port, unsigned and signed, SECONDS each
 fuzz: setup

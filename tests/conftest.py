@@ -1,5 +1,5 @@
-"""Shared test setup: the test tiers. Helpers that tests and benchmarks share live in the library
-(codegen.profile_cases), so nothing imports this file by name.
+"""Shared test setup: the test tiers and the Hypothesis profiles. Helpers that tests and benchmarks share
+live in the library (codegen.profile_cases), so nothing imports this file by name.
 
 Tiers: `make test` runs everything (CI does); `make test-fast` (`pytest -m "not slow" -n auto`) leaves out
 the tests SLOW names. A test is slow when it runs real processes or long computations: MAVProxy, the live
@@ -8,8 +8,24 @@ firmware, Dask and worker processes, the fuzzer, long sweeps, calibrations and e
 drawn from `pytest --durations=0` per folder on a warm checkout: a test above about 2 s, or one whose
 module fixture is that slow, or one that drives a live process over a pty or a socket. (The PIL tests
 stay fast: with the image cached in build/pil each takes under 2 s on the emulated core.)
-tests/test_repo_hygiene.py checks that every entry still names a test file or function."""
+tests/test_repo_hygiene.py checks that every entry still names a test file or function.
+
+Hypothesis profiles, chosen by HYPOTHESIS_PROFILE (unset: default; make test-fast: fast; .ci/run: ci).
+No test overrides the profile's example count with a number of its own: a test whose claim needs more
+(or, when each example builds C, fewer) examples than the profile's asks for a multiple of it,
+`settings(max_examples=k * settings.default.max_examples)`, so that the default profile gives the count
+the test was written with and the fast one scales it down by the same factor. No profile has a deadline
+or the too_slow health check: both measure wall time, which a loaded machine stretches."""
+import os
+
 import pytest
+from hypothesis import HealthCheck, settings
+
+_QUIET = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("default", max_examples=100, **_QUIET)      # Hypothesis's own count
+settings.register_profile("fast", max_examples=20, **_QUIET)          # the edit-test loop
+settings.register_profile("ci", max_examples=100, print_blob=True, database=None, **_QUIET)   # a fresh machine
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 # A folder ("tests/vboard/"), a file ("tests/x.py") or a test ("tests/x.py::test_name", all its parameters).
 SLOW = (

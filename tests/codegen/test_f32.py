@@ -92,7 +92,7 @@ def test_a_one_ulp_change_is_caught():
     assert ulp_diff(c.to_fstate(sc).e, sp.e) >= 1
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=3 * settings.default.max_examples // 5, deadline=None)   # 60 by default: long sequences
 @given(st.lists(st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1)), min_size=1, max_size=60))
 def test_projection_and_dm_bounds_hold_in_f32(seq):
     p = PROFILES["paper"]

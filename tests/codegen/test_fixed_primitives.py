@@ -33,7 +33,7 @@ U32_MAX, U64_MAX = fx.UINT32_MAX, fx.UINT64_MAX
 
 N_RANDOM = 3000
 HYP = settings(
-    max_examples=250,
+    max_examples=5 * settings.default.max_examples // 2,     # 250 by default
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.function_scoped_fixture],

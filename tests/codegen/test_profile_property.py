@@ -72,8 +72,9 @@ def cross_compile(gen, tmp):
         assert r.returncode == 0, f"{s.name}: {r.stderr[-2000:]}"
 
 
-# no shrinking (each example builds three times; a failure is reported as drawn)
-@settings(max_examples=6, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate],
+# 6 examples by default (each builds three times: 6 % of the profile's count, at least 1); no shrinking
+# (a failure is reported as drawn)
+@settings(max_examples=max(1, 6 * settings.default.max_examples // 100), deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate],
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                                                  HealthCheck.function_scoped_fixture])
 @given(data=profiles())

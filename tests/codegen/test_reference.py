@@ -110,7 +110,7 @@ def test_reference_filter_reaches_setpoint_without_overshoot():
 floats = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=2 * settings.default.max_examples, deadline=None)   # 200 by default
 @given(st.lists(st.tuples(floats, st.lists(st.floats(0, 1), min_size=9, max_size=9)), min_size=1, max_size=60),
        st.floats(0.5, 30.0), st.floats(0.1, 10.0))
 def test_projection_keeps_theta_in_ball(seq, omega1, omega2):

@@ -118,7 +118,9 @@ def test_c_and_twin_agree_on_every_set_and_every_derived_constant(impls, name):
     p, c, twin = impls[name]
     state = {"c": c.init(), "t": twin.init()}
 
-    @settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    # 400 by default: every gain's box edges and beyond, many times over
+    @settings(max_examples=4 * settings.default.max_examples, deadline=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
     @given(idx=st.integers(0, len(p.tunable)), value=_values(p))
     def check(idx, value):
         ok_c, state["c"] = c.tunable_set(state["c"], idx, value)

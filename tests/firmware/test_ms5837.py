@@ -413,7 +413,7 @@ def test_random_against_reference(drv, variant):
     assert min(bands.values()) > 200, bands
 
 
-@settings(max_examples=600, deadline=None)
+@settings(max_examples=6 * settings.default.max_examples, deadline=None)   # 600 by default
 @given(variant=st.sampled_from([V30, V02]),
        c=st.lists(st.integers(0, 65535), min_size=6, max_size=6),
        d1=st.integers(0, 2**24 - 1), d2=st.integers(0, 2**24 - 1),

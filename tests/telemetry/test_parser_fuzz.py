@@ -11,7 +11,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from host.telemetry.scanner import FrameParser
 
 MARKERS = (0xFD, 0xFE)
-SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 1.5 x the profile's examples (150 by default): the frame splicing and cutting needs many draws
+SETTINGS = settings(max_examples=3 * settings.default.max_examples // 2, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
 
 u8, u16, u32 = st.integers(0, 255), st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF)
 f32 = st.floats(width=32)
