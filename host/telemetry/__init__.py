@@ -10,7 +10,8 @@ The pieces, usable on their own (each name importable from host.telemetry too):
   stream parser, parse_char/parse_buffer, consumes the damaged frame's declared length and
   loses the next frame with it).
 - writers.StateRows: one CSV row per ABCSTATE frame, with the latest SCALED_PRESSURE and
-  SERVO_OUTPUT_RAW; writers.RecordFile: an output file written one whole record per write() call.
+  SERVO_OUTPUT_RAW; writers.RecordFile: an output file written one whole record per write() call
+  (a SIGKILL can still cut the last one; readers take writers.whole_lines).
 - uplink.Command / encode_command / CommandQueue: the uplink (set-point, arm, disarm) and its
   COMMAND_ACK matching.
 - link.TelemetryLogger: the live loop (port, reconnect with backoff, status line, uplink, outputs).
@@ -33,6 +34,7 @@ _HOME = {
     "Frame": "scanner", "FrameParser": "scanner", "ParserStats": "scanner", "SeqTracker": "scanner",
     "CSV_COLUMNS": "writers", "CSV_HEADER": "writers", "RecordFile": "writers", "StateRows": "writers",
     "check_output_path": "writers", "host_usec": "writers", "is_state": "writers", "tlog_record": "writers",
+    "whole_lines": "writers",
     "Command": "uplink", "CommandQueue": "uplink", "encode_command": "uplink",
     "LogOptions": "link", "LogSummary": "link", "StatusLine": "link", "TelemetryLogger": "link", "open_port": "link",
     "replay_tlog": "replay",

@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .errors import TelemetryError  # noqa: E402
+from .writers import whole_lines  # noqa: E402
 
 NEEDED = ("time_s", "depth_m", "setpoint_m", "error_m", "pwm_us", "mode", "s", "s_eps", "theta_norm_us", "d_m_us")
 
@@ -31,9 +32,7 @@ def read_log_csv(path: Path) -> dict[str, np.ndarray]:
         raise TelemetryError(f"{path}: no such file; give a CSV written by abcdepth log --out")
     with open(path, newline="", encoding="utf-8", errors="replace") as fh:
         text = fh.read()
-    lines = text.splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        lines = lines[:-1]          # a line cut by a killed writer (cannot happen with abcdepth log; be lenient)
+    lines = whole_lines(text).splitlines(keepends=True)     # a SIGKILLed logger may leave its last line cut
     rows = list(csv.reader(lines))
     if not rows:
         raise TelemetryError(f"{path}: empty; give a CSV written by abcdepth log --out")

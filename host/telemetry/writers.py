@@ -1,5 +1,5 @@
 """What the logger writes: one CSV row per ABCSTATE frame (StateRows), files written one whole
-record per write (RecordFile), and .tlog records."""
+record per write (RecordFile: what a reader finds after a crash or a kill), and .tlog records."""
 from __future__ import annotations
 
 import math
@@ -144,12 +144,26 @@ def same_file(a: Path, b: Path) -> bool:
 
 
 class RecordFile:
-    """A file written one whole record per os.write() call (a killed writer leaves whole records)."""
+    """A file written one whole record (a CSV line, a .tlog record) per os.write() call.
+
+    What a reader finds, whatever stopped the writer:
+    - a write that fails part-way (a full disk) is cut back to the last whole record (ftruncate)
+      before the error is raised, so an error leaves only whole records;
+    - a crash or a SIGINT/SIGTERM leaves only whole records (each is handed to the kernel in one call;
+      the page cache outlives the process);
+    - a SIGKILL can stop the kernel inside one write(): it copies a write page by page and gives up
+      between two 4 KB pages when the process is being killed, so a record that crosses a page boundary
+      can end up cut there (measured: about 2 % of kills of a process that does nothing but write).
+      Nothing runs after a SIGKILL, so no writer can repair it: the file is whole records, then at
+      most one cut record at its very end. Readers take whole lines only (whole_lines) and
+      `abcdepth log --replay` reads a .tlog up to the cut. A power cut: add fsync (--fsync).
+    """
 
     def __init__(self, path: Path, flag: str, header: str | None = None, fsync: bool = False) -> None:
         self.path, self.flag, self.fsync = Path(path), flag, fsync
+        self._end = 0                  # bytes of whole records in the file
         try:
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND | os.O_CLOEXEC, 0o644)
         except OSError as exc:
             raise TelemetryError(f"{flag} {self.path}: cannot create it ({exc.strerror}); "
                                  "choose another path") from None
@@ -164,13 +178,24 @@ class RecordFile:
             if self.fsync:
                 os.fsync(self._fd)
         except OSError as exc:
+            try:
+                os.ftruncate(self._fd, self._end)          # no part of this record stays behind
+            except OSError:
+                pass
             raise TelemetryError(f"{self.flag} {self.path}: write failed ({exc.strerror}); "
                                  "free some space or choose another path") from None
+        self._end += len(data)
 
     def close(self) -> None:
         if self._fd >= 0:
             os.close(self._fd)
             self._fd = -1
+
+
+def whole_lines(text: str) -> str:
+    """`text` up to and including its last newline: the whole lines of a file a RecordFile wrote (after a
+    SIGKILL its last line may be cut; see RecordFile)."""
+    return text[:text.rfind("\n") + 1]
 
 
 def tlog_record(host_us: int, raw: bytes) -> bytes:

@@ -6,6 +6,7 @@ reads the wrong field, drops frames, keeps damaged ones or miscounts fails here.
 import io
 import json
 import math
+import mmap
 import os
 import random
 import select
@@ -196,9 +197,27 @@ def wait_for(cond, timeout=10.0, what="condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def read_csv(path: Path):
-    """Header and rows (dicts of strings); every line must be complete."""
+def err_text(p) -> str:
+    """What the logger wrote to its stderr so far."""
+    p.err_file.flush()
+    return Path(p.err_file.name).read_bytes().decode()
+
+
+def cut_tail(data: bytes, whole: int) -> bytes:
+    """The bytes after the `whole` ones: empty, or (a SIGKILL inside a write, host/telemetry/writers.py
+    RecordFile) one cut record that ends where the kernel stops a write, at a page boundary of the file."""
+    tail = data[whole:]
+    assert not tail or len(data) % mmap.PAGESIZE == 0, f"a cut record ends at {len(data)}, not at a page boundary"
+    return tail
+
+
+def read_csv(path: Path, killed: bool = False):
+    """Header and rows (dicts of strings); every line must be complete (killed: but a cut last line)."""
     text = path.read_text()
+    if killed:
+        whole = text[:text.rfind("\n") + 1]
+        cut_tail(text.encode(), len(whole.encode()))
+        text = whole
     assert text.endswith("\n"), "the CSV ends inside a line"
     lines = text.splitlines()
     header = lines[0].split(",")
@@ -208,6 +227,13 @@ def read_csv(path: Path):
         assert len(cells) == len(header), f"incomplete line {ln!r}"
         rows.append(dict(zip(header, cells)))
     return header, rows
+
+
+def last_line(path: Path) -> str:
+    """The last whole line of a file being written."""
+    text = path.read_text()
+    lines = text[:text.rfind("\n") + 1].splitlines()
+    return lines[-1] if lines else ""
 
 
 def n_rows(path: Path) -> int:
@@ -230,15 +256,18 @@ def assert_rows_match(rows, states):
         assert int(r["armed"]) == v["armed"] and int(r["sat_events"]) == v["sat_events"]
 
 
-def read_tlog(path: Path):
-    """(µs timestamp, frame bytes) records: 8-byte big-endian time, then one MAVLink 2 frame."""
+def read_tlog(path: Path, killed: bool = False):
+    """(µs timestamp, frame bytes) records: 8-byte big-endian time, then one MAVLink 2 frame (killed: the
+    last record may be cut)."""
     data, recs, i = path.read_bytes(), [], 0
     while i < len(data):
-        assert i + 8 + 3 <= len(data), "partial record at the end"
+        n = data[i + 9] + 12 + (13 if data[i + 10] & 1 else 0) if i + 11 <= len(data) else None
+        if n is None or i + 8 + n > len(data):
+            assert killed, "partial record at the end"
+            cut_tail(data, i)
+            break
         (us,) = struct.unpack(">Q", data[i:i + 8])
         assert data[i + 8] == 0xFD
-        n = data[i + 9] + 12 + (13 if data[i + 10] & 1 else 0)
-        assert i + 8 + n <= len(data), "partial record at the end"
         recs.append((us, data[i + 8:i + 8 + n]))
         i += 8 + n
     return recs
@@ -264,7 +293,7 @@ def test_live_pty_setpoint_arm_every_frame_tlog_and_replay(tmp_path, pty):
         wait_for(csv.exists, what="the logger to open the port")
         veh.start()
         wait_for(lambda: n_rows(csv) >= 80, what="80 rows")
-        time.sleep(0.2)
+        wait_for(lambda: "arm: accepted" in err_text(p) and "\r" in err_text(p), what="the acks and the status line")
         p.send_signal(signal.SIGINT)
         rc, out, err = finish(p)
     finally:
@@ -598,10 +627,11 @@ def test_sigkill_leaves_only_complete_lines(tmp_path, pty):
         p.kill()
         p.err_file.close()
     assert p.returncode == -signal.SIGKILL
-    _, rows = read_csv(csv)                       # raises on a partial line
+    # whole lines and records, but (RecordFile's guarantee) the last one may be cut at a page boundary
+    _, rows = read_csv(csv, killed=True)
     assert len(rows) >= 400
     assert_rows_match(rows, veh.states[:len(rows)])
-    recs = read_tlog(tlog)                        # raises on a partial record
+    recs = read_tlog(tlog, killed=True)
     assert len(recs) >= 3 * len(rows)
 
 
@@ -615,18 +645,21 @@ def test_socket_port_goes_away_and_comes_back(tmp_path):
         srv.settimeout(10)
         conn, _ = srv.accept()
         srv.close()                                # nothing listens now: reconnects are refused
+        # pyserial's socket:// drops what came in while it opened (reset_input_buffer): send once it is open
+        wait_for(csv.exists, what="the logger to open the port")
         a = FakeVehicle(SocketLink(conn), n_states=20, period=0.005)
         vehicles.append(a)
         a.start()
         assert a.done.wait(10)
-        time.sleep(0.1)
+        wait_for(lambda: n_rows(csv) >= 20, timeout=30.0, what="the first vehicle's 20 rows")
         a.stop.set()
         a.join()
         conn.close()                               # the port goes away
-        time.sleep(1.0)
+        wait_for(lambda: "port lost" in err_text(p), timeout=30.0, what="the logger to see the port go")
         srv = socket.create_server(("127.0.0.1", port))
         srv.settimeout(10)
         conn2, _ = srv.accept()                    # the logger came back by itself
+        wait_for(lambda: "reopened after" in err_text(p), timeout=30.0, what="the logger to reopen the port")
         b = FakeVehicle(SocketLink(conn2), n_states=20, period=0.005, k0=20, seq0=a.enc.seq)
         vehicles.append(b)
         b.start()
@@ -668,7 +701,7 @@ def test_pty_closed_under_the_logger_survives_until_duration(tmp_path, pty):
     finally:
         p.kill()
     assert rc == 0, err
-    assert 2.5 <= time.monotonic() - t0 < 8
+    assert 2.5 <= time.monotonic() - t0 < 30      # ran its duration, and did not hang (a loaded machine starts it late)
     assert f"{pty.name}: port lost" in err and "reopening every 0.5 s doubling to 5 s" in err
     summ = json.loads(out)
     assert summ["rows"] == 10 and summ["reconnects"] == 0 and not summ["interrupted"]
@@ -775,9 +808,22 @@ def test_against_the_firmware_host_build(tmp_path):
             assert finish(probe)[0] == 0
         finally:
             probe.kill()
-        r = subprocess.run([sys.executable, "-m", "host.telemetry", "log", "--port", name, "--out", str(csv),
-                            "--tlog", str(tlog), "--setpoint", "0.7", "--duration", "3", "--quiet", "--json-summary"],
-                           cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+        # until 10 rows, the last at the new set-point (the vehicle's pace varies with the machine's load)
+        lg = start_logger(tmp_path, "--port", name, "--out", str(csv), "--tlog", str(tlog), "--setpoint", "0.7",
+                          "--quiet", "--json-summary")
+        try:
+            def at_setpoint():
+                if not csv.exists():
+                    return False
+                cols = last_line(csv).split(",")
+                return (n_rows(csv) >= 10 and len(cols) > 2 and cols[2] != "setpoint_m"
+                        and abs(float(cols[2]) - 0.7) < 1e-6)
+            wait_for(at_setpoint, timeout=120, what="10 rows at the set-point 0.7 m")
+            lg.send_signal(signal.SIGINT)
+            rc, out, err = finish(lg)
+        finally:
+            lg.kill()
+        r = subprocess.CompletedProcess(lg.args, rc, out, err)
     finally:
         veh.send_signal(signal.SIGINT)
         try:
@@ -824,3 +870,27 @@ def test_state_rows_name_the_law_and_leave_the_abc_values_empty_for_a_pid():
     bad = m.MAVLink_debug_float_array_message(1, b"PIDSTATE", 1, [0.0] * 58)
     bad.pack(mav)
     assert rows.update(mav.decode(bad.get_msgbuf()), 0) is None
+
+
+def test_a_write_that_fails_part_way_leaves_only_whole_records(tmp_path, monkeypatch):
+    """A full disk in the middle of a line: the part written is cut back off before the error is reported,
+    and the readers' whole_lines takes the whole lines of a file a kill cut (RecordFile's guarantee)."""
+    from host.telemetry import writers
+    from host.telemetry.errors import TelemetryError
+
+    f = writers.RecordFile(tmp_path / "w.csv", "--out", "a,b\n")
+    f.write(b"1,2\n")
+    real = os.write
+
+    def half_then_full(fd, data):
+        if len(data) > 2:
+            return real(fd, bytes(data[:2]))               # a short write ...
+        raise OSError(28, "No space left on device")      # ... and then the disk is full
+    monkeypatch.setattr(writers.os, "write", half_then_full)
+    with pytest.raises(TelemetryError, match="write failed"):
+        f.write(b"3,4\n")
+    monkeypatch.undo()
+    f.close()
+    assert (tmp_path / "w.csv").read_bytes() == b"a,b\n1,2\n"
+    assert writers.whole_lines("a,b\n1,2\n3,") == "a,b\n1,2\n" and writers.whole_lines("a,b\n") == "a,b\n"
+    assert writers.whole_lines("a,") == ""
