@@ -101,15 +101,22 @@ class Ground:
         assert self.t_vehicle_ms >= t_s * 1000, f"the vehicle did not reach {t_s} s"
 
     def command(self, param1, command=cal.COMMAND, expect_ack=True):
+        """The ack's result; None when none came: within 5 s (wall), or, when none is expected, within
+        40 s of the vehicle's time (its clock, so a slow run watches as long as a fast one)."""
         n0 = len(self.frames)
         self._send(self.m.MAVLink_command_long_message(1, 1, command, 0, float(param1), 0, 0, 0, 0, 0, 0))
-        t_end = time.monotonic() + (5 if expect_ack else 40 / SPEED)
-        while time.monotonic() < t_end:
+        t_end, t_vehicle_end = time.monotonic() + (5 if expect_ack else 60), self.t_vehicle_ms + 40_000
+        while time.monotonic() < t_end and (expect_ack or self.t_vehicle_ms < t_vehicle_end):
             self.pump(0.01)
             acks = [f for f in self.frames[n0:] if f.get_type() == "COMMAND_ACK" and f.command == command]
             if acks:
                 return acks[0].result
+        assert expect_ack or self.t_vehicle_ms >= t_vehicle_end, "the vehicle's clock did not advance 40 s"
         return None
+
+    def run_for(self, vehicle_s):
+        """Pump for vehicle_s seconds of the vehicle's time."""
+        self.until_vehicle(self.t_vehicle_ms / 1000 + vehicle_s)
 
     def texts(self):
         return [f.text for f in self.frames if f.get_type() == "STATUSTEXT" and f.text.startswith("CAL: ")]
@@ -258,7 +265,14 @@ def test_ctrl_c_of_calibrate_sends_the_abort(tmp_path):
         while "starting" not in err and time.monotonic() < t_end:
             if select.select([p.stderr], [], [], 1)[0]:
                 err += p.stderr.readline()
-        time.sleep(15 / SPEED)
+        # 15 s of the vehicle's time into the calibration (its CSV's clock), however fast it runs here
+        t_end, cal_t = time.monotonic() + 120, []
+        while time.monotonic() < t_end and p.poll() is None:
+            cal_t = [r["time_s"] for r in v.rows() if r["cal"] == 1]
+            if cal_t and cal_t[-1] - cal_t[0] >= 15:
+                break
+            time.sleep(0.05)
+        assert cal_t and cal_t[-1] - cal_t[0] >= 15, f"no 15 s of calibration on the vehicle: {err}"
         p.send_signal(signal.SIGINT)
         err += p.stderr.read()
         p.wait(timeout=60)
@@ -338,10 +352,10 @@ def test_start_refused_disarmed_outside_and_from_a_non_gcs(tmp_path):
         g.until_vehicle(4)
         assert g.command(0.0, command=400) == 0            # disarm
         assert g.command(1) == g.m.MAV_RESULT_DENIED
-        g.pump(0.5)
+        g.run_for(30)
         assert g.command(1.0, command=400) == 0            # armed again, but at 0.6 m: outside the lines
         assert g.command(1) == g.m.MAV_RESULT_DENIED
-        g.pump(0.5)
+        g.run_for(30)
         g.mav.srcSystem = 7                                # not a ground station: no answer at all
         assert g.command(1, expect_ack=False) is None
         g.mav.srcSystem = 255

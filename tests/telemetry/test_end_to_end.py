@@ -1,12 +1,14 @@
 """End to end through a real pty: `abcdepth vehicle --pty` (the whole firmware, host build, on the plant)
 and `abcdepth log` in separate processes, for a simulated E1; then a set-point from the logger."""
 import csv
+import io
 import json
 import os
 import select
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -15,6 +17,19 @@ ROOT = Path(__file__).resolve().parents[2]
 def rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+def whole_rows(path):
+    """The rows of a CSV a running logger is writing: whole lines only."""
+    text = Path(path).read_text()
+    return list(csv.DictReader(io.StringIO(text[:text.rfind("\n") + 1])))
+
+
+def span(rs, mode=None, setpoint=None):
+    """Seconds of the vehicle's time the rows in `mode` (or at `setpoint`) cover."""
+    t = [float(r["time_s"]) for r in rs if (mode is None or r["mode"] == mode)
+         and (setpoint is None or abs(float(r["setpoint_m"]) - setpoint) < 1e-6)]
+    return t[-1] - t[0] if t else 0.0
 
 
 def test_vehicle_and_logger_over_a_pty(tmp_path):
@@ -28,15 +43,29 @@ def test_vehicle_and_logger_over_a_pty(tmp_path):
         name = veh.stdout.readline().strip()
         assert name.startswith("/dev/")
 
-        def log(out, *extra, duration="4"):
-            r = subprocess.run([sys.executable, "-m", "host.cli", "log", "--port", name, "--out", str(out),
-                                "--duration", duration, "--quiet", "--json-summary", *extra],
-                               cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-            assert r.returncode == 0, r.stderr[-2000:]
-            return json.loads(r.stdout)
+        def log(out, done, *extra, timeout=120):
+            """The logger until its CSV shows `done` (whole rows; the vehicle's speed varies with the machine's
+            load, so no wall-clock duration), then Ctrl-C; its JSON summary."""
+            p = subprocess.Popen([sys.executable, "-m", "host.cli", "log", "--port", name, "--out", str(out),
+                                  "--quiet", "--json-summary", *extra], cwd=ROOT, env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            t_end = time.monotonic() + timeout
+            try:
+                while time.monotonic() < t_end and p.poll() is None:
+                    if out.exists() and done(whole_rows(out)):
+                        break
+                    time.sleep(0.05)
+                p.send_signal(signal.SIGINT)
+                stdout, stderr = p.communicate(timeout=60)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+            assert p.returncode == 0 and done(rows(out)), stderr[-2000:]
+            return json.loads(stdout)
 
-        a = log(tmp_path / "e1.csv")
-        b = log(tmp_path / "sp.csv", "--setpoint", "0.9", duration="8")
+        # 30 s of the vehicle's time in depth control, then a set-point and 30 s more
+        a = log(tmp_path / "e1.csv", lambda r: span(r, mode="1") >= 30.0)
+        b = log(tmp_path / "sp.csv", lambda r: span(r, setpoint=0.9) >= 30.0, "--setpoint", "0.9")
     finally:
         out, err = veh.communicate(timeout=120)
     assert veh.returncode == 0, err[-2000:]

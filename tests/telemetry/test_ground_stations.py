@@ -1,5 +1,6 @@
 """Real ground-station software against `abcdepth vehicle --pty` (the whole firmware, host build, in its own
-process): MAVProxy from the registry, headless, commands piped into its stdin; and a pymavlink script that
+process): MAVProxy from the registry, headless, driven through its stdin (each command once MAVProxy showed the
+answer to the one before); and a pymavlink script that
 sends QGroundControl's start-up requests in its order, unsigned and through signing."""
 import hashlib
 import json
@@ -9,6 +10,7 @@ import select
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -41,17 +43,68 @@ class Vehicle:
             return self.p.communicate()
 
 
-def mavproxy(port, script, tmp_path, timeout=120, cmds=()):
-    """Run MAVProxy headless on `port`; `script` is a list of (delay s, command); `cmds`: commands run at its
-    start (before it talks to the vehicle); returns its output."""
-    lines = []
-    for delay, command in script:
-        lines.append(f"sleep {delay}; echo '{command}'")
-    feeder = subprocess.Popen(["bash", "-c", "; ".join(lines) + "; sleep 1; echo 'exit'"], stdout=subprocess.PIPE)
-    r = subprocess.run([MAVPROXY, f"--master={port}", "--nowait", f"--state-basedir={tmp_path}", "--cmd=" + "; ".join(["set moddebug 0", *cmds])],
-                       stdin=feeder.stdout, capture_output=True, text=True, timeout=timeout, env=ENV, cwd=tmp_path)
-    feeder.wait(timeout=10)
-    return r.stdout + r.stderr
+class MavProxy:
+    """MAVProxy headless on `port`, driven through its stdin: each command is sent once MAVProxy has shown what
+    the one before it was waiting for (a line of its output), never after a guessed number of seconds; `cmds`:
+    commands run at its start (before it talks to the vehicle)."""
+
+    def __init__(self, port, tmp_path, cmds=()):
+        self.p = subprocess.Popen([sys.executable, "-u", MAVPROXY, f"--master={port}", "--nowait",
+                                   f"--state-basedir={tmp_path}", "--cmd=" + "; ".join(["set moddebug 0", *cmds])],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  env=ENV, cwd=tmp_path, bufsize=1)
+        self.out, self._lock = "", threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.p.stdout:
+            with self._lock:
+                self.out += line
+
+    def wait(self, pattern, since=0, timeout=90.0):
+        """Until `pattern` (a regex) shows in the output after position `since`; returns the output's end."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            with self._lock:
+                if re.search(pattern, self.out[since:], re.M):
+                    return len(self.out)
+            if self.p.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"MAVProxy did not show {pattern!r}; its output:\n{self.out[-3000:]}")
+
+    def send(self, command, until=None, timeout=90.0):
+        """Send `command`; with `until`, wait for that pattern in what MAVProxy prints after it."""
+        with self._lock:
+            since = len(self.out)
+        self.p.stdin.write(command + "\n")
+        self.p.stdin.flush()
+        if until is not None:
+            self.wait(until, since, timeout)
+
+    def show_until(self, name, value, timeout=90.0):
+        """`param show NAME` again until it shows `value` (MAVProxy prints its copy, updated when the vehicle's
+        PARAM_VALUE comes back)."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            self.send(f"param show {name}", until=rf"^(?:\S+> )*{name}\s+\S+\s*$")
+            got = shown(self.out, name)
+            if got is not None and got == pytest.approx(value, rel=1e-6):
+                return
+            time.sleep(0.2)
+        raise AssertionError(f"MAVProxy never showed {name} = {value}; its output:\n{self.out[-3000:]}")
+
+    def close(self, timeout=60):
+        self.send("exit")
+        self.p.stdin.close()
+        try:
+            self.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            self.p.wait()
+        self._reader.join(timeout=10)
+        return self.out
 
 
 def shown(out, name):
@@ -66,9 +119,8 @@ def mavproxy_session(tmp_path, signed: bool) -> None:
     its own `signing key` (key = SHA-256 of the passphrase, MAVProxy's rule)."""
     pfile = tmp_path / "params.bin"
     prof = load_profile()
+    n = n_params(prof)
     gain = next(iter(getattr(prof, "tunable", ()) or ()), None)   # the first tunable gain, if the law has one
-    gain_cmds = [] if gain is None else [(0.3, f"param set {gain.param} {(gain.default + gain.hi) / 2:.6g}"),
-                                         (1, f"param show {gain.param}"), (0.3, f"param set {gain.param} {gain.hi * 3:.6g}")]
     extra, cmds = [], []
     if signed:
         passphrase = "abc-depth-mavproxy-test"   # one word: MAVProxy takes the first argument
@@ -78,18 +130,33 @@ def mavproxy_session(tmp_path, signed: bool) -> None:
         os.close(fd)
         extra, cmds = ["--key", str(kf)], [f"signing key {passphrase}"]
     veh = Vehicle(tmp_path, "--param-file", str(pfile), "--speed", "2", *extra)   # vehicle time at 2x the wall's
+    mp = None
     try:
-        # waits in seconds of wall time: the download takes 6.5 s of vehicle time at the radio's pace (signed:
-        # 9.9 s, the signed build's lower telemetry rate), a command's answer < 1 s
-        out = mavproxy(veh.name, [
-            (2, "param fetch"), (7 if signed else 4.5, "param show GATE*"),
-            (0.3, "param set GATE_NOISE_M 0.003"), (1, "param show GATE_NOISE_M"),
-            (0.3, "param set GATE_NOISE_M 5"), *gain_cmds, (1.2, "mode MANUAL"), (1.2, "mode ALT_HOLD"),
-            (1.2, "disarm"), (1, "arm throttle"), (1, "wp list"), (1.2, "fence list"), (1.2, "rally list"),
-            (1.2, "status")], tmp_path, cmds=cmds)
+        # each step waits for MAVProxy to show the answer (the download takes 6.5 s of vehicle time at the
+        # radio's pace, signed 9.9 s; a refused set shows after MAVProxy's retries): no step guesses a time
+        mp = MavProxy(veh.name, tmp_path, cmds=cmds)
+        mp.wait(r"online system 1")
+        mp.send("param fetch", until=rf"Received {n} parameters")
+        mp.send("param show GATE*", until=r"GATE_NOISE_M\s+\S+")
+        mp.send("param set GATE_NOISE_M 0.003")
+        mp.show_until("GATE_NOISE_M", 0.003)
+        mp.send("param set GATE_NOISE_M 5", until=r"Failed to set GATE_NOISE_M to 5")
+        if gain is not None:
+            mid = float(f"{(gain.default + gain.hi) / 2:.6g}")
+            mp.send(f"param set {gain.param} {mid:.6g}")
+            mp.show_until(gain.param, mid)
+            mp.send(f"param set {gain.param} {gain.hi * 3:.6g}", until=rf"Failed to set {gain.param}")
+        mp.send("mode MANUAL", until=r"Mode MANUAL")
+        mp.send("mode ALT_HOLD", until=r"Mode ALT_HOLD")
+        mp.send("disarm", until=r"DISARMED")
+        mp.send("arm throttle", until=r"(?<!DIS)ARMED")
+        mp.send("wp list", until=r"Requesting 0 waypoints")
+        mp.send("fence list", until=r"Requesting 0 fence items")
+        mp.send("rally list", until=r"Requesting 0 rally items")
+        mp.send("status", until=r"Counters:")
     finally:
+        out = mp.close() if mp is not None else ""
         _, err = veh.stop()
-    n = n_params(prof)
     assert f"Received {n} parameters" in out, out[-3000:] + err[-1000:]
     assert shown(out, "GATE_NOISE_M") == pytest.approx(0.003, rel=1e-6), out[-3000:]
     assert "Failed to set GATE_NOISE_M to 5" in out            # out of range: the old value came back
@@ -143,7 +210,7 @@ def test_qgroundcontrol_startup_sequence(tmp_path):
         t = qgc_startup(veh.name)
     finally:
         veh.stop()
-    assert t["params"] - t["protocol_version"] < 5.0    # every parameter in 10 s of vehicle time
+    assert t["params"] - t["protocol_version"] < 10.0    # every parameter in 10 s of the vehicle's time
 
 
 def test_qgroundcontrol_startup_sequence_signed(tmp_path):
