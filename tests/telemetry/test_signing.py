@@ -433,6 +433,7 @@ def test_live_signed_vehicle_and_logger_through_a_corrupting_relay(tmp_path):
     import signal as sig
     import subprocess
     import sys
+    import time
     from pathlib import Path
 
     from host.telemetry.lossy import CorruptingRelay
@@ -460,8 +461,26 @@ def test_live_signed_vehicle_and_logger_through_a_corrupting_relay(tmp_path):
                                   timeout=timeout)
 
         csv = tmp_path / "s.csv"
-        r = log("--out", str(csv), "--key", str(key_file), "--setpoint", "0.7", "--arm", "--duration", "6",
-                timeout=240)
+
+        def applied():
+            """10 whole rows, the last one at the set-point and armed (an event, not a wall-clock duration)."""
+            if not csv.exists():
+                return False
+            text = csv.read_text()
+            lines = text[:text.rfind("\n") + 1].splitlines()
+            last = dict(zip(lines[0].split(","), lines[-1].split(","))) if len(lines) > 10 else {}
+            return last.get("armed") == "1" and float(last["setpoint_m"]) == pytest.approx(0.7)
+
+        lg = subprocess.Popen([sys.executable, "-m", "host.telemetry", "log", "--port", near.name, "--quiet",
+                               "--json-summary", "--out", str(csv), "--key", str(key_file), "--setpoint", "0.7",
+                               "--arm"],
+                              cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        t_end = time.monotonic() + 240
+        while time.monotonic() < t_end and lg.poll() is None and not applied():
+            time.sleep(0.05)
+        lg.send_signal(sig.SIGINT)
+        out, errs = lg.communicate(timeout=60)
+        r = subprocess.CompletedProcess(lg.args, lg.returncode, out, errs)
         assert r.returncode == 0, r.stderr
         summ = json.loads(r.stdout)
         assert [c["result"] for c in summ["commands"]] == ["accepted", "accepted"]
