@@ -3,12 +3,17 @@
 The extension's module name carries the hash of the generated sources and the compile
 flags, so a stale build is never loaded: a changed profile or template gives another
 module.  Builds live in build/cffi/ under the working directory (ABCDEPTH_BUILD overrides).
+
+build_c is the same for any C (the test fixtures of the drivers and the board's arithmetic, the
+emulators' block hooks): one cached cffi extension, its declarations cut from the header itself
+(cdef_of), so no hand copy of a struct or a prototype can drift from the C.
 """
 from __future__ import annotations
 
 import hashlib
 import importlib.util
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -126,6 +131,147 @@ def compile_cached(modname: str, setup, quiet: bool = True):
     spec.loader.exec_module(mod)
     sys.modules[modname] = mod
     return mod
+
+
+_DEFINE = re.compile(r"#define\s+([A-Za-z_]\w*)(\(?)\s*(.*)$")
+_MARKER = re.compile(r'#\s+\d+\s+"((?:[^"\\]|\\.)*)"')
+_FLOAT = re.compile(r"(?<![\w.])(\d+\.\d*|\.\d+|\d+[eE][-+]?\d+)")
+
+
+def _strip_attributes(text: str) -> str:
+    """`text` without GCC's __attribute__((...)) (pycparser, under cffi, does not read them)."""
+    out, i = [], 0
+    while True:
+        j = text.find("__attribute__", i)
+        if j < 0:
+            return "".join(out) + text[i:]
+        out.append(text[i:j])
+        k = text.index("(", j)
+        depth = 0
+        while True:
+            depth += {"(": 1, ")": -1}.get(text[k], 0)
+            k += 1
+            if depth == 0:
+                break
+        i = k
+
+
+def _declarations(code: str) -> str:
+    """Preprocessed C code with every function definition turned into its prototype, the storage
+    words cffi does not take (static, inline) dropped and a repeated declaration kept once (a
+    prototype, then its definition); types and prototypes stay, one per line."""
+    code = _strip_attributes(code)
+    code = re.sub(r'"(?:\\.|[^"\\\n])*"', '""', code)       # a brace or ';' in a literal counts for nothing
+    code = re.sub(r"'(?:\\.|[^'\\\n])*'", "' '", code)
+    out, depth, start, i = [], 0, 0, 0
+    while i < len(code):
+        c = code[i]
+        if c == "{" and depth == 0 and code[start:i].rstrip().endswith(")"):
+            out.append(code[start:i].rstrip() + ";")  # a definition: keep its head
+            d, i = 1, i + 1
+            while d:
+                d += {"{": 1, "}": -1}.get(code[i], 0)
+                i += 1
+            start = i
+            continue
+        depth += {"{": 1, "}": -1}.get(c, 0)
+        if c == ";" and depth == 0:
+            out.append(code[start:i + 1])
+            start = i + 1
+        i += 1
+    out.append(code[start:])
+    seen: dict[str, None] = {}
+    for decl in out:
+        decl = " ".join(re.sub(r"\b(static|inline|__inline__|__inline)\b", " ", decl).split())
+        if decl:
+            seen.setdefault(decl)
+    return "".join(d + "\n" for d in seen)
+
+
+def cdef_of(headers, flags=(), include_dirs=()) -> str:
+    """The cffi declarations of C headers, cut from the headers themselves: the preprocessor
+    (the host gcc, -E -dD, with the -D/-U/-I/-std flags of the build) resolves the #if's, and
+    what the named files declare is kept (not what they include from elsewhere): types, enums,
+    prototypes (a static inline function's body cut off), and each object-like macro with an
+    integer value as `#define NAME ...` (cffi reads the value from the compiled extension)."""
+    import subprocess
+    import tempfile
+
+    headers = [Path(h).resolve() for h in headers]
+    keep = {str(h) for h in headers}
+    pp = [f for f in flags if f.startswith(("-D", "-U", "-I", "-std="))]
+    with tempfile.TemporaryDirectory() as tmp:
+        tu = Path(tmp) / "cdef.c"
+        tu.write_text("".join(f'#include "{h}"\n' for h in headers))
+        p = subprocess.run([os.environ.get("CC", "gcc"), "-E", "-dD", *pp, *(f"-I{d}" for d in include_dirs),
+                            str(tu)], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise OSError(f"preprocessing {', '.join(h.name for h in headers)} failed: {p.stderr.strip()[:500]}")
+    macros: dict[str, str] = {}
+    code, here = [], False
+    for ln in p.stdout.splitlines():
+        m = _MARKER.match(ln)
+        if m:
+            here = os.path.realpath(m.group(1)) in keep
+            continue
+        if not here:
+            continue
+        m = _DEFINE.match(ln)
+        if m:
+            name, fn, value = m.groups()
+            value = value.strip()
+            if not fn and value and '"' not in value and "'" not in value and "*)" not in value \
+                    and not _FLOAT.search(value):
+                macros[name] = value
+            continue
+        if ln.startswith("#undef"):
+            macros.pop(ln.split()[1], None)
+            continue
+        if not ln.startswith("#"):
+            code.append(ln)
+    return "".join(f"#define {n} ...\n" for n in macros) + _declarations("\n".join(code))
+
+
+def build_c(name: str, header, sources=(), flags=(), *, include_dirs=(), link_flags=(), preamble: str = "",
+            cdef_extra: str = "", quiet: bool = True):
+    """Compile C into a cffi extension and import it (compile_cached: built once per content).
+
+    `header`: a header path, a list of them, or C text (then written as `<name>.h`): the extension
+    includes it, and its cffi declarations are cut from it (cdef_of). `sources`: .c files compiled
+    in; `flags`: the compile flags (link_flags for the link); `preamble`: C added after the
+    includes, `cdef_extra`: declarations added to the cut (callbacks, sanitizer hooks). The module
+    name carries the hash of every input, every file in include_dirs and the flags."""
+    import cffi
+
+    headers = [header] if isinstance(header, (str, Path)) else list(header)
+    texts = [h for h in headers if isinstance(h, str) and not isinstance(h, Path)]
+    paths = [Path(h).resolve() for h in headers if isinstance(h, Path)]
+    if texts and paths or len(texts) > 1:
+        raise ValueError("build_c: give header paths, or one header as C text")
+    sources = [Path(s).resolve() for s in sources]
+    dirs = list(dict.fromkeys([str(h.parent) for h in paths] + [str(Path(d).resolve()) for d in include_dirs]))
+    h = hashlib.sha256()
+    for part in ([*texts, preamble, cdef_extra, " ".join(flags), " ".join(link_flags), *dirs]
+                 + [p.read_text() for p in paths + sources]
+                 + [f.read_text() for d in dirs for f in sorted(Path(d).iterdir()) if f.suffix in (".h", ".c")]):
+        h.update(part.encode() + b"\0")
+    modname = f"_{name}_{h.hexdigest()[:16]}"
+
+    def setup(src_dir: Path):
+        src_dir.mkdir(parents=True, exist_ok=True)
+        hdrs = paths
+        if texts:
+            hdrs = [src_dir / f"{name}.h"]
+            hdrs[0].write_text(texts[0])
+        inc = [str(src_dir)] + dirs
+        ffi = cffi.FFI()
+        ffi.cdef(cdef_of(hdrs, flags, inc) + cdef_extra)
+        ffi.set_source(modname, "".join(f'#include "{p.name}"\n' for p in hdrs) + preamble,
+                       sources=[str(s) for s in sources], include_dirs=inc,
+                       extra_compile_args=list(flags), extra_link_args=list(link_flags))
+        return ffi
+
+    return compile_cached(modname, setup, quiet)
 
 
 def sanitizer_env() -> dict:

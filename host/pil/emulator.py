@@ -15,16 +15,14 @@ The C hook is pil_hook.c, shipped with this package.
 """
 from __future__ import annotations
 
-import hashlib
+import functools
 import importlib.resources
 import os
 import shutil
 import struct
 import subprocess
-import tempfile
 from pathlib import Path
 
-from .build import build_root
 from .elf import ElfInfo, read_elf
 from .errors import PilError
 
@@ -68,36 +66,17 @@ def it_shadow(code: bytes, base: int) -> set:
 HOOK_C = (importlib.resources.files("host.pil") / "pil_hook.c").read_text()
 
 
+@functools.cache
 def _native_hook_lib():
-    """The C block hook as a ctypes library (built once with the host compiler), or None."""
-    import ctypes
-
-    cc = os.environ.get("CC", "gcc")
-    if shutil.which(cc) is None:
+    """The C block hook as a cffi extension (host.cbuild.build_c: built once with the host compiler;
+    its pil_counter_t comes from pil_hook.c itself), or None without a working host compiler."""
+    if shutil.which(os.environ.get("CC", "gcc")) is None:
         return None
-    key = hashlib.sha256((HOOK_C + cc).encode()).hexdigest()[:16]
-    out = build_root() / f"hook_{key}"
-    so = out / "pil_hook.so"
-    if not so.exists():
-        build_root().mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=build_root(), prefix=f".hook_{key}."))
-        try:
-            (tmp / "pil_hook.c").write_text(HOOK_C)
-            p = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror",
-                                "-o", str(tmp / "pil_hook.so"), str(tmp / "pil_hook.c")], capture_output=True, text=True)
-            if p.returncode != 0:
-                return None
-            try:
-                os.rename(tmp, out)
-            except OSError:
-                if not so.exists():
-                    return None
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
+    from host.cbuild import build_c
+
     try:
-        return ctypes.CDLL(str(so))
-    except OSError:
+        return build_c("pil_hook", HOOK_C, flags=["-O2", "-std=c99", "-Wall", "-Wextra", "-Werror"])
+    except Exception:  # noqa: BLE001 - no Python headers, a compiler that fails: the Python counter then
         return None
 
 
@@ -209,17 +188,9 @@ class PilMachine:
                 self.uc.hook_del(h)
         self._hooks = []
         if mode == "native":
-            lib = _native_hook_lib()
-            if lib is None:
+            mod = _native_hook_lib()
+            if mod is None:
                 raise PilError("no host C compiler for the native block hook; use counter='python'")
-
-            class Counter(ctypes.Structure):
-                _fields_ = [("count", ctypes.c_uint64), ("limit", ctypes.c_uint64), ("outside", ctypes.c_uint64),
-                            ("image", ctypes.c_void_p), ("base", ctypes.c_uint64), ("len", ctypes.c_uint64),
-                            ("ret_addr", ctypes.c_uint64), ("emu_stop", ctypes.c_void_p),
-                            ("cycles", ctypes.c_uint64), ("taken", ctypes.c_uint64), ("cyc", ctypes.c_void_p),
-                            ("brk", ctypes.c_void_p), ("prev_end", ctypes.c_uint64),
-                            ("prev_branch", ctypes.c_uint64)]
 
             self._image_buf = ctypes.create_string_buffer(self.flash_image, len(self.flash_image))
             try:
@@ -228,17 +199,24 @@ class PilMachine:
                 cyc, brk = cycle_tables(self.elf.path, FLASH[0], len(self.flash_image))
                 self._cyc_buf = ctypes.create_string_buffer(cyc, len(cyc))
                 self._brk_buf = ctypes.create_string_buffer(brk, len(brk))
-                cyc_p, brk_p = (ctypes.cast(b, ctypes.c_void_p) for b in (self._cyc_buf, self._brk_buf))
+                cyc_p, brk_p = (ctypes.addressof(b) for b in (self._cyc_buf, self._brk_buf))
             except (OSError, subprocess.CalledProcessError):
                 cyc_p = brk_p = None                      # no objdump: instructions only
-            c = Counter(0, DEFAULT_LIMIT, 0, ctypes.cast(self._image_buf, ctypes.c_void_p), FLASH[0],
-                        len(self.flash_image), RETURN, ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value,
-                        0, 0, cyc_p, brk_p, 0, 0)
-            self._native = (lib, c)
+            ffi = mod.ffi
+
+            def ptr(ctype, addr):
+                return ffi.cast(ctype, addr or 0)
+
+            c = ffi.new("pil_counter_t *", {
+                "limit": DEFAULT_LIMIT, "image": ptr("const uint8_t *", ctypes.addressof(self._image_buf)),
+                "base": FLASH[0], "len": len(self.flash_image), "ret_addr": RETURN,
+                "emu_stop": ptr("int (*)(void *)", ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value),
+                "cyc": ptr("const uint8_t *", cyc_p), "brk": ptr("const uint8_t *", brk_p)})
+            self._native = (mod, c)
             hh = ctypes.c_size_t()
-            fn = ctypes.cast(lib.pil_block_hook, ctypes.c_void_p)
+            fn = ctypes.c_void_p(int(ffi.cast("uintptr_t", ffi.addressof(mod.lib, "pil_block_hook"))))
             err = uclib.uc_hook_add(self.uc._uch, ctypes.byref(hh), self.uc_mod.UC_HOOK_BLOCK, fn,
-                                    ctypes.c_void_p(ctypes.addressof(c)), 1, 0)
+                                    ctypes.c_void_p(int(ffi.cast("uintptr_t", c))), 1, 0)
             if err != 0:
                 raise PilError(f"uc_hook_add of the native block hook failed ({err})")
             self._hooks.append(("native", hh.value))

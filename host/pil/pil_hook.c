@@ -1,11 +1,12 @@
 /*
  * pil_hook.c - the PIL emulator's translation-block hook, built for the host (not the target).
  *
- * host/pil/emulator.py compiles this once with the host C compiler into a shared library and
+ * host/pil/emulator.py compiles this once with the host C compiler into a cffi extension
+ * (host.cbuild.build_c, which also takes pil_counter_t's declaration from this file) and
  * installs pil_block_hook as Unicorn's UC_HOOK_BLOCK callback: the same Thumb-2 decoding as
  * emulator.thumb_insn_count (32-bit when the first halfword's top 5 bits are 0b11101/0b11110/
  * 0b11111), on a copy of the flash image, without a Python call per block (about 10x faster
- * than the Python hook).  pil_counter_t must match the ctypes Structure in emulator.py.
+ * than the Python hook).
  */
 #include <stdint.h>
 typedef struct {

@@ -2,12 +2,9 @@
 from __future__ import annotations
 
 import ctypes
-import hashlib
+import functools
 import os
 import shutil
-import subprocess
-import tempfile
-from pathlib import Path
 
 from .elf import VBoardError
 
@@ -47,31 +44,32 @@ class Counter(ctypes.Structure):
                 ("base", ctypes.c_uint64), ("len", ctypes.c_uint64), ("emu_stop", ctypes.c_void_p)]
 
 
-def hook_lib():
-    from host.cbuild import build_root
+class _Hook:
+    """The built counter: vb_block_hook as the address Unicorn calls (the extension stays loaded)."""
 
-    cc = os.environ.get("CC", "gcc")
-    if shutil.which(cc) is None:
+    def __init__(self, mod):
+        self.mod = mod
+        addr = mod.ffi.cast("uintptr_t", mod.ffi.addressof(mod.lib, "vb_block_hook"))
+        self.vb_block_hook = ctypes.c_void_p(int(addr))
+
+
+@functools.cache
+def hook_lib() -> _Hook:
+    """The instruction counter, built once with the host compiler (host.cbuild.build_c); its
+    vb_counter_t must be the layout of Counter (checked here against the C declaration)."""
+    from host.cbuild import build_c
+
+    if shutil.which(os.environ.get("CC", "gcc")) is None:
         raise VBoardError("the virtual board needs a host C compiler (gcc) for its instruction counter")
-    key = hashlib.sha256((HOOK_C + cc).encode()).hexdigest()[:16]
-    out = build_root() / f"vboard_hook_{key}"
-    so = out / "vb_hook.so"
-    if not so.exists():
-        build_root().mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=build_root(), prefix=".vbhook."))
-        try:
-            (tmp / "vb_hook.c").write_text(HOOK_C)
-            p = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Werror", "-o",
-                                str(tmp / "vb_hook.so"), str(tmp / "vb_hook.c")], capture_output=True, text=True)
-            if p.returncode != 0:
-                raise VBoardError(f"building the instruction counter failed: {p.stderr.strip()[:200]}")
-            try:
-                os.rename(tmp, out)
-            except OSError:
-                pass
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return ctypes.CDLL(str(so))
+    try:
+        mod = build_c("vboard_hook", HOOK_C, flags=["-O2", "-std=c99", "-Wall", "-Werror"])
+    except Exception as exc:  # noqa: BLE001 - a compiler error, no Python headers
+        raise VBoardError(f"building the instruction counter failed: {str(exc).strip()[:200]}") from None
+    ffi = mod.ffi
+    if ffi.sizeof("vb_counter_t") != ctypes.sizeof(Counter) or any(
+            ffi.offsetof("vb_counter_t", name) != getattr(Counter, name).offset for name, _ in Counter._fields_):
+        raise VBoardError("native.Counter does not match vb_counter_t in HOOK_C")
+    return _Hook(mod)
 
 
 class RegBatch:

@@ -1,7 +1,7 @@
 """C (codegen/c/abc_fixed.h) vs Python (codegen/fixedpoint.py) fixed-point primitives.
 
-The header is compiled with cffi into a throw-away extension (UBSan enabled,
-aborting on the first undefined behaviour) and every primitive is compared
+The header is compiled with cffi into an extension (host.cbuild.build_c, cached by content;
+UBSan enabled, aborting on the first undefined behaviour) and every primitive is compared
 with the Python reference on extreme operands, seeded random operands and
 hypothesis-generated operands: results and saturation counts must be equal.
 Independent mathematical properties (Fraction-based rounding, math.isqrt,
@@ -10,7 +10,6 @@ interpolation error bounds, Q-format selection) are checked as well.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
 import shutil
@@ -42,25 +41,6 @@ HYP = settings(
 # ---------------------------------------------------------------------------
 # building the C side
 # ---------------------------------------------------------------------------
-
-CDEF = """
-int64_t  w_shr_floor(int64_t x, int n);
-int64_t  w_shr_round(int64_t x, int n);
-int32_t  w_sat32(int64_t x, uint32_t *sat);
-int32_t  w_sat_range(int64_t x, int32_t lo, int32_t hi, uint32_t *sat);
-int32_t  w_add_sat(int32_t a, int32_t b, uint32_t *sat);
-int32_t  w_sub_sat(int32_t a, int32_t b, uint32_t *sat);
-int32_t  w_mul_q(int32_t a, int32_t b, int n, uint32_t *sat);
-int32_t  w_div_q(int64_t num, int32_t den, int n, uint32_t *sat);
-uint32_t w_isqrt64(uint64_t x);
-int32_t  w_interp_u(const int32_t *table, int n_points, int32_t x, int k);
-int32_t  w_interp_u16(const uint16_t *table, int n_points, int32_t x, int k, int s);
-int32_t  w_shr_round32(int32_t x, int n);
-int32_t  w_mul_q_fit(int32_t a, int32_t b, int n);
-int      w_fast(void);
-int32_t  w_gain(uint32_t bits, int power, uint32_t cq, int fc, int frac);
-int      w_f32_in_box(uint32_t b, uint32_t lo, uint32_t hi);
-"""
 
 SOURCE = """
 #include "abc_fixed.h"
@@ -101,27 +81,16 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror",
 
 
 @pytest.fixture(scope="module", params=["fast", "portable"])
-def clib(request, tmp_path_factory):
+def clib(request):
     """The compiled primitives, in both of the header's forms (abc_fixed.h ABCQ_FAST: the GCC
     form with arithmetic shifts, overflow builtins and 32-bit divisions, and the portable C99
     form, -DABCQ_PORTABLE): an object with ``.ffi`` and ``.lib``.  Every test below runs on both."""
-    cffi = pytest.importorskip("cffi")
+    from host.cbuild import build_c
+
     form = request.param
-    build_dir = tmp_path_factory.mktemp(f"abcq_cffi_{form}")
-    ffi = cffi.FFI()
-    ffi.cdef(CDEF)
-    modname = f"_abcq_fixed_test_{form}"
-    ffi.set_source(
-        modname,
-        SOURCE,
-        include_dirs=[str(HEADER.parent)],
-        extra_compile_args=CFLAGS + (["-DABCQ_PORTABLE"] if form == "portable" else []),
-        extra_link_args=["-fsanitize=undefined"],
-    )
-    so_path = ffi.compile(tmpdir=str(build_dir), verbose=False)
-    spec = importlib.util.spec_from_file_location(modname, so_path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    # the wrappers (SOURCE) are the header: their prototypes are the cffi declarations
+    mod = build_c(f"abcq_fixed_test_{form}", SOURCE, [], CFLAGS + (["-DABCQ_PORTABLE"] if form == "portable" else []),
+                  include_dirs=[HEADER.parent], link_flags=["-fsanitize=undefined"])
     assert mod.lib.w_fast() == (1 if form == "fast" else 0), "the header did not pick the form asked for"
     return mod
 

@@ -11,7 +11,6 @@ checked against
 * the I2C-bus specification's minimum SCL high/low times (NXP UM10204, table 10).
 """
 
-import importlib.util
 import math
 import re
 import shutil
@@ -47,74 +46,18 @@ LSI_MIN, LSI_MAX = 17_000, 47_000   # STM32F429 datasheet, LSI oscillator charac
 NEUTRAL_US = 1500
 U_CL, U_CR = Fraction(-655, 10), Fraction(325, 10)   # paper's saturation, us
 
-CONFIG_MACROS = [
-    "BOARD_HSE_HZ", "BOARD_HSE_BYPASS", "BOARD_HSI_HZ", "BOARD_SYSCLK_HZ", "BOARD_PLL_VCO_IN_HZ",
-    "BOARD_PLLP", "BOARD_PLLQ", "BOARD_AHB_DIV", "BOARD_APB1_DIV", "BOARD_APB2_DIV",
-    "BOARD_LSI_HZ", "BOARD_SYSTICK_HZ", "BOARD_MICROS_TIMER", "BOARD_PWM_TIMER",
-    "BOARD_PWM_CHANNEL", "BOARD_PWM_PORT", "BOARD_PWM_PIN", "BOARD_PWM_AF", "BOARD_PWM_TICK_HZ",
-    "BOARD_PWM_FRAME_HZ", "BOARD_PWM_NEUTRAL_US", "BOARD_PWM_MIN_US", "BOARD_PWM_MAX_US",
-    "BOARD_I2C_INSTANCE", "BOARD_I2C_SCL_PORT", "BOARD_I2C_SCL_PIN", "BOARD_I2C_SDA_PORT",
-    "BOARD_I2C_SDA_PIN", "BOARD_I2C_AF", "BOARD_I2C_SPEED_HZ", "BOARD_I2C_FM_DUTY",
-    "BOARD_UART_USART", "BOARD_UART_TX_PORT", "BOARD_UART_TX_PIN", "BOARD_UART_RX_PORT",
-    "BOARD_UART_RX_PIN", "BOARD_UART_AF", "BOARD_UART_BAUD", "BOARD_UART_TX_BUF_SIZE",
-    "BOARD_UART_RX_BUF_SIZE", "BOARD_IWDG_TIMEOUT_MS", "BOARD_HSI_FAST_PPM",
-]
-
-CDEF = "\n".join(f"#define {m} ..." for m in CONFIG_MACROS) + r"""
-#define BOARD_CALC_INVALID ...
-typedef struct {
-    uint32_t sysclk_hz; uint32_t hclk_hz; uint32_t pclk1_hz; uint32_t pclk2_hz;
-    uint32_t tim_apb1_hz; uint32_t tim_apb2_hz;
-} board_clocks_t;
-typedef struct { uint32_t pllm; uint32_t plln; uint32_t pllp; uint32_t pllq; } board_pll_t;
-
-uint32_t board_calc_apb_timer_hz(uint32_t pclk_hz, uint32_t apb_div);
-uint32_t board_calc_hpre_bits(uint32_t div);
-uint32_t board_calc_ppre_bits(uint32_t div);
-int board_calc_clock_tree(uint32_t sysclk_hz, uint32_t ahb_div, uint32_t apb1_div,
-                          uint32_t apb2_div, board_clocks_t *out);
-uint32_t board_calc_flash_ws(uint32_t hclk_hz);
-int board_calc_pll(uint32_t src_hz, uint32_t vco_in_hz, uint32_t sysclk_hz, uint32_t pllp,
-                   uint32_t pllq, board_pll_t *out);
-uint32_t board_calc_pllcfgr(const board_pll_t *pll, int src_is_hse);
-uint32_t board_calc_pll_sysclk_hz(uint32_t src_hz, const board_pll_t *pll);
-uint32_t board_calc_pll_48_hz(uint32_t src_hz, const board_pll_t *pll);
-uint32_t board_calc_systick_reload(uint32_t hclk_hz, uint32_t rate_hz);
-uint32_t board_calc_tim_psc(uint32_t tim_hz, uint32_t tick_hz);
-uint32_t board_calc_tim_psc_slow(uint32_t tim_hz, uint32_t tick_hz, uint32_t fast_ppm);
-uint32_t board_calc_tim_arr(uint32_t tick_hz, uint32_t frame_hz);
-uint16_t board_calc_pwm_clamp_us(uint16_t us, uint16_t min_us, uint16_t max_us);
-uint32_t board_calc_usart_brr(uint32_t pclk_hz, uint32_t baud);
-uint32_t board_calc_i2c_freq(uint32_t pclk1_hz);
-uint32_t board_calc_i2c_ccr(uint32_t pclk1_hz, uint32_t speed_hz, int fm_duty);
-uint32_t board_calc_i2c_trise(uint32_t pclk1_hz, uint32_t speed_hz);
-uint32_t board_calc_i2c_scl_hz(uint32_t pclk1_hz, uint32_t ccr_reg);
-uint32_t board_calc_iwdg_timeout_ms(uint32_t pr, uint32_t rlr, uint32_t lsi_hz);
-int board_calc_iwdg(uint32_t timeout_ms, uint32_t lsi_hz, uint32_t *pr, uint32_t *rlr);
-"""
-
 
 # --------------------------------------------------------------------------------------------
 # Build
 # --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def calc(tmp_path_factory):
-    """(ffi, lib) of board_config.h + board_calc.h built with the strict flags and UBSan."""
-    tmp = tmp_path_factory.mktemp("board_calc_ext")
-    ffibuilder = cffi.FFI()
-    ffibuilder.cdef(CDEF)
-    name = "_board_calc_test_ext"
-    ffibuilder.set_source(
-        name,
-        '#include "board_config.h"\n#include "board_calc.h"\n',
-        include_dirs=[str(BOARD_DIR)],
-        extra_compile_args=STRICT_FLAGS + UBSAN_FLAGS,
-        extra_link_args=["-fsanitize=undefined"],
-    )
-    so_path = ffibuilder.compile(tmpdir=str(tmp), verbose=False)
-    spec = importlib.util.spec_from_file_location(name, so_path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def calc():
+    """(ffi, lib) of board_config.h + board_calc.h built with the strict flags and UBSan (the cffi
+    declarations cut from the two headers: host.cbuild.build_c)."""
+    from host.cbuild import build_c
+
+    mod = build_c("board_calc_test", [CONFIG_H, CALC_H], [], STRICT_FLAGS + UBSAN_FLAGS,
+                  link_flags=["-fsanitize=undefined"])
     return mod.ffi, mod.lib
 
 

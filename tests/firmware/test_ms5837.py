@@ -12,7 +12,6 @@ UBSan (any undefined behaviour aborts the run), then checked against:
   recorded as a violation, and faults injected.
 """
 
-import importlib.util
 import os
 import random
 import re
@@ -39,77 +38,9 @@ STRICT_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Wshadow", "-Wconversion", "-We
 # from UBSan: -fno-wrapv (later on the command line) restores the C semantics.
 UBSAN_FLAGS = ["-fsanitize=undefined", "-fno-sanitize-recover", "-fno-wrapv"]
 
-CDEF = r"""
-#define ABC_BUS_OK ...
-#define ABC_BUS_ENACK ...
-#define ABC_BUS_ETIMEOUT ...
-#define ABC_BUS_EBUS ...
-#define MS5837_I2C_ADDR ...
-#define MS5837_RESET_WAIT_US ...
-#define MS5837_CONV_MARGIN_US ...
-#define MS5837_STUCK_LIMIT_DEFAULT ...
-#define MS5837_RHO_FRESH ...
-#define MS5837_RHO_SEA ...
-#define MS5837_DEPTH_INVALID ...
-#define MS5837_ERR_KINDS ...
-
-typedef struct abc_bus {
-    int (*write)(void *ctx, uint8_t addr7, const uint8_t *buf, size_t n);
-    int (*read)(void *ctx, uint8_t addr7, uint8_t *buf, size_t n);
-    void *ctx;
-} abc_bus_t;
-
-typedef enum { MS5837_30BA, MS5837_02BA, ... } ms5837_variant_t;
-typedef enum { MS5837_OSR_256, MS5837_OSR_512, MS5837_OSR_1024, MS5837_OSR_2048,
-               MS5837_OSR_4096, MS5837_OSR_8192, ... } ms5837_osr_t;
-typedef enum { MS5837_SAMPLE, MS5837_OK, MS5837_ERR_NACK, MS5837_ERR_TIMEOUT, MS5837_ERR_BUS,
-               MS5837_ERR_CRC, MS5837_ERR_ZERO_READING, MS5837_ERR_ONES_READING,
-               MS5837_ERR_STUCK, MS5837_ERR_PARAM, ... } ms5837_err_t;
-typedef enum { MS5837_ST_DISABLED, MS5837_ST_RESET, MS5837_ST_RESET_WAIT, MS5837_ST_PROM,
-               MS5837_ST_START_D1, MS5837_ST_WAIT_D1, MS5837_ST_START_D2, MS5837_ST_WAIT_D2,
-               ... } ms5837_state_t;
-
-typedef struct {
-    int32_t temp_centi_c; int32_t pressure_pa; int32_t p_raw;
-    int32_t dt; int32_t temp1; int64_t off1; int64_t sens1; int32_t p1_raw;
-    int32_t ti; int64_t offi; int64_t sensi;
-    uint32_t d1; uint32_t d2;
-    ...;
-} ms5837_result_t;
-
-typedef struct {
-    const abc_bus_t *bus;
-    ms5837_variant_t variant;
-    ms5837_osr_t osr;
-    uint8_t addr7;
-    uint16_t stuck_limit;
-    ms5837_state_t state;
-    uint16_t prom[8];
-    bool sample_ready;
-    bool healthy;
-    uint32_t sample_count;
-    ms5837_result_t sample;
-    ms5837_err_t last_error;
-    uint32_t err_count[];
-    uint32_t reset_count;
-    ...;
-} ms5837_dev_t;
-
-uint8_t ms5837_crc4(const uint16_t prom[8]);
-bool ms5837_prom_valid(const uint16_t prom[8]);
-void ms5837_compensate(ms5837_variant_t v, const uint16_t prom[8], uint32_t d1, uint32_t d2,
-                       ms5837_result_t *out);
-void ms5837_compensate_first_order(ms5837_variant_t v, const uint16_t prom[8], uint32_t d1,
-                                   uint32_t d2, ms5837_result_t *out);
-int32_t ms5837_depth_um(int32_t pressure_pa, int32_t surface_pa, uint16_t rho_kg_m3);
-uint32_t ms5837_conv_time_us(ms5837_osr_t osr);
-uint32_t ms5837_cycle_time_us(ms5837_osr_t osr);
-ms5837_err_t ms5837_init(ms5837_dev_t *dev, const abc_bus_t *bus, ms5837_variant_t variant,
-                         ms5837_osr_t osr);
-ms5837_err_t ms5837_poll(ms5837_dev_t *dev, uint32_t now_us);
-bool ms5837_take_sample(ms5837_dev_t *dev, ms5837_result_t *out);
-uint32_t ms5837_error_count(const ms5837_dev_t *dev, ms5837_err_t code);
-
+# what the driver's header does not declare: UBSan's death hook and the fake bus's callbacks (the rest of
+# the cffi declarations is cut from ms5837.h and abc_bus.h by host.cbuild.build_c)
+CDEF_EXTRA = r"""
 void __sanitizer_set_death_callback(void (*callback)(void));
 extern "Python" void ubsan_died(void);
 extern "Python" int fake_bus_write(void *, uint8_t, const uint8_t *, size_t);
@@ -130,25 +61,13 @@ INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Build
 # --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def drv(tmp_path_factory, request):
+def drv(request):
     """(ffi, lib) of the driver built with the strict flags and UBSan."""
-    tmp = tmp_path_factory.mktemp("ms5837_ext")
-    ffibuilder = cffi.FFI()
-    ffibuilder.cdef(CDEF)
-    name = "_ms5837_test_ext"
-    ffibuilder.set_source(
-        name,
-        '#include "ms5837.h"\n'
-        "void __sanitizer_set_death_callback(void (*callback)(void));\n",
-        sources=[str(DRIVER_C)],
-        include_dirs=[str(APP_DIR)],
-        extra_compile_args=STRICT_FLAGS + UBSAN_FLAGS,
-        extra_link_args=["-fsanitize=undefined"],
-    )
-    so_path = ffibuilder.compile(tmpdir=str(tmp), verbose=False)
-    spec = importlib.util.spec_from_file_location(name, so_path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    from host.cbuild import build_c
+
+    mod = build_c("ms5837_test", [APP_DIR / "abc_bus.h", APP_DIR / "ms5837.h"], [DRIVER_C], STRICT_FLAGS + UBSAN_FLAGS,
+                  link_flags=["-fsanitize=undefined"], cdef_extra=CDEF_EXTRA,
+                  preamble="void __sanitizer_set_death_callback(void (*callback)(void));\n")
     ffi, lib = mod.ffi, mod.lib
 
     @ffi.def_extern(name="fake_bus_write")

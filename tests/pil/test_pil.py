@@ -3,7 +3,6 @@
 
 Skipped, with the package to install, without arm-none-eabi-gcc, unicorn or pyelftools.
 """
-import importlib.util
 import random
 import shutil
 
@@ -300,41 +299,17 @@ def test_batch_matches_steps(arm, paper):
 # --------------------------------------------------------------------------------------------
 # MS5837 driver math: ARM build against the host build
 # --------------------------------------------------------------------------------------------
-HOST_CDEF = """
-typedef enum { MS5837_30BA, MS5837_02BA, ... } ms5837_variant_t;
-typedef struct {
-    int32_t temp_centi_c; int32_t pressure_pa; int32_t p_raw;
-    int32_t dt; int32_t temp1; int64_t off1; int64_t sens1; int32_t p1_raw;
-    int32_t ti; int64_t offi; int64_t sensi;
-    uint32_t d1; uint32_t d2;
-    ...;
-} ms5837_result_t;
-uint8_t ms5837_crc4(const uint16_t prom[8]);
-void ms5837_compensate(ms5837_variant_t v, const uint16_t prom[8], uint32_t d1, uint32_t d2,
-                       ms5837_result_t *out);
-void ms5837_compensate_first_order(ms5837_variant_t v, const uint16_t prom[8], uint32_t d1, uint32_t d2,
-                                   ms5837_result_t *out);
-int32_t ms5837_depth_um(int32_t pressure_pa, int32_t surface_pa, uint16_t rho_kg_m3);
-"""
 HOST_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-fsanitize=undefined", "-fno-sanitize-recover",
               "-fno-wrapv"]
 
 
 @pytest.fixture(scope="module")
-def host_ms(tmp_path_factory):
-    """The driver built for the host with cffi (as tests/firmware/test_ms5837.py does, with UBSan)."""
-    cffi = pytest.importorskip("cffi")
-    tmp = tmp_path_factory.mktemp("ms5837_pil_host")
-    ffib = cffi.FFI()
-    ffib.cdef(HOST_CDEF)
-    name = "_ms5837_pil_host"
-    ffib.set_source(name, '#include "ms5837.h"\n', sources=[str(pil.APP_DIR / "ms5837.c")],
-                    include_dirs=[str(pil.APP_DIR)], extra_compile_args=HOST_FLAGS,
-                    extra_link_args=["-fsanitize=undefined"])
-    so = ffib.compile(tmpdir=str(tmp), verbose=False)
-    spec = importlib.util.spec_from_file_location(name, so)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def host_ms():
+    """The driver built for the host (as tests/firmware/test_ms5837.py does, with UBSan; host.cbuild.build_c)."""
+    from host.cbuild import build_c
+
+    mod = build_c("ms5837_pil_host", [pil.APP_DIR / "abc_bus.h", pil.APP_DIR / "ms5837.h"], [pil.APP_DIR / "ms5837.c"],
+                  HOST_FLAGS, link_flags=["-fsanitize=undefined"])
     return mod.ffi, mod.lib
 
 

@@ -10,7 +10,6 @@ import random
 import stat
 import struct
 
-import cffi
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
@@ -260,27 +259,33 @@ def test_a_reboot_restarts_the_sequence_and_the_signing_clock(signed_fw_build):
 # ------------------------------------------------------------------------------------------- SHA-256
 
 
+# the library's SHA-256 behind one function (odd-sized updates); its prototype is the cffi declaration
+SHA48_C = r"""
+#include <stdint.h>
+#include <string.h>
+#include "mavlink_sha256.h"
+void sha48(const uint8_t *p, uint32_t n, uint8_t out[6])
+{
+    mavlink_sha256_ctx c;
+    uint32_t i = 0;
+    mavlink_sha256_init(&c);
+    while (i < n) {
+        uint32_t k = (n - i) > 61u ? 61u : n - i;
+        mavlink_sha256_update(&c, p + i, k);
+        i += k;
+    }
+    mavlink_sha256_final_48(&c, out);
+}
+"""
+
+
 @pytest.fixture(scope="module")
 def sha256_lib():
     from codegen.telemetry import generate_mavlink
-    from host.cbuild import build_root, compile_cached
+    from host.cbuild import build_c, build_root
 
     mav = generate_mavlink(build_root().parent / "mavlink")
-    name = "_abc_sha256_" + hashlib.sha256((mav / "mavlink_sha256.h").read_bytes()).hexdigest()[:12]
-
-    def setup(src):
-        ffi = cffi.FFI()
-        ffi.cdef("void sha48(const uint8_t *p, uint32_t n, uint8_t out[6]);")
-        ffi.set_source(name, '#include <stdint.h>\n#include <string.h>\n#include "mavlink_sha256.h"\n'
-                             "void sha48(const uint8_t *p, uint32_t n, uint8_t out[6]) { mavlink_sha256_ctx c;"
-                             " uint32_t i = 0; mavlink_sha256_init(&c);"
-                             " while (i < n) { uint32_t k = (n - i) > 61u ? 61u : n - i;"   # odd-sized updates
-                             " mavlink_sha256_update(&c, p + i, k); i += k; }"
-                             " mavlink_sha256_final_48(&c, out); }",
-                       include_dirs=[str(mav)], extra_compile_args=["-O1"])
-        return ffi
-
-    return compile_cached(name, setup)
+    return build_c("abc_sha256", SHA48_C, flags=["-O1"], include_dirs=[mav])
 
 
 def test_the_librarys_sha256_against_hashlib_and_the_fips_vectors(sha256_lib):
