@@ -10,7 +10,6 @@ import random
 import stat
 import struct
 
-import cffi
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
@@ -260,27 +259,33 @@ def test_a_reboot_restarts_the_sequence_and_the_signing_clock(signed_fw_build):
 # ------------------------------------------------------------------------------------------- SHA-256
 
 
+# the library's SHA-256 behind one function (odd-sized updates); its prototype is the cffi declaration
+SHA48_C = r"""
+#include <stdint.h>
+#include <string.h>
+#include "mavlink_sha256.h"
+void sha48(const uint8_t *p, uint32_t n, uint8_t out[6])
+{
+    mavlink_sha256_ctx c;
+    uint32_t i = 0;
+    mavlink_sha256_init(&c);
+    while (i < n) {
+        uint32_t k = (n - i) > 61u ? 61u : n - i;
+        mavlink_sha256_update(&c, p + i, k);
+        i += k;
+    }
+    mavlink_sha256_final_48(&c, out);
+}
+"""
+
+
 @pytest.fixture(scope="module")
 def sha256_lib():
     from codegen.telemetry import generate_mavlink
-    from host.cbuild import build_root, compile_cached
+    from host.cbuild import build_c, build_root
 
     mav = generate_mavlink(build_root().parent / "mavlink")
-    name = "_abc_sha256_" + hashlib.sha256((mav / "mavlink_sha256.h").read_bytes()).hexdigest()[:12]
-
-    def setup(src):
-        ffi = cffi.FFI()
-        ffi.cdef("void sha48(const uint8_t *p, uint32_t n, uint8_t out[6]);")
-        ffi.set_source(name, '#include <stdint.h>\n#include <string.h>\n#include "mavlink_sha256.h"\n'
-                             "void sha48(const uint8_t *p, uint32_t n, uint8_t out[6]) { mavlink_sha256_ctx c;"
-                             " uint32_t i = 0; mavlink_sha256_init(&c);"
-                             " while (i < n) { uint32_t k = (n - i) > 61u ? 61u : n - i;"   # odd-sized updates
-                             " mavlink_sha256_update(&c, p + i, k); i += k; }"
-                             " mavlink_sha256_final_48(&c, out); }",
-                       include_dirs=[str(mav)], extra_compile_args=["-O1"])
-        return ffi
-
-    return compile_cached(name, setup)
+    return build_c("abc_sha256", SHA48_C, flags=["-O1"], include_dirs=[mav])
 
 
 def test_the_librarys_sha256_against_hashlib_and_the_fips_vectors(sha256_lib):
@@ -433,6 +438,7 @@ def test_live_signed_vehicle_and_logger_through_a_corrupting_relay(tmp_path):
     import signal as sig
     import subprocess
     import sys
+    import time
     from pathlib import Path
 
     from host.telemetry.lossy import CorruptingRelay
@@ -460,8 +466,26 @@ def test_live_signed_vehicle_and_logger_through_a_corrupting_relay(tmp_path):
                                   timeout=timeout)
 
         csv = tmp_path / "s.csv"
-        r = log("--out", str(csv), "--key", str(key_file), "--setpoint", "0.7", "--arm", "--duration", "6",
-                timeout=240)
+
+        def applied():
+            """10 whole rows, the last one at the set-point and armed (an event, not a wall-clock duration)."""
+            if not csv.exists():
+                return False
+            text = csv.read_text()
+            lines = text[:text.rfind("\n") + 1].splitlines()
+            last = dict(zip(lines[0].split(","), lines[-1].split(","))) if len(lines) > 10 else {}
+            return last.get("armed") == "1" and float(last["setpoint_m"]) == pytest.approx(0.7)
+
+        lg = subprocess.Popen([sys.executable, "-m", "host.telemetry", "log", "--port", near.name, "--quiet",
+                               "--json-summary", "--out", str(csv), "--key", str(key_file), "--setpoint", "0.7",
+                               "--arm"],
+                              cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        t_end = time.monotonic() + 240
+        while time.monotonic() < t_end and lg.poll() is None and not applied():
+            time.sleep(0.05)
+        lg.send_signal(sig.SIGINT)
+        out, errs = lg.communicate(timeout=60)
+        r = subprocess.CompletedProcess(lg.args, lg.returncode, out, errs)
         assert r.returncode == 0, r.stderr
         summ = json.loads(r.stdout)
         assert [c["result"] for c in summ["commands"]] == ["accepted", "accepted"]
