@@ -144,9 +144,22 @@ def _cone(g: Graph, f) -> set:
             if n.args[0].op == "started" and n.args[1].id in cone:
                 cone.add(n.id)   # analysed for started steps: the started branch
             continue
-        if n.args and not n.is_bool and all(a.id in cone or a.id in g.const for a in n.args):
+        if n.args and not n.is_bool and all(a.id in cone or a.id in g.const for a in n.args) and _linear_op(g, n):
             cone.add(n.id)
     return cone
+
+
+def _linear_op(g: Graph, n) -> bool:
+    """An op that is linear in its non-constant operands (the cone takes only these: a clip, a product of
+    two block values, an exponential, ... are left to interval arithmetic, whatever the numerical
+    superposition check would see on small test vectors)."""
+    if n.op in ("add", "sub", "neg", "copy"):
+        return True
+    if n.op == "mul":
+        return any(a.id in g.const for a in n.args)
+    if n.op == "div":
+        return n.args[1].id in g.const
+    return False
 
 
 def _evaluate(g: Graph, f, cols_states, cols_inputs, started: bool) -> dict:

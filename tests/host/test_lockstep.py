@@ -23,13 +23,16 @@ def test_short_verify_zero_lsb_zero_saturation(name):
 
 
 def test_verify_reports_first_mismatch(monkeypatch):
-    orig = FixedABC.control
+    """A twin whose u is one LSB off where u_c0 > 0 is caught: the mismatch names u, its step and the inputs."""
+    from codegen.law.emit import FixedTwin
 
-    def off_by_one(self, theta, xi, dm, satv, sat):
-        fz, u_c0, u_c, u, pwm = orig(self, theta, xi, dm, satv, sat)
-        return fz, u_c0, u_c, u + (1 if u_c0 > 0 else 0), pwm
+    orig = FixedTwin.step
 
-    monkeypatch.setattr(FixedABC, "control", off_by_one)
+    def off_by_one(self, st, z_um, zd_um):
+        s = orig(self, st, z_um, zd_um)
+        return type(s)(**{**s.as_dict(), "u": s.u + (1 if s.u_c0 > 0 else 0)})
+
+    monkeypatch.setattr(FixedTwin, "step", off_by_one)
     res = V.verify(load_profile(), steps=2000, runs=2, seed=3)
     assert res.mismatch is not None and res.mismatch.signal == "u"
     assert abs(res.mismatch.values["python_fixed"] - res.mismatch.values["c_host"]) == 1
@@ -44,7 +47,7 @@ def test_cli_verify_json_and_asan_build():
     out = json.loads(r.stdout)
     assert out["target"] == "host" and out["steps"] == 1500 and out["runs"] == 3
     assert out["max_lsb_diff"] == 0 and out["saturation_events"] == 0
-    assert {"theta", "xi", "u", "pwm", "s_eps", "mu"} <= set(out["signals"])
+    assert {"theta0", "w_rec", "u", "pwm", "s_eps", "fz"} <= set(out["signals"])
 
 
 def test_stale_build_never_loaded():
