@@ -34,8 +34,10 @@ step "experiments";         "$ab" experiments --warmup 5 --out exp >/dev/null
 test -s exp/report.md && grep -q "Table" exp/report.md
 step "vehicle + log over a pty"
 "$ab" vehicle --pty --duration 60 --speed 10 > vehicle.out 2> vehicle.err &
-for _ in $(seq 100); do [ -s vehicle.out ] && break; sleep 0.1; done
+# wait for the vehicle's pty line (its first start builds the host port: generous on a loaded machine)
+for _ in $(seq 1800); do [ -s vehicle.out ] && break; kill -0 $! 2>/dev/null || break; sleep 0.1; done
 pty="$(head -1 vehicle.out)"
+[ -n "$pty" ] || { echo "wheel: the vehicle printed no pty name; its stderr:" >&2; cat vehicle.err >&2; exit 1; }
 "$ab" log --port "$pty" --out log.csv --duration 4 --quiet --json-summary > log.json
 wait
 python3 - <<'PY'
