@@ -20,16 +20,8 @@ def _clamp(x, lo, hi):
     return np.where(x < lo, lo, np.where(x > hi, hi, x))
 
 
-def _sat(x):
-    return np.where(x > 1.0, 1.0, np.where(x < -1.0, -1.0, x))
-
-
-def _translate(u_c0, u_l, u_r):
-    return np.where(u_c0 >= 0.0, u_c0 + u_r, u_c0 + u_l)
-
-
 class _EstRef:
-    """Estimator and reference shaping of codegen.reference on arrays (shared by all three laws)."""
+    """Estimator and reference shaping of codegen.reference on arrays (the cascade's)."""
 
     def __init__(self, profile, n):
         self.p = profile
