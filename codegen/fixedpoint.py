@@ -54,6 +54,7 @@ __all__ = [
     "exp_neg_table",
     "exp_neg_q",
     "exp_neg_max_error",
+    "exp_neg_table_error",
     "QFormat",
     "format_for_range",
 ]
@@ -558,7 +559,29 @@ def exp_neg_max_error(frac_bits: int, k: int, n_points: int) -> float:
     from rounding the table, half from the rounding in ``interp_u``.
     """
     frac_bits, k, n_points = _check_exp_params(frac_bits, k, n_points)
-    table = np.asarray(exp_neg_table(frac_bits, k, n_points), dtype=np.int64)
+    return exp_neg_table_error(exp_neg_table(frac_bits, k, n_points), frac_bits, k)
+
+
+def exp_neg_table_error(table: Sequence[int], frac_bits: int, k: int) -> float:
+    """Worst absolute error of :func:`interp_u` in a given exp(-x) table, in real units.
+
+    Parameters
+    ----------
+    table : sequence of int
+        Values in Q(frac_bits) at ``x = i * 2**k`` (any rounding of exp(-x):
+        a table stored coarser and read shifted left is passed shifted).
+    frac_bits, k : int
+        The input's and output's fraction bits, and the breakpoint spacing.
+
+    Returns
+    -------
+    float
+        As :func:`exp_neg_max_error` over ``[0, last breakpoint]``; where the
+        table ends at 0 (cut where exp(-x) rounds to 0), inputs past its end
+        read 0 and ``exp(-last)`` is added for them.
+    """
+    table = np.asarray(table, dtype=np.int64)
+    n_points = table.size
     last = (n_points - 1) << k
     if last + 1 <= _DENSE_LIMIT:
         x = np.arange(last + 1, dtype=np.int64)
@@ -571,8 +594,10 @@ def exp_neg_max_error(frac_bits: int, k: int, n_points: int) -> float:
         x = np.unique(np.concatenate(parts))
     y = _interp_u_vec(table, x, k)
     scale = float(1 << frac_bits)
-    err = np.abs(y / scale - np.exp(-(x / scale)))
-    return float(err.max())
+    err = float(np.abs(y / scale - np.exp(-(x / scale))).max())
+    if table[-1] == 0:
+        err = max(err, math.exp(-last / scale))
+    return err
 
 
 # ---------------------------------------------------------------------------

@@ -125,12 +125,22 @@ def _interp(table: tuple, x: int, k: int) -> int:
     return table[i] + _r((table[i + 1] - table[i]) * f, k)
 
 
-RUNTIME = {"_r": _r, "_clamp": _clamp, "_div": _div, "_isqrt": fx.isqrt64, "_interp": _interp}
+def _interp16(table: tuple, n: int, x: int, k: int, s: int) -> int:
+    """abcq_interp_u16: _interp on table[:n] << s, for x >= 0."""
+    i = x >> k
+    if i >= n - 1:
+        return table[n - 1] << s
+    f = x & ((1 << k) - 1)
+    return (table[i] << s) + _r(((table[i + 1] - table[i]) << s) * f, k)
+
+
+RUNTIME = {"_r": _r, "_clamp": _clamp, "_div": _div, "_isqrt": fx.isqrt64, "_interp": _interp,
+           "_interp16": _interp16}
 
 
 def _namespace(F: FixedLaw) -> dict:
     """The twin's globals: the runtime and the law's tables."""
-    return {**RUNTIME, **{name: tab for name, tab in F.tables.values()}}
+    return {**RUNTIME, **{name: tab for name, tab, _ in F.tables.values()}}
 
 
 def _as_dict(self) -> dict:
@@ -246,9 +256,9 @@ def c_context(F: FixedLaw) -> dict:
         loc = n.where.rsplit("/", 1)[-1]
         body.append((line, f"{tag + ', ' if tag else ''}{loc}"))
     formats = [(f.name, f.frac, f.unit, f.doc) for f in struct_fields(F) if f.kind == "sig"]
-    tables = [dict(name=name, n=len(tab), rows=[", ".join(str(v) for v in tab[i:i + 8]) + ","
+    tables = [dict(name=name, n=len(tab), ctype=ctype, rows=[", ".join(str(v) for v in tab[i:i + 8]) + ","
                                                 for i in range(0, len(tab), 8)])
-              for name, tab in F.tables.values()]
+              for name, tab, ctype in F.tables.values()]
     return dict(body=body, stores=_stores(F, c=True), tables=tables, inputs=[(d.name, int(d.lo), int(d.hi)) for d in g.inputs],
                 formats=formats, uses_div=any(" abcq_div_q(" in line or line.startswith("abcq_div_q") or
                                               "abcq_div_q(" in line for line in F.c))

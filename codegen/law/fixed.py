@@ -35,6 +35,9 @@ def _frac(lo: float, hi: float, n: Node, max_frac: int = 30) -> int:
                        "with 0 fraction bits; narrow the ranges that set it (the inputs', a [tunable] box)") from None
 
 
+#: Fraction bits of the shared uint16 exp(-x) tables (exp(0) = 2^15 fits a uint16).
+_EXP_Q = 15
+
 @dataclass
 class FixedLaw:
     """The fixed-point design of one law for one profile: formats, statements, gains, bounds."""
@@ -51,7 +54,7 @@ class FixedLaw:
     slots: tuple = ()                               # the tunables, st->gains[0 ..]
     stored: list = field(default_factory=list)      # (field name, node id, frac, integer) of the struct
     ops: dict = field(default_factory=dict)         # op counts (plain; saturating: 0)
-    tables: dict = field(default_factory=dict)      # (frac, k, n) -> (C name, exp(-x) table): exp_neg
+    tables: dict = field(default_factory=dict)      # key -> (C name, exp(-x) table, C type): exp_neg
     bound: dict = field(default_factory=dict)       # node id -> (LO, HI): the integer is clamped there
     divisor_floor: dict = field(default_factory=dict)   # div node id -> a lower bound of |its integer divisor|
     dots: dict = field(default_factory=dict)        # sum node id -> its products' operands (codegen/law/dot.py)
@@ -372,20 +375,38 @@ def _design(g: Graph, rng: dict, acc: dict, demote: dict) -> FixedLaw:
             lo, hi = R[x.id]
             f = min(30, _frac(0.0, hi, x), F.frac[x.id] + 30)
             k = max(0, f - 5)                    # breakpoints 1/32 apart in x (coarser when f < 5)
-            n_pts = int(math.ceil(hi * 2.0**f / 2**k)) + 2
-            tab = list(fx.exp_neg_table(f, k, n_pts))
-            if 0 in tab:                         # past where exp(-x) rounds to 0, the table ends
-                tab = tab[:tab.index(0) + 1]
-            key = (f, k, len(tab))
-            if key not in F.tables:
-                F.tables[key] = (f"abc_exp_tab{len(F.tables)}", tuple(tab))
-            name = F.tables[key][0]
             px, cx = conv(x, f)
-            emit(n, f"_interp({name}, {px}, {k})", f"abcq_interp_u({name}, {len(tab)}, {cx}, {k})", f)
             conv_err = 2.0**-(f + 1) if F.frac[x.id] > f else 0.0
-            # the table's own error (interpolation and rounding, plus one LSB: fixedpoint.exp_neg_max_error
-            # subsamples large tables), and the input's through the slope exp(-lo) <= 1
-            E[n.id] = (E[x.id] + conv_err) * math.exp(-lo) + fx.exp_neg_max_error(f, k, len(tab)) + 2.0**-f
+            n_pts = int(math.ceil(hi * 2.0**f / 2**k)) + 2
+            if lo >= 0 and f >= _EXP_Q:
+                # one uint16 table of exp(-i h) in Q15 for every use on the same grid h: the table's
+                # rounding (2^-16) is well under the interpolation's h^2/8 = 1.2e-4 at h = 1/32, and a
+                # use in Q(f) reads it shifted left by f - 15 (abcq_interp_u16, exact against the twin)
+                kq, s = k - f + _EXP_Q, f - _EXP_Q
+                tab = list(fx.exp_neg_table(_EXP_Q, kq, n_pts))
+                if 0 in tab:                     # past where exp(-x) rounds to 0, the table ends
+                    tab = tab[:tab.index(0) + 1]
+                key = ("u16", kq)
+                old = F.tables.get(key)
+                name = old[0] if old else f"abc_exp_tab{len(F.tables)}"
+                if old is None or len(old[1]) < len(tab):
+                    F.tables[key] = (name, tuple(tab), "uint16_t")
+                m = len(tab)
+                emit(n, f"_interp16({name}, {m}, {px}, {k}, {s})", f"abcq_interp_u16({name}, {m}, {cx}, {k}, {s})", f)
+                table_err = fx.exp_neg_table_error([v << s for v in tab], f, k)
+            else:
+                tab = list(fx.exp_neg_table(f, k, n_pts))
+                if 0 in tab:
+                    tab = tab[:tab.index(0) + 1]
+                key = (f, k, len(tab))
+                if key not in F.tables:
+                    F.tables[key] = (f"abc_exp_tab{len(F.tables)}", tuple(tab), "int32_t")
+                name = F.tables[key][0]
+                emit(n, f"_interp({name}, {px}, {k})", f"abcq_interp_u({name}, {len(tab)}, {cx}, {k})", f)
+                table_err = fx.exp_neg_max_error(f, k, len(tab))
+            # the table's own error (interpolation and rounding, past its end, plus one LSB: the error
+            # scan subsamples large tables), and the input's through the slope exp(-lo) <= 1
+            E[n.id] = (E[x.id] + conv_err) * math.exp(-lo) + table_err + 2.0**-f
         elif op == "sqrt":
             x = args[0]
             fx_ = F.frac[x.id]
