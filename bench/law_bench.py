@@ -51,6 +51,43 @@ def arm_instructions(env_path: str | None, profile: str, steps: int) -> dict | N
     return doc.get("instructions_per_step")
 
 
+ARM_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Os", "-std=c99",
+             "-ffunction-sections", "-fdata-sections", "-ffp-contract=off", "-fno-math-errno"]
+
+
+def object_bytes(files: dict) -> int | None:
+    """text + data of abc_controller.c compiled as the firmware compiles it, from {name: text} (the
+    generated directory), or None without arm-none-eabi-gcc."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, text in files.items():
+            (Path(tmp) / name).write_text(text)
+        obj = Path(tmp) / "c.o"
+        try:
+            subprocess.run(["arm-none-eabi-gcc", *ARM_FLAGS, "-I", tmp, "-c", str(Path(tmp) / "abc_controller.c"),
+                            "-o", str(obj)], check=True, capture_output=True)
+            out = subprocess.run(["arm-none-eabi-size", str(obj)], check=True, capture_output=True, text=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+    text, data = out.splitlines()[1].split()[:2]
+    return int(text) + int(data)
+
+
+def before_files(law: str, profile: str) -> dict | None:
+    """The generated directory of the hand-written law at BEFORE (its goldens), or None."""
+    if law not in BEFORE:
+        return None
+    try:
+        names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", BEFORE[law], f"tests/golden/{profile}/fixed/"],
+                               capture_output=True, text=True, check=True).stdout.split()
+        files = {Path(n).name: subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE[law]}:{n}"], capture_output=True,
+                                              text=True, check=True).stdout for n in names}
+        files["abc_fixed.h"] = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE[law]}:codegen/c/abc_fixed.h"],
+                                              capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return files
+
+
 def before(law: str, profile: str, steps: int):
     """(saturating ops, instructions) of the hand-written law at BEFORE, or None (a law born as a module,
     or outside a git checkout)."""
@@ -82,18 +119,23 @@ def main() -> None:
     from codegen.laws import BUNDLED
     from codegen.profile import load_profile
 
-    print("| law | saturating ops before | after | instructions/step before (min/median/max) | after |")
-    print("|---|---|---|---|---|")
+    print("| law | saturating ops before | after | instructions/step before (min/median/max) | after "
+          "| controller object bytes (text + data) before | after |")
+    print("|---|---|---|---|---|---|---|")
     cases = [(law, prof) for law in BUNDLED
              for prof in getattr(load_module(law), "PROFILES", (getattr(load_module(law), "PROFILE", law),))]
     for law, prof in cases:
         p = load_profile(prof)
-        after_sat = saturating_ops(render(p)["abc_controller.c"])
+        files = render(p)
+        after_sat = saturating_ops(files["abc_controller.c"])
+        old_files = before_files(law, prof)
+        ob_before = object_bytes(old_files) if old_files else None
+        ob_after = object_bytes({**files, "abc_fixed.h": (ROOT / "codegen" / "c" / "abc_fixed.h").read_text()})
         after_ins = arm_instructions(None, prof, a.steps)
         b = before(law, prof, a.steps)
         fmt = lambda d: f"{d['min']}/{d['median']}/{d['max']}" if d else "n/a"  # noqa: E731
         print(f"| {law} ({prof}) | {b[0] if b else 'n/a'} | {after_sat} | {fmt(b[1]) if b else 'n/a'} | "
-              f"{fmt(after_ins)} |", flush=True)
+              f"{fmt(after_ins)} | {ob_before or 'n/a'} | {ob_after or 'n/a'} |", flush=True)
     print()
     for law, prof in cases:
         F = fixed_design(load_profile(prof), law)

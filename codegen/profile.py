@@ -38,16 +38,12 @@ SCHEMA: dict[str, Any] = {
     "law": "str",                 # a law file of the user's (path, relative to the profile): overrides controller
     "loop": {"rate_hz": "pos"},
     "units": {"length_unit_m": "pos"},
-    "gains": {"lambda": "pos", "gamma": "pos", "kappa": "pos", "epsilon": "pos"},
-    "bounds": {"omega1": "pos", "omega2": "pos"},
-    "initial": {"theta_us": "num", "d_m_us": "nonneg"},
     "thruster": {
         "neutral_us": "pos",
         "deadzone_us": "pair",
         "saturation_us": "pair",
         "deadzone_compensation": "bool",
     },
-    "fuzzy": {"inputs": "list_str", "sets": "pos_int", "centres": "matrix", "widths": "list_pos"},
     "estimator": {"bandwidth_hz": "pos"},
     "reference": {"shaping": "enum:filter|step", "natural_frequency_rad_s": "pos"},
     "sensor": {
@@ -61,12 +57,6 @@ SCHEMA: dict[str, Any] = {
                  "start_armed": "bool", "setpoint_range_m": "pair"},
     "telemetry": {"rate_hz": "pos", "baud": "pos_int", "link_share": "pos", "system_id": "pos_int",
                   "gcs_system_ids": "list_sysid", "radio_bytes_per_s": "pos"},
-    "pid": {
-        "kp_us_per_m": "nonneg",
-        "ki_us_per_m_s": "nonneg",
-        "kd_us_s_per_m": "nonneg",
-        "integral_limit_us": "pos",
-    },
     "gate": {"max_speed_m_s": "pos", "max_accel_m_s2": "pos", "noise_m": "pos", "max_rejects": "pos_int"},
     "bus": {"retries": "nonneg_int", "fail_periods": "pos_int"},
     "ardusub": {
@@ -146,8 +136,6 @@ EXTENSIONS: dict[str, tuple[str, Any]] = {
     "ff_adapt_gamma": ("nonneg", 0.0),                      # the ABC adapts the model's scale c-hat in [0, 2] (0: fixed)
 }
 EXT_DEFAULTS = {k: v for k, (_, v) in EXTENSIONS.items()}
-
-FUZZY_INPUTS = ("e", "de")
 
 
 def _is_num(v: Any) -> bool:
@@ -247,24 +235,12 @@ class Profile:
     numeric: str
     rate_hz: float
     length_unit_m: float
-    lam: float
-    gamma: float
-    kappa: float
-    epsilon: float
-    omega1: float
-    omega2: float
-    theta0_us: float
-    d_m0_us: float
     neutral_us: float
     u_l: float
     u_r: float
     u_cl: float
     u_cr: float
     deadzone_compensation: bool
-    fuzzy_inputs: tuple[str, ...]
-    fuzzy_sets: int
-    fuzzy_centres: tuple[tuple[float, ...], ...]
-    fuzzy_widths: tuple[float, ...]
     estimator_bandwidth_hz: float
     reference_shaping: str
     reference_wn: float
@@ -272,7 +248,6 @@ class Profile:
     sensor: dict = field(hash=False, compare=False)
     firmware: dict = field(hash=False, compare=False)
     telemetry: dict = field(hash=False, compare=False)
-    pid: dict = field(hash=False, compare=False)
     ardusub: dict = field(hash=False, compare=False)
     gate: dict = field(default_factory=lambda: dict(OPTIONAL_SECTIONS["gate"]), hash=False, compare=False)
     bus: dict = field(default_factory=lambda: dict(OPTIONAL_SECTIONS["bus"]), hash=False, compare=False)
@@ -290,10 +265,6 @@ class Profile:
     def dt(self) -> float:
         """Control period, s."""
         return 1.0 / self.rate_hz
-
-    @property
-    def n_rules(self) -> int:
-        return self.fuzzy_sets ** len(self.fuzzy_inputs)
 
     @property
     def extended(self) -> bool:
@@ -319,11 +290,6 @@ class Profile:
         t = next((t for t in self.tunable if t.key == key), None)
         v = self.gain_value(key)
         return (t.lo, t.hi) if t is not None else (v, v)
-
-    @property
-    def omega_limit(self) -> float:
-        """min(u_cr - u_r, u_l - u_cl): the largest omega1 + omega2 (Remark 7)."""
-        return min(self.u_cr - self.u_r, self.u_l - self.u_cl)
 
     def with_changes(self, **sections: dict) -> "Profile":
         """A new validated profile with some keys replaced, e.g. gains={"lambda": 1.0}."""
@@ -433,11 +399,13 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
     tun_raw = data.get("tunable", {})
     # tables no schema here knows may belong to the law (its parameters' sections): checked after
     # the law is traced (_check_law_sections)
-    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable")
-                    and isinstance(v, dict)}
-    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable") and k not in law_sections},
-                 SCHEMA, src)
     law_path = _law_path(data.get("law", ""), base, src)
+    mods = _law_modules(law_path)
+    owned = {sec for mod in mods.values() for sec in (getattr(mod, "SECTIONS", None) or {})}
+    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable")
+                    and k not in owned and isinstance(v, dict)}
+    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable") and k not in law_sections
+                  and k not in owned}, SCHEMA, src)
     ext = _check_extensions(ext_raw, src)
     th = data["thruster"]
     u_l, u_r = th["deadzone_us"]
@@ -447,40 +415,10 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
             f"{src}: [thruster] deadzone_us {th['deadzone_us']} must lie strictly inside saturation_us "
             f"{th['saturation_us']} with u_l < 0 < u_r; widen saturation_us or narrow deadzone_us"
         )
-    b = data["bounds"]
-    lim = min(u_cr - u_r, u_l - u_cl)
-    if b["omega1"] + b["omega2"] > lim + 1e-12:
-        raise ProfileError(
-            f"{src}: [bounds] omega1 + omega2 = {b['omega1'] + b['omega2']:g} µs exceeds "
-            f"min(u_cr - u_r, u_l - u_cl) = {lim:g} µs (Remark 7); lower omega1 or omega2"
-        )
     span = (u_cr - u_r) + (u_l - u_cl)
     if ext["trim"] and ext["omega0_us"] > span + 1e-12:
         raise ProfileError(f"{src}: [extensions] omega0_us = {ext['omega0_us']:g} µs exceeds (u_cr - u_r) + (u_l - u_cl) "
                            f"= {span:g} µs (the span of u_c0 the clip allows); lower it")
-    if data["initial"]["d_m_us"] > b["omega2"]:
-        raise ProfileError(f"{src}: [initial] d_m_us must be <= [bounds] omega2 = {b['omega2']:g}")
-    fz = data["fuzzy"]
-    for name in fz["inputs"]:
-        if name not in FUZZY_INPUTS:
-            raise ProfileError(f"{src}: [fuzzy] inputs has {name!r}; allowed: {', '.join(FUZZY_INPUTS)}")
-    n_in = len(fz["inputs"])
-    if len(fz["centres"]) != n_in or len(fz["widths"]) != n_in:
-        raise ProfileError(f"{src}: [fuzzy] centres and widths need one entry per input ({n_in})")
-    for i, row in enumerate(fz["centres"]):
-        if len(row) != fz["sets"]:
-            raise ProfileError(f"{src}: [fuzzy] centres[{i}] has {len(row)} values; sets = {fz['sets']}")
-        if any(b2 <= a for a, b2 in zip(row, row[1:])):
-            raise ProfileError(f"{src}: [fuzzy] centres[{i}] must be strictly increasing")
-    n_rules = fz["sets"] ** n_in
-    theta0 = data["initial"]["theta_us"]
-    if abs(theta0) * math.sqrt(n_rules) > b["omega1"] + 1e-12:
-        raise ProfileError(
-            f"{src}: [initial] theta_us = {theta0:g} gives ||Theta-hat(0)|| > omega1; use |theta_us| <= "
-            f"{b['omega1'] / math.sqrt(n_rules):.4g}"
-        )
-    if n_rules > 64:
-        raise ProfileError(f"{src}: [fuzzy] sets ** inputs = {n_rules} rules; at most 64 are supported")
     rate = data["loop"]["rate_hz"]
     if data["estimator"]["bandwidth_hz"] >= rate / 4:
         raise ProfileError(f"{src}: [estimator] bandwidth_hz must be below rate_hz / 4 = {rate / 4:g}")
@@ -520,29 +458,18 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
                            "that often is not transient")
     cal = {**CALIBRATION_DEFAULTS, **data.get("calibration", {})}
     _check_calibration(cal, (lo, hi), src)
+    _check_law_owned(data, law_path, mods, src)
     prof = Profile(
         name=data["name"],
         numeric=data["numeric"],
         rate_hz=float(rate),
         length_unit_m=float(data["units"]["length_unit_m"]),
-        lam=float(data["gains"]["lambda"]),
-        gamma=float(data["gains"]["gamma"]),
-        kappa=float(data["gains"]["kappa"]),
-        epsilon=float(data["gains"]["epsilon"]),
-        omega1=float(b["omega1"]),
-        omega2=float(b["omega2"]),
-        theta0_us=float(theta0),
-        d_m0_us=float(data["initial"]["d_m_us"]),
         neutral_us=float(th["neutral_us"]),
         u_l=float(u_l),
         u_r=float(u_r),
         u_cl=float(u_cl),
         u_cr=float(u_cr),
         deadzone_compensation=th["deadzone_compensation"],
-        fuzzy_inputs=tuple(fz["inputs"]),
-        fuzzy_sets=int(fz["sets"]),
-        fuzzy_centres=tuple(tuple(float(x) for x in r) for r in fz["centres"]),
-        fuzzy_widths=tuple(float(x) for x in fz["widths"]),
         estimator_bandwidth_hz=float(data["estimator"]["bandwidth_hz"]),
         reference_shaping=data["reference"]["shaping"],
         reference_wn=float(data["reference"]["natural_frequency_rad_s"]),
@@ -550,7 +477,6 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
         sensor=dict(sen),
         firmware=dict(data["firmware"]),
         telemetry=_with_defaults("telemetry", data["telemetry"]),
-        pid={k: float(v) for k, v in data["pid"].items()},
         ardusub={k: float(v) for k, v in data["ardusub"].items()},
         gate={**OPTIONAL_SECTIONS["gate"], **data.get("gate", {})},
         bus={**OPTIONAL_SECTIONS["bus"], **data.get("bus", {})},
@@ -573,6 +499,8 @@ def _law_path(value: Any, base: str, src: str) -> str:
     """The law file a profile names (`law = "my_law.py"`, relative to the profile), resolved; "" for none."""
     if value in ("", None):
         return ""
+    if not isinstance(value, str):
+        raise ProfileError(f"{src}: law = {value!r} must be a string (the path of a .py law module)")
     p = Path(value)
     if not p.is_absolute():
         p = Path(base or ".") / p
@@ -580,6 +508,59 @@ def _law_path(value: Any, base: str, src: str) -> str:
         raise ProfileError(f"{src}: law = {value!r}: no law file there (a .py law module, relative to the profile); "
                            "fix the path")
     return str(p.resolve())
+
+
+def _law_modules(law_path: str) -> dict:
+    """The bundled law modules and the profile's law file (spec -> module); a law file that does not
+    import is refused when it is traced, with its own line."""
+    from .law.graph import LawError
+    from .law.trace import load_module
+
+    mods = {}
+    for spec in list(BUNDLED_LAWS) + ([law_path] if law_path else []):
+        try:
+            mods[spec] = load_module(spec)
+        except LawError:
+            continue
+    return mods
+
+
+def _check_law_owned(data: dict, law_path: str, mods: dict, src: str) -> None:
+    """The sections the law modules own (a module's SECTIONS: its schema, in this module's kinds): each
+    one the profile carries is checked against the union of the laws' keys for it; the sections of the
+    law the profile flies must be there, in full, and pass its check_profile."""
+    from .law.graph import LawError
+
+    own = law_path or data.get("controller", OPTIONAL["controller"])
+    union: dict = {}
+    for mod in mods.values():
+        for sec, keys in (getattr(mod, "SECTIONS", None) or {}).items():
+            union.setdefault(sec, {}).update(keys)
+    mine = getattr(mods.get(own), "SECTIONS", None) or {}
+    for sec, keys in union.items():
+        if sec not in data:
+            if sec in mine:
+                ref = getattr(mods[own], "PROFILE", "paper")
+                raise ProfileError(f"{src}: missing key [{sec}]; the law {own!r} needs it; add it "
+                                   f"(see codegen/profiles/{ref}.toml)")
+            continue
+        if not isinstance(data[sec], dict):
+            raise ProfileError(f"{src}: [{sec}] must be a table")
+        for key in data[sec]:
+            if key not in keys:
+                raise ProfileError(f"{src}: unknown key [{sec}] {key}; known keys here: {', '.join(sorted(keys))}")
+        for key, kind in keys.items():
+            if key in data[sec]:
+                check_leaf(f"[{sec}] {key}", kind, data[sec][key], src)
+            elif key in mine.get(sec, {}):
+                raise ProfileError(f"{src}: missing key [{sec}] {key}; add it (see codegen/profiles/"
+                                   f"{getattr(mods[own], 'PROFILE', 'paper')}.toml)")
+    check = getattr(mods.get(own), "check_profile", None)
+    if check is not None:
+        try:
+            check(data)
+        except LawError as e:
+            raise ProfileError(f"{src}: {e}") from None
 
 
 def _law_of(prof: "Profile") -> str:

@@ -101,6 +101,11 @@ class Variant:
         return [self.plain(y) for y in x] if isinstance(x, tuple) else int(x)
 
 
+#: StepOut values the host port reads by name (hal_host.c: HOST_CTL_S, HOST_CTL_S_EPS, HOST_CTL_DM), 0 for a
+#: law that does not report them
+HOST_REPORTED = ("s", "s_eps", "dm")
+
+
 class LawFixed(Variant):
     """A law module (codegen/laws, or a user's law file) in fixed point: design, twin, struct and C all
     derived from one trace of the law (codegen/law, docs/laws.md).  `law` is the law's name or path."""
@@ -136,10 +141,13 @@ class LawFixed(Variant):
         g = D.g
         tun = tunables_of(D)
         zd = g.law.decls[ctx["inputs"][1][0]]
+        # the host port's accessors: the reported values it asks for by their StepOut names, and every state
+        rep = {t.name: t.node.name for t in g.law.reports}
+        host = dict(reported={k: rep.get(k) for k in HOST_REPORTED}, states=[d.name for d in g.states])
         return dict(profile=profile, rate_hz=rate_literal(profile), title=g.title, law_file=_law_file(g.path),
                     neutral=int(round(profile.neutral_us)), z_lo=int(zd.lo), z_hi=int(zd.hi),
                     gain_slots=[dict(key=t.key, value=f"{t.default:g}", lo=f"{t.lo:g}", hi=f"{t.hi:g}") for t in tun],
-                    state_fields=self.state_fields(profile, D), array=contract.telemetry_for(self.law),
+                    state_fields=self.state_fields(profile, D), array=contract.telemetry_for(self.law), host=host,
                     **tunable_context(profile, D.slots, tun), **ctx)
 
     def context(self, profile: Profile, F) -> dict:

@@ -155,3 +155,38 @@ def ball_bound(F, g, n, mag):
     m_hi = mag(m) + F.err.get(m.id, 0.0)
     # max(m, R) >= max(m, R) - q in the integer: (m + eta) num / (max(m, R) - q) <= num (R + eta) / (R - q)
     return num * (1.0 + (eta + q) / (R - q)) + (m_hi + eta) * rho + 2.0**-(F.frac[a.id] + 1)
+
+
+def ball_error(F, g, n, mag):
+    """A round-off bound of project_ball's component from the projection being 1-Lipschitz in the
+    2-norm: |P(x~)_i - P(x)_i| <= ||x~ - x|| <= sqrt(sum E_j^2) over the projected vector, plus the
+    local rounding of P(x~) itself (the root, R in the max, the quotient, the product), or None
+    where n is not the pattern project_ball traces."""
+    import math
+
+    a, r = n.args
+    if a.op != "mul" or r.id not in g.const:
+        return None
+    x, sc = a.args
+    if sc.op != "div" or sc.args[0].id not in g.const or sc.args[1].op != "max":
+        return None
+    m = next((y for y in sc.args[1].args if y.op == "sqrt"), None)
+    if m is None or m.id not in F.root_pre or x.id not in F.root_pre[m.id] or m.id not in F.dots:
+        return None
+    R = abs(g.const[r.id])
+    fm = F.frac[m.id]
+    pre = F.root_pre[m.id]
+    xs = [p for p, _ in F.dots[m.id]]
+    moved = math.sqrt(sum(F.err[p.id] ** 2 for p in xs))
+    # the root of x~ computed: each operand's pre-rounding (a vector of that 2-norm), the sum's rounding
+    # to twice the root's format, the integer root's floor
+    pre_r = math.sqrt(sum((2.0**-(F.frac[p.id] - pre[p.id] + 1) if pre[p.id] else 0.0) ** 2 for p in xs))
+    e_m = pre_r + math.sqrt(2.0**-(2 * fm + 1)) + 2.0**-fm
+    q = 2.0**-(F.frac[sc.args[1].id] + 1)
+    e_d = e_m + q
+    rho = 2.0**-(F.frac[sc.id] + 1)
+    num_err = abs(abs(g.const[sc.args[0].id]) - R) + 2.0**-30
+    x_hi = mag(x) + F.err.get(x.id, 0.0)
+    # |x_i| |R/d~ - R/d| <= e_d |x_i| / max(m, R) R / (d~ ...) <= e_d (1 + e_d / (R - e_d))
+    local = e_d * (1.0 + e_d / (R - e_d)) + x_hi * (rho + num_err / R) + 2.0**-(F.frac[a.id] + 1)
+    return moved + local

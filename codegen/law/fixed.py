@@ -20,7 +20,7 @@ from .. import fixedpoint as fx
 from .graph import LawError, Node
 from .ranges import analyse
 from .trace import Graph
-from .dot import ball_bound, dot_chains, dot_fits, lower_dot, lower_root
+from .dot import ball_bound, ball_error, dot_chains, dot_fits, lower_dot, lower_root
 from .prove import Overflow as _Overflow, prove as _prove
 from .mul import I31, Gain, _const_frac, _q, fx_c_int, lower_mul  # noqa: F401  (Gain: the constants' type)
 
@@ -243,17 +243,19 @@ def _design(g: Graph, rng: dict, acc: dict, demote: dict) -> FixedLaw:
             f = F.frac[a.id]
             lim = abs(g.const[args[1].id]) if op == "ball" else 1.0
             B = ball_bound(F, g, n, mag) if op == "ball" else None
+            lip = ball_error(F, g, n, mag) if op == "ball" else None
+            e_a = E[a.id] if lip is None else min(E[a.id], lip)
             if B is not None and B * 2.0**f < I31:     # bounded without a clamp: no statement
                 F.frac[n.id], integer[n.id], V[n.id] = f, False, V[a.id]
                 F.bound[n.id] = (-math.ceil(B * 2.0**f), math.ceil(B * 2.0**f))
-                E[n.id] = min(E[a.id], lim + B)
+                E[n.id] = min(e_a, lim + B)
                 continue
             HI = min(_q(lim, f), I31)
             LO = -HI if op == "ball" else 0
             pa, ca = V[a.id]
             emit(n, f"_clamp({pa}, {LO}, {HI})", f"clamp32({ca}, {fx_c_int(LO)}, {fx_c_int(HI)})", f)
             F.bound[n.id] = (LO, HI)
-            e_in = E[a.id]
+            e_in = e_a
             if op == "share":            # w / d, d = max(sum, floor): (E_w + E_d) / floor, w / d <= 1
                 w, rec = a.args
                 d = rec.args[1]

@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from codegen.law import LawError, clip, deadzone, exp_neg, maximum, project_ball, round_int, select, sqrt
 from codegen.law.graph import TunableBoxError
 
 from codegen.laws import front
+from codegen.laws.abc_profile import SECTIONS, check_profile, settings  # noqa: F401  (the profile's sections)
 
 NAME = "abc"
 TITLE = "ABC"
@@ -32,15 +35,17 @@ def _gain(L, name, key, pid, unit, doc):
     return L.tunable(name, key, pid, unit, doc, positive=True, box=(lambda v: (0.5 * v, 2.0 * v)))
 
 
-def basis_floor(centres, widths) -> float:
-    """A lower bound of Wang's sum of rule weights: each input lies inside its outer centres, so
-    within half the widest gap of one centre; that set's membership is at least exp(-(gap/2)^2/(2
-    sigma^2)), and the rule of those sets weighs at least the product.  Kept 1e-6 below it."""
-    f = 1.0
-    for cs, w in zip(centres, widths):
-        gap = max((b - a for a, b in zip(cs, cs[1:])), default=0.0)
-        f *= math.exp(-0.5 * (0.5 * gap / w) ** 2)
-    return f * (1.0 - 1e-6)
+def set_sum_range(scaled_centres) -> tuple:
+    """Bounds of one input's sum of memberships sum_j exp(-(y - c_j)^2) over y in [c_0, c_N] (y the input
+    clamped to its outer centres and scaled by sqrt(1/2)/sigma, as the step has it): its values on a grid
+    of spacing h, widened by the Lipschitz bound N sqrt(2) e^(-1/2) h / 2 of the sum (|d/dy exp(-d^2)| =
+    |2 d| exp(-d^2) <= sqrt(2) e^(-1/2)), and by 1e-6 relative.  Sound for the exact sum, so a clip to it
+    is a no-op in exact arithmetic; Wang's sum is the product of these per-input sums."""
+    cs = list(scaled_centres)
+    y = np.linspace(cs[0], cs[-1], 20_001)
+    tot = np.exp(-(y[:, None] - np.asarray(cs)[None, :]) ** 2).sum(axis=1)
+    slack = len(cs) * math.sqrt(2.0) * math.exp(-0.5) * (y[1] - y[0]) / 2.0
+    return max(float(tot.min()) - slack, 0.0) * (1.0 - 1e-6), (float(tot.max()) + slack) * (1.0 + 1e-6)
 
 
 def build(L, p):
@@ -57,8 +62,9 @@ def build(L, p):
     om2 = L.param("omega2", "bounds.omega2", "µs", "0 <= D_m-hat <= omega2 (eq. 30)").val
     th0 = L.param("theta_init", "initial.theta_us", "µs", "every component of Theta-hat(0)").val
     dm0 = L.param("dm_init", "initial.d_m_us", "µs", "D_m-hat(0)").val
-    n = p.n_rules
-    if p.fuzzy_sets < 2:
+    fzs = settings(p)
+    n = fzs.n_rules
+    if fzs.sets < 2:
         raise LawError("[fuzzy] sets must be >= 2; raise it")
     box = x["projection"] == "box"
     theta = [L.state(f"theta{i}", th0, bound=(-om1, om1), unit="µs", doc=f"Theta-hat, rule {i}") for i in range(n)]
@@ -75,11 +81,11 @@ def build(L, p):
         sv = L.let("satv", clip(clip(s, -eps_hi, eps_hi) / eps, -1.0, 1.0), "", "sat(s/epsilon)")
         s_eps = L.let("s_eps", s - eps * sv, "L/s^2", "tuning error")
     ins = {"e": e, "de": e1}
-    cen = [[c / p.length_unit_m for c in row] for row in p.fuzzy_centres]
-    wid = [w / p.length_unit_m for w in p.fuzzy_widths]
-    mus = []
+    cen = [[c / p.length_unit_m for c in row] for row in fzs.centres]
+    wid = [w / p.length_unit_m for w in fzs.widths]
+    mus, sums = [], []
     with L.eq("22", "Gaussian memberships exp(-((x - c)/sigma)^2 / 2), x clamped to the outer centres"):
-        for name, cs, w in zip(p.fuzzy_inputs, cen, wid):
+        for name, cs, w in zip(fzs.inputs, cen, wid):
             k = math.sqrt(0.5) / w                          # exp(-d^2) = exp(-((x - c)/sigma)^2 / 2)
             y = clip(ins[name], cs[0], cs[-1]) * k
             row = []
@@ -87,19 +93,27 @@ def build(L, p):
                 d = y - c * k
                 row.append(exp_neg(d * d))
             mus.append(row)
+            sums.append(set_sum_range(c * k for c in cs))
     with L.eq("23", "Wang's normalised basis xi_l = prod_i mu_i / sum over the rules (first input outermost)"):
         ws = [1.0]
         for k, row in enumerate(mus):
             ws = list(row) if k == 0 else [wa * mb for wa in ws for mb in row]
         # xi_l = w_l rec is not formed: the approximator and eq. (29) take rec once (the same in exact
-        # arithmetic); the sum held at its lower bound basis_floor, so the divisor is away from 0
-        w_sum = None                # sum over the rules of prod_i mu_i = prod_i (sum over input i's sets)
-        for row in mus:
+        # arithmetic).  The sum over the rules of prod_i mu_i is prod_i (the sum over input i's sets), each
+        # held in its proven range (set_sum_range: a no-op in exact arithmetic, a tight range for the
+        # analysis), so the divisor is away from 0
+        w_sum, floor = None, 1.0
+        for row, (lo, hi) in zip(mus, sums):
             t = row[0]
             for m in row[1:]:
                 t = t + m
+            t = clip(t, lo, hi)
+            floor *= lo
             w_sum = t if w_sum is None else w_sum * t
-        rec = L.let("w_rec", 1.0 / maximum(w_sum, basis_floor(cen, wid)), "", "1 / the sum of the rule weights")
+        if floor <= 0.0:
+            raise LawError("[fuzzy] widths too narrow for the centres: a point between two centres has no "
+                           "membership; widen them")
+        rec = L.let("w_rec", 1.0 / maximum(w_sum, floor), "", "1 / the sum of the rule weights")
     with L.eq("24", "the approximator Theta-hat^T Xi = (sum_l theta_l w_l) / sum_l w_l"):
         tw = theta[0] * ws[0]
         for t, wl in zip(theta[1:], ws[1:]):

@@ -16,6 +16,9 @@ NAME = "pid"
 TITLE = "PID"
 NUMERICS = ("fixed",)
 PROFILE = "pid"      # its bundled profile
+#: its profile section (codegen/profile.py's schema kinds)
+SECTIONS = {"pid": {"kp_us_per_m": "nonneg", "ki_us_per_m_s": "nonneg", "kd_us_s_per_m": "nonneg",
+                    "integral_limit_us": "pos"}}
 #: the DEBUG_FLOAT_ARRAY the firmware sends: name, id, the law's own values (SI units)
 TELEMETRY = ("PIDSTATE", 2, ("e_m", "e_rate_m_s", "integral_us", "u_c0_us"))
 
@@ -29,11 +32,11 @@ def build(L, p):
     z, v, a = front.estimator(L, p, zm)
     r, r1, r2 = front.shaping(L, p, zd, zm)
     # in flight inside the profile's [tunable] box, else a factor 2 each way of the profile's value
-    g = p.pid
+    g = p.raw["pid"]
     kp = L.tunable("kp", "pid.kp_us_per_m", "PID_KP", "µs/m", "proportional gain", box=_box(g["kp_us_per_m"]))
     ki = L.tunable("ki", "pid.ki_us_per_m_s", "PID_KI", "µs/(m s)", "integral gain", box=_box(g["ki_us_per_m_s"]))
     kd = L.tunable("kd", "pid.kd_us_s_per_m", "PID_KD", "µs s/m", "derivative gain", box=_box(g["kd_us_s_per_m"]))
-    lim = p.pid["integral_limit_us"]
+    lim = g["integral_limit_us"]
     if not lim > 0:
         raise LawError("[pid] integral_limit_us must be > 0; raise it")
     integ = L.state("integral", 0.0, bound=(-lim, lim), unit="µs", doc="integral term I (ki times the integral of e)")

@@ -324,7 +324,7 @@ uint32_t host_param_count(void)
     return PARAMS_COUNT;
 }
 
-/* CTL_* and host_theta: the raw field (Q-format integer; float32 variant: truncated to an integer) */
+/* CTL_*: the raw field (Q-format integer; float32 variant: truncated to an integer) */
 int32_t host_get(int what)
 {
     switch (what) {
@@ -374,9 +374,16 @@ int32_t host_get(int what)
     }
 }
 
-int32_t host_theta(uint32_t k)
+/* the law's k-th state (abc_law.h: its declared order; fixed point: the Q-format integer, float32: the bit
+   pattern), 0 past the last; host_law_n_states() of them */
+int32_t host_law_state(uint32_t k)
 {
-    return abc_law_host_theta(&g_app.ctl, k);
+    return abc_law_host_state(&g_app.ctl, k);
+}
+
+uint32_t host_law_n_states(void)
+{
+    return ABC_LAW_N_STATES;
 }
 
 uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max)

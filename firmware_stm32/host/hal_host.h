@@ -39,7 +39,8 @@ void host_pass(uint32_t now_us);                 /* one superloop pass at time n
 void host_set_setpoint(int32_t setpoint_um);
 void host_set_armed(int armed);
 int32_t host_get(int what);                      /* HOST_* */
-int32_t host_theta(uint32_t k);
+int32_t host_law_state(uint32_t k);
+uint32_t host_law_n_states(void);
 int32_t host_telem(int what);                    /* HOST_TELEM_* */
 uint32_t host_log_take(int32_t *depth_um, int32_t *pwm_us, uint32_t *time_us, int32_t *setpoint_um, uint32_t max);
 uint32_t host_uart_take(uint8_t *buf, uint32_t max);

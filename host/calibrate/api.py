@@ -248,15 +248,16 @@ def fitted_profile(profile: Profile, u_l: float, u_r: float) -> Profile:
     th["deadzone_us"] = [round(float(u_l), 2), round(float(u_r), 2)]
     u_cl, u_cr = th["saturation_us"]
     lim = min(u_cr - th["deadzone_us"][1], th["deadzone_us"][0] - u_cl)
-    b = data["bounds"]
-    if b["omega1"] + b["omega2"] > lim:
-        k = lim / (b["omega1"] + b["omega2"])
-        b["omega1"] = math.floor(b["omega1"] * k * 1000) / 1000
-        b["omega2"] = math.floor(b["omega2"] * k * 1000) / 1000
-        data["initial"]["d_m_us"] = min(data["initial"]["d_m_us"], b["omega2"])
-    n_rules = data["fuzzy"]["sets"] ** len(data["fuzzy"]["inputs"])
-    cap = b["omega1"] / math.sqrt(n_rules)
-    data["initial"]["theta_us"] = max(-cap, min(cap, data["initial"]["theta_us"]))
+    if all(sec in data for sec in ("bounds", "initial", "fuzzy")):    # the ABC's sections (codegen/laws/abc_profile.py)
+        b = data["bounds"]
+        if b["omega1"] + b["omega2"] > lim:
+            k = lim / (b["omega1"] + b["omega2"])
+            b["omega1"] = math.floor(b["omega1"] * k * 1000) / 1000
+            b["omega2"] = math.floor(b["omega2"] * k * 1000) / 1000
+            data["initial"]["d_m_us"] = min(data["initial"]["d_m_us"], b["omega2"])
+        n_rules = data["fuzzy"]["sets"] ** len(data["fuzzy"]["inputs"])
+        cap = b["omega1"] / math.sqrt(n_rules)
+        data["initial"]["theta_us"] = max(-cap, min(cap, data["initial"]["theta_us"]))
     return profile_from_dict(data, src=f"{profile.source or profile.name} (calibrated)")
 
 

@@ -18,6 +18,7 @@ from codegen.law.f32 import F32Twin, exp_neg_f32, f32_bits, ulp_diff
 from codegen.reference import make_controller
 from codegen.variants import variant_for
 from host.controllers import make_controller as make_host_controller
+from codegen.laws.abc_profile import settings as S
 
 F = np.float32
 PROFILES = {k: p.with_changes(numeric="f32") for k, p in variant_profiles().items()}
@@ -104,9 +105,9 @@ def test_projection_and_dm_bounds_hold_in_f32(seq):
     s = c.init()
     for z, zd in seq:
         s = c.step(s, z, zd)
-        norm = math.sqrt(sum(float(getattr(s, f"theta{i}")) ** 2 for i in range(p.n_rules)))
-        assert norm <= p.omega1 * (1 + 1e-6)  # one rounding of the scaled vector
-        assert 0.0 <= float(s.dm) <= p.omega2
+        norm = math.sqrt(sum(float(getattr(s, f"theta{i}")) ** 2 for i in range(S(p).n_rules)))
+        assert norm <= S(p).omega1 * (1 + 1e-6)  # one rounding of the scaled vector
+        assert 0.0 <= float(s.dm) <= S(p).omega2
         assert 1500 + math.ceil(p.u_cl) <= s.pwm <= 1500 + math.floor(p.u_cr)
         assert math.isfinite(float(s.fz)) and math.isfinite(float(s.u_c0))
 

@@ -10,6 +10,7 @@ from codegen.law.design import fixed_design
 from codegen.generate import OUTPUTS, generate, render
 from codegen.profile import ProfileError, load_profile
 from codegen.profile_cases import variant_profiles as profiles
+from codegen.laws.abc_profile import settings as S
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wshadow", "-Wconversion", "-Werror", "-pedantic"]
 ARM = shutil.which("arm-none-eabi-gcc")
@@ -119,6 +120,6 @@ def test_design_ranges_contain_the_projection_bounds():
     F = fixed_design(p)
     r = {d.name: (F.ranges[d.node.id], F.frac[d.node.id]) for d in F.g.states + F.g.signals}
     (th_lo, th_hi), th_f = r["theta0"]
-    assert th_hi >= p.omega1 and th_lo <= -p.omega1 and (th_hi * 1.25) * 2**th_f < 2**31
-    assert r["dm"][0][1] >= p.omega2
+    assert th_hi >= S(p).omega1 and th_lo <= -S(p).omega1 and (th_hi * 1.25) * 2**th_f < 2**31
+    assert r["dm"][0][1] >= S(p).omega2
     assert r["u"][0][1] >= p.u_cr and r["u"][0][0] <= p.u_cl

@@ -208,10 +208,9 @@ def _code_identifiers(path: Path) -> set:
 
 
 #: what may name a law module's names outside codegen/laws: the ArduSub-style cascade (a float64 baseline,
-#: not generated, so not a law module: codegen/reference.py and its batch form) and the profile schema,
-#: which validates the ABC's and the PID's sections (gamma, kappa, epsilon, omega1, ...) with its one-line
-#: errors before any law is traced
-HAND_COPIES = {"codegen/reference.py", "host/sweep/batchctl.py", "codegen/profile.py"}
+#: not generated, so not a law module: codegen/reference.py and its batch form); the profile schema knows
+#: no law's keys (a law module's SECTIONS and check_profile validate its own sections)
+HAND_COPIES = {"codegen/reference.py", "host/sweep/batchctl.py"}
 
 
 def test_a_law_modules_names_appear_nowhere_else():
@@ -263,7 +262,7 @@ def test_float_controller_reports_and_tunes_like_the_c_api(pid):
     st, out = c.step(st, 0.5, 0.65)
     assert out.pwm == pid.neutral_us + out.u and out.z_hat == pytest.approx(0.5)
     c.init()
-    assert c.tunable_get(0) == pid.pid["kp_us_per_m"]
+    assert c.tunable_get(0) == pid.raw["pid"]["kp_us_per_m"]
 
 
 def test_the_equation_map_in_docs_is_current():

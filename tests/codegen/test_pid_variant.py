@@ -88,7 +88,7 @@ def test_state_types_come_from_the_law_module(pid):
 
 def test_pid_design_ranges_hold_the_gains_and_limits(pid):
     d = variant_for(pid).design(pid)
-    g = pid.pid
+    g = pid.raw["pid"]
     lim = g["integral_limit_us"]
     box = {t.key: t for t in pid.tunable}
     decl = d.g.law.decls
@@ -160,8 +160,13 @@ def test_firmware_host_port_flies_e1_with_the_pid(pid, e1_firmware):
     assert last_max_abs_error(run) <= 0.04
     assert np.all(run.pwm >= 1500 + pid.u_cl) and np.all(run.pwm <= 1500 + pid.u_cr)
     assert run.fw.get("SAT_EVENTS") == 0 and run.fw.get("FAULTS") == 0
-    # the PID has no s, D_m-hat or Theta-hat: the host port reads 0 for them
-    assert np.all(run.s == 0) and np.all(run.s_eps == 0) and np.all(run.d_m == 0) and run.fw.lib.host_theta(0) == 0
+    # the PID reports no s or D_m-hat: the host port reads 0 for them; its states are its own
+    assert np.all(run.s == 0) and np.all(run.s_eps == 0) and np.all(run.d_m == 0)
+    from codegen.law.design import graph
+    states = [d.name for d in graph(pid, "pid").states]
+    assert run.fw.lib.host_law_n_states() == len(states)
+    integral = run.fw.lib.host_law_state(states.index("integral"))
+    assert integral != 0 and run.fw.lib.host_law_state(len(states)) == 0
 
 
 def test_firmware_pwm_equals_the_c_pid_fed_the_same_depths(pid, e1_firmware):
@@ -206,7 +211,7 @@ def test_telemetry_frames_name_the_law(pid, law):
     i = max(k for k, t in enumerate(time_us) if t <= states[-1].time_usec)
     assert abs(last["depth_m"] - depth_um[i] / 1e6) < 0.05
     if law == "pid":
-        lim = prof.pid["integral_limit_us"]
+        lim = prof.raw["pid"]["integral_limit_us"]
         assert abs(last["integral_us"]) <= lim and last["integral_us"] != 0
         assert abs(last["e_m"]) < 0.2 and abs(last["e_rate_m_s"]) < 1.0
         assert abs(last["u_c0_us"] - (last["u_us"] - (prof.u_r if last["u_c0_us"] >= 0 else prof.u_l))) < 1.0 \

@@ -7,6 +7,7 @@ import tomllib
 import pytest
 
 from codegen.profile import PROFILE_DIR, ProfileError, load_profile, profile_from_dict
+from codegen.laws.abc_profile import omega_limit, settings as S
 
 
 @pytest.fixture()
@@ -17,10 +18,10 @@ def data():
 
 def test_paper_profile_loads_with_published_gains():
     p = load_profile("paper")
-    assert (p.lam, p.gamma, p.kappa, p.epsilon) == (0.6, 0.01, 0.1, 0.1)
+    assert (S(p).lam, S(p).gamma, S(p).kappa, S(p).epsilon) == (0.6, 0.01, 0.1, 0.1)
     assert (p.u_l, p.u_r, p.u_cl, p.u_cr) == (-40.0, 7.0, -65.5, 32.5)
-    assert p.omega1 + p.omega2 <= p.omega_limit == 25.5
-    assert p.n_rules == p.fuzzy_sets ** len(p.fuzzy_inputs)
+    assert S(p).omega1 + S(p).omega2 <= omega_limit(p.raw['thruster']) == 25.5
+    assert S(p).n_rules == S(p).sets ** len(S(p).inputs)
 
 
 def test_hash_is_stable_and_sensitive(data):
@@ -78,7 +79,7 @@ def test_omega_sum_above_remark7_bound(data):
 def test_omega_sum_at_bound_is_accepted(data):
     data["bounds"]["omega1"] = 20.0
     data["bounds"]["omega2"] = 5.5
-    assert profile_from_dict(data).omega1 == 20.0
+    assert S(profile_from_dict(data)).omega1 == 20.0
 
 
 def test_wrong_type(data):

@@ -8,6 +8,7 @@ import pytest
 
 from codegen import reference as R
 from codegen.profile import load_profile
+from codegen.laws.abc_profile import settings as S
 
 
 def _abc():
@@ -22,10 +23,10 @@ def _random_states(p, n, seed):
     D_m-hat inside [0, omega2]."""
     rng = random.Random(seed)
     for _ in range(n):
-        th = [rng.uniform(-1, 1) for _ in range(p.n_rules)]
-        k = rng.uniform(0, 1) * p.omega1 / max(1e-9, math.sqrt(sum(t * t for t in th)))
+        th = [rng.uniform(-1, 1) for _ in range(S(p).n_rules)]
+        k = rng.uniform(0, 1) * S(p).omega1 / max(1e-9, math.sqrt(sum(t * t for t in th)))
         st_ = {"started": True, "z": rng.uniform(0, 3e6), "v": rng.gauss(0, 2e5), "a": rng.gauss(0, 2e5),
-               "r": rng.uniform(0, 3e6), "r1": rng.gauss(0, 1e5), "dm": rng.uniform(0, p.omega2),
+               "r": rng.uniform(0, 3e6), "r1": rng.gauss(0, 1e5), "dm": rng.uniform(0, S(p).omega2),
                **{f"theta{i}": t * k for i, t in enumerate(th)}}
         yield st_, {"zm": float(rng.randrange(0, 3_000_000)), "zd": float(rng.randrange(0, 3_000_000))}
 
@@ -36,7 +37,7 @@ def test_the_abc_law_signals_obey_their_equations():
     (28), the translation (31) never strictly inside the dead-zone, the saturation (17), and the
     adaptive laws (29)-(30) keeping Theta-hat in its ball and D_m-hat in [0, omega2]."""
     p, c = _abc()
-    lam, eps = p.lam, p.epsilon
+    lam, eps = S(p).lam, S(p).epsilon
     for st_, inputs in _random_states(p, 2000, 4):
         new, sig = c.law.step(st_, inputs)
         assert sig["s"] == pytest.approx(sig["e2"] + 2 * lam * sig["e1"] + lam * lam * sig["e"], rel=1e-12, abs=1e-9)
@@ -45,14 +46,14 @@ def test_the_abc_law_signals_obey_their_equations():
         assert sig["s_eps"] == pytest.approx(sig["s"] - eps * satv, abs=1e-9)
         if abs(sig["s"]) <= eps:
             assert sig["s_eps"] == 0.0 or abs(sig["s_eps"]) < 1e-12
-        theta = [st_[f"theta{i}"] for i in range(p.n_rules)]
+        theta = [st_[f"theta{i}"] for i in range(S(p).n_rules)]
         assert abs(sig["fz"]) <= max(abs(t) for t in theta) * (1 + 1e-12) + 1e-12
         assert sig["u_c0"] == pytest.approx(-sig["fz"] - st_["dm"] * sig["satv"], abs=1e-9)
         assert not (p.u_l < sig["u_c"] < p.u_r)
         assert sig["u_c"] == pytest.approx(sig["u_c0"] + (p.u_r if sig["u_c0"] >= 0 else p.u_l))
         assert p.u_cl <= sig["u"] <= p.u_cr and sig["u"] == min(max(sig["u_c"], p.u_cl), p.u_cr)
-        assert math.sqrt(sum(new[f"theta{i}"] ** 2 for i in range(p.n_rules))) <= p.omega1 * (1 + 1e-12)
-        assert 0.0 <= new["dm"] <= p.omega2
+        assert math.sqrt(sum(new[f"theta{i}"] ** 2 for i in range(S(p).n_rules))) <= S(p).omega1 * (1 + 1e-12)
+        assert 0.0 <= new["dm"] <= S(p).omega2
 
 
 def test_the_memberships_clamp_far_inputs_to_the_outer_set():
@@ -60,10 +61,10 @@ def test_the_memberships_clamp_far_inputs_to_the_outer_set():
     corner rule its weight at the corner, 1 / prod_i (sum_j mu_ij(c_last)), whatever how far."""
     p, c = _abc()
     st_ = {"started": True, "z": 9e6, "v": 5e6, "a": 0.0, "r": 0.0, "r1": 0.0, "dm": 0.0,
-           **{f"theta{i}": 0.0 for i in range(p.n_rules)}}
-    st_[f"theta{p.n_rules - 1}"] = 5.0        # the last rule: the last set of each input
+           **{f"theta{i}": 0.0 for i in range(S(p).n_rules)}}
+    st_[f"theta{S(p).n_rules - 1}"] = 5.0        # the last rule: the last set of each input
     share = 1.0
-    for cs, w in zip(p.fuzzy_centres, p.fuzzy_widths):
+    for cs, w in zip(S(p).centres, S(p).widths):
         share /= sum(math.exp(-0.5 * ((cs[-1] - cj) / w) ** 2) for cj in cs)
     _, sig = c.law.step(st_, {"zm": 9e6, "zd": 0.0})
     assert sig["fz"] == pytest.approx(5.0 * share, rel=1e-9)
@@ -88,7 +89,7 @@ def test_abc_output_bounded_for_any_input():
         st_, out = c.step(st_, rng.uniform(-1, 20), rng.uniform(0, 10))
         assert p.u_cl <= out.u <= p.u_cr
         assert not (p.u_l < out.u < p.u_r)
-        assert abs(out.u_c0) <= p.omega1 + p.omega2 + 1e-9
+        assert abs(out.u_c0) <= S(p).omega1 + S(p).omega2 + 1e-9
 
 
 def test_saturation():

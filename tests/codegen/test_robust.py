@@ -11,6 +11,7 @@ from codegen.law.design import FloatController, fixed_design
 from codegen.profile import EXT_DEFAULTS, ProfileError, load_profile
 from codegen.variants import variant_for
 from host import verify as V
+from codegen.laws.abc_profile import settings as S
 
 
 def ABC(p):
@@ -58,13 +59,13 @@ def test_command_in_band_and_estimates_bounded(switch):
     for st, out in _drive(ctl, 3000, seed=11):
         assert p.u_cl <= out.u <= p.u_cr
         assert not (p.u_l < out.u < p.u_r)                    # never strictly inside the dead-zone
-        theta = [st[f"theta{i}"] for i in range(p.n_rules)]
-        assert 0.0 <= st["dm"] <= p.omega2
+        theta = [st[f"theta{i}"] for i in range(S(p).n_rules)]
+        assert 0.0 <= st["dm"] <= S(p).omega2
         assert abs(st.get("b", 0.0)) <= x["omega0_us"] + 1e-12
         if x["projection"] == "box":
-            assert max(abs(t) for t in theta) <= p.omega1 + 1e-12
+            assert max(abs(t) for t in theta) <= S(p).omega1 + 1e-12
         else:
-            assert math.sqrt(sum(t * t for t in theta)) <= p.omega1 * (1 + 1e-12)
+            assert math.sqrt(sum(t * t for t in theta)) <= S(p).omega1 * (1 + 1e-12)
         if x["clip_command"]:
             assert -(p.u_l - p.u_cl) <= out.u_c0 <= p.u_cr - p.u_r
             n_clip += out.u_c0 in (-(p.u_l - p.u_cl), p.u_cr - p.u_r)

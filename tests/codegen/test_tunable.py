@@ -14,6 +14,7 @@ from codegen.fixedpoint import f32_bits_of, f32_value
 from codegen.profile import ProfileError, load_profile
 from codegen.variants import variant_for
 from host.cbuild import CController
+from codegen.laws.abc_profile import settings as S
 
 NAMES = ("paper", "pid", "robust", "paper-f32")
 
@@ -283,7 +284,7 @@ def test_the_paper_profile_at_its_defaults_is_the_published_law():
     and every constant the C derives from them at abc_init is the published value to float32 precision
     (plus the format's half LSB)."""
     p = load_profile("paper")
-    assert (p.lam, p.gamma, p.kappa, p.epsilon) == (0.6, 0.01, 0.1, 0.1)
+    assert (S(p).lam, S(p).gamma, S(p).kappa, S(p).epsilon) == (0.6, 0.01, 0.1, 0.1)
     d = variant_for(p).design(p)
     c = CController(p)
     gains = c.to_fstate(c.init()).gains

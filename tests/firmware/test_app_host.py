@@ -11,6 +11,7 @@ from host.cbuild import CController
 from host.firmware_sim import FirmwareSim, simulate_firmware
 from host.metrics import in_deadzone_count, last_max_abs_error, window_metrics
 from host.plant import load_plant
+from codegen.laws.abc_profile import settings as S
 
 MODE_ARMING, MODE_CONTROL, MODE_FAULT = 0, 1, 2
 PERIOD_US = 50_000
@@ -52,9 +53,12 @@ FAULTS = [("nack_write", -1, 0x1), ("nack_read", -1, 0x1), ("timeout", -2, 0x1),
 
 @pytest.mark.parametrize("name,code,flag", FAULTS)
 def test_each_sensor_fault_fails_safe_and_resumes_cleanly(fw, name, code, flag):
+    states_at_start = [fw.lib.host_law_state(k) for k in range(fw.lib.host_law_n_states())]
     fw.run_until(13_000_000)  # arming + 10 s of control at 0.5 m
     assert fw.get("MODE") == MODE_CONTROL
-    theta_before = [fw.lib.host_theta(k) for k in range(9)]
+    states = lambda f: [f.lib.host_law_state(k) for k in range(f.lib.host_law_n_states())]  # noqa: E731
+    theta_before = states(fw)
+    assert len(theta_before) > 9 and theta_before != states_at_start  # the law adapted: the check below can fail
     pwm_before = fw.get("PWM")
     resets_before = fw.get("SENSOR_RESETS")
     t_fault = fw.t_us
@@ -64,7 +68,7 @@ def test_each_sensor_fault_fails_safe_and_resumes_cleanly(fw, name, code, flag):
     def watch(f):
         if f.get("PWM") == 1500 and "neutral_at" not in seen and f.get("MODE") == MODE_FAULT:
             seen["neutral_at"] = f.t_us
-            seen["theta"] = [f.lib.host_theta(k) for k in range(9)]
+            seen["theta"] = states(f)
 
     fw.run_until(t_fault + (60 if name == "stuck" else 1) * PERIOD_US * 2, on_pass=watch)
     assert fw.get("MODE") == MODE_FAULT and fw.get("PWM") == 1500
@@ -74,7 +78,7 @@ def test_each_sensor_fault_fails_safe_and_resumes_cleanly(fw, name, code, flag):
         assert seen["neutral_at"] - t_fault <= PERIOD_US  # neutral within one control period
     # adaptation frozen while faulted (a stuck sensor is only recognised after 50 identical readings,
     # so for it the estimates may have moved before the fault was declared)
-    assert [fw.lib.host_theta(k) for k in range(9)] == seen["theta"]
+    assert states(fw) == seen["theta"]
     if name != "stuck":
         assert seen["theta"] == theta_before
     setattr(fw.sensor.faults, name, False if name == "stuck" else 0)
@@ -82,7 +86,7 @@ def test_each_sensor_fault_fails_safe_and_resumes_cleanly(fw, name, code, flag):
     fw.run_until(fw.t_us + 20 * PERIOD_US)
     assert fw.get("MODE") == MODE_CONTROL and fw.get("CONTROL_STEPS") > steps
     # clean resume: filters restarted at the measurement, adaptive estimates as before the fault
-    assert abs(fw.get("PWM") - pwm_before) <= 2 * load_profile().omega2 + 4
+    assert abs(fw.get("PWM") - pwm_before) <= 2 * S(load_profile()).omega2 + 4
     fw.run_until(fw.t_us + 800 * PERIOD_US)  # back at the set-point after the drift while neutral
     assert abs(fw.plant.z - 0.5) < 0.04
     assert fw.sensor.violations == [] and fw.sensor.early_reads == 0   # recovery kept the datasheet's rules

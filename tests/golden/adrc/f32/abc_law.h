@@ -41,16 +41,31 @@ static inline void abc_telemetry_fill(const abc_state_t *c, float *out)
     out[ADRCSTATE_U0_US] = (float)c->u0;
 }
 
-/* host port accessors (hal_host.c host_get, host_theta) of the paper ABC's s, D_m-hat and Theta-hat:
- * this law has none of them */
+/* host port accessors (hal_host.c host_get, host_law_state): the reported s, s_eps and D_m-hat as raw
+ * fields, 0 where the law reports none (float32 truncated to an integer);
+ * the law's states by their index (the float32 bit pattern) */
 static inline int32_t abc_law_host_s(const abc_state_t *c) { (void)c; return 0; }
 static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { (void)c; return 0; }
 static inline int32_t abc_law_host_dm(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_theta(const abc_state_t *c, uint32_t k)
+
+#define ABC_LAW_N_STATES 6u
+static inline int32_t abc_law_f32_bits(float x)
 {
-    (void)c;
-    (void)k;
-    return 0;
+    union { float f; int32_t i; } u;
+    u.f = x;
+    return u.i;
+}
+static inline int32_t abc_law_host_state(const abc_state_t *c, uint32_t k)
+{
+    switch (k) {
+    case 0u: return abc_law_f32_bits(c->r);
+    case 1u: return abc_law_f32_bits(c->r1);
+    case 2u: return abc_law_f32_bits(c->z1);
+    case 3u: return abc_law_f32_bits(c->z2);
+    case 4u: return abc_law_f32_bits(c->z3);
+    case 5u: return abc_law_f32_bits(c->u_obs);
+    default: return 0;
+    }
 }
 
 #endif /* ABC_LAW_H */

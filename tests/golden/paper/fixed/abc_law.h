@@ -42,20 +42,38 @@ static inline void abc_telemetry_fill(const abc_state_t *c, float *out)
 {
     out[ABCSTATE_S] = abc_q_to_f(c->s, 9);
     out[ABCSTATE_S_EPS] = abc_q_to_f(c->s_eps, 9);
-    out[ABCSTATE_THETA_NORM_US] = abc_q_to_f(c->theta_norm, 14);
+    out[ABCSTATE_THETA_NORM_US] = abc_q_to_f(c->theta_norm, 16);
     out[ABCSTATE_D_M_US] = abc_q_to_f(c->dm, 28);
 }
 
-/* host port accessors (hal_host.c host_get, host_theta) of the paper ABC's s, D_m-hat and Theta-hat:
- * this law has none of them */
-static inline int32_t abc_law_host_s(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_dm(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_theta(const abc_state_t *c, uint32_t k)
+/* host port accessors (hal_host.c host_get, host_law_state): the reported s, s_eps and D_m-hat as raw
+ * fields, 0 where the law reports none (the Q-format integer);
+ * the law's states by their index (the Q-format integer) */
+static inline int32_t abc_law_host_s(const abc_state_t *c) { return (int32_t)c->s; }
+static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { return (int32_t)c->s_eps; }
+static inline int32_t abc_law_host_dm(const abc_state_t *c) { return (int32_t)c->dm; }
+
+#define ABC_LAW_N_STATES 15u
+static inline int32_t abc_law_host_state(const abc_state_t *c, uint32_t k)
 {
-    (void)c;
-    (void)k;
-    return 0;
+    switch (k) {
+    case 0u: return (int32_t)c->z;
+    case 1u: return (int32_t)c->v;
+    case 2u: return (int32_t)c->a;
+    case 3u: return (int32_t)c->r;
+    case 4u: return (int32_t)c->r1;
+    case 5u: return (int32_t)c->theta0;
+    case 6u: return (int32_t)c->theta1;
+    case 7u: return (int32_t)c->theta2;
+    case 8u: return (int32_t)c->theta3;
+    case 9u: return (int32_t)c->theta4;
+    case 10u: return (int32_t)c->theta5;
+    case 11u: return (int32_t)c->theta6;
+    case 12u: return (int32_t)c->theta7;
+    case 13u: return (int32_t)c->theta8;
+    case 14u: return (int32_t)c->dm;
+    default: return 0;
+    }
 }
 
 #endif /* ABC_LAW_H */

@@ -38,13 +38,13 @@ typedef struct abc_state {
     int32_t s; /* sliding surface, Q.9 L/s^2 */
     int32_t satv; /* sat(s/epsilon), Q.28  */
     int32_t s_eps; /* tuning error, Q.9 L/s^2 */
-    int32_t w_rec; /* 1 / the sum of the rule weights, Q.27  */
-    int32_t fz; /* Theta-hat^T Xi, Q.18 µs */
-    int32_t u_c0; /* command before the dead-zone translation, Q.19 µs */
-    int32_t u_c; /* u_c, Q.19 µs */
-    int32_t u; /* after saturation, Q.19 µs */
+    int32_t w_rec; /* 1 / the sum of the rule weights, Q.29  */
+    int32_t fz; /* Theta-hat^T Xi, Q.20 µs */
+    int32_t u_c0; /* command before the dead-zone translation, Q.21 µs */
+    int32_t u_c; /* u_c, Q.21 µs */
+    int32_t u; /* after saturation, Q.21 µs */
     int32_t pwm; /* PWM pulse, µs */
-    int32_t theta_norm; /* ||Theta-hat|| after the step, Q.15 µs */
+    int32_t theta_norm; /* ||Theta-hat|| after the step, Q.17 µs */
     int32_t gains[10]; /* run-time gains: the tunables' float32 bits, then the constants derived from them (ABC_G_* in abc_config.h) */
 } abc_state_t;
 

@@ -136,32 +136,32 @@ void abc_step(abc_state_t *st, int32_t depth_um, int32_t setpoint_um)
     int32_t t43 = t34 + t42; /* eq. RF, front.py:64 */
     int32_t t45 = abcq_mul_q_fit(t43, 107374182, 32); /* eq. RF, front.py:65 */
     int32_t t46 = t32 + t45; /* eq. RF, front.py:65 */
-    int32_t t51 = t25 - t46; /* eq. P1, pid.py:41 */
-    int32_t t52 = abcq_shr_round32(t27, 1) - abcq_shr_round32(t43, 3); /* eq. P1, pid.py:42 */
-    int32_t t55 = abcq_mul_q_fit(t51, GK(KP_P_0), 32); /* eq. P2, pid.py:44 */
-    int32_t t58 = abcq_mul_q_fit(t52, GK(KD_P_1), 32); /* eq. P2, pid.py:45 */
-    int32_t t59 = (t55 * (int32_t)2) + abcq_shr_round32(st->integral, 10); /* eq. P2, pid.py:46 */
-    int32_t t60 = abcq_shr_round32(t59, 1) + (t58 * (int32_t)2); /* eq. P2, pid.py:46 */
-    int32_t t61 = -t60; /* eq. P2, pid.py:46 */
-    int t63 = t61 >= 0; /* eq. 31, pid.py:55 */
-    int32_t t66 = (t63) ? 7 : (-40); /* eq. 31, pid.py:55 */
-    int32_t t67 = t61 + (t66 * (int32_t)32768); /* eq. 31, pid.py:55 */
-    int32_t t70 = clamp32(t67, (-2146304), 1064960); /* eq. 17, pid.py:58 */
-    int32_t t71 = abcq_shr_round32(t70, 15); /* eq. 17, pid.py:59 */
-    int32_t t74 = clamp32(t71, (-65), 32); /* eq. 17, pid.py:59 */
-    int32_t t76 = 1500 + t74; /* eq. 17, pid.py:59 */
-    int t78 = t70 >= 1064960; /* eq. P3, pid.py:61 */
-    int t80 = t51 < 0; /* eq. P3, pid.py:61 */
-    int t81 = (t78 && t80); /* eq. P3, pid.py:61 */
-    int t83 = t70 <= (-2146304); /* eq. P3, pid.py:61 */
-    int t85 = t51 > 0; /* eq. P3, pid.py:61 */
-    int t86 = (t83 && t85); /* eq. P3, pid.py:61 */
-    int t87 = (t81 || t86); /* eq. P3, pid.py:61 */
-    int32_t t90 = (t87) ? 1 : 0; /* eq. P3, pid.py:62 */
-    int32_t t93 = abcq_mul_q_fit(t51, GK(KI_P_2), 32); /* eq. P3, pid.py:63 */
-    int32_t t94 = abcq_shr_round32(st->integral, 4) + (t93 * (int32_t)2); /* eq. P3, pid.py:63 */
-    int32_t t97 = clamp32(t94, (-106954752), 106954752); /* eq. P3, pid.py:63 */
-    int32_t t98 = (t87) ? st->integral : (t97 * (int32_t)16); /* eq. P3, pid.py:63 */
+    int32_t t51 = t25 - t46; /* eq. P1, pid.py:44 */
+    int32_t t52 = abcq_shr_round32(t27, 1) - abcq_shr_round32(t43, 3); /* eq. P1, pid.py:45 */
+    int32_t t55 = abcq_mul_q_fit(t51, GK(KP_P_0), 32); /* eq. P2, pid.py:47 */
+    int32_t t58 = abcq_mul_q_fit(t52, GK(KD_P_1), 32); /* eq. P2, pid.py:48 */
+    int32_t t59 = (t55 * (int32_t)2) + abcq_shr_round32(st->integral, 10); /* eq. P2, pid.py:49 */
+    int32_t t60 = abcq_shr_round32(t59, 1) + (t58 * (int32_t)2); /* eq. P2, pid.py:49 */
+    int32_t t61 = -t60; /* eq. P2, pid.py:49 */
+    int t63 = t61 >= 0; /* eq. 31, pid.py:58 */
+    int32_t t66 = (t63) ? 7 : (-40); /* eq. 31, pid.py:58 */
+    int32_t t67 = t61 + (t66 * (int32_t)32768); /* eq. 31, pid.py:58 */
+    int32_t t70 = clamp32(t67, (-2146304), 1064960); /* eq. 17, pid.py:61 */
+    int32_t t71 = abcq_shr_round32(t70, 15); /* eq. 17, pid.py:62 */
+    int32_t t74 = clamp32(t71, (-65), 32); /* eq. 17, pid.py:62 */
+    int32_t t76 = 1500 + t74; /* eq. 17, pid.py:62 */
+    int t78 = t70 >= 1064960; /* eq. P3, pid.py:64 */
+    int t80 = t51 < 0; /* eq. P3, pid.py:64 */
+    int t81 = (t78 && t80); /* eq. P3, pid.py:64 */
+    int t83 = t70 <= (-2146304); /* eq. P3, pid.py:64 */
+    int t85 = t51 > 0; /* eq. P3, pid.py:64 */
+    int t86 = (t83 && t85); /* eq. P3, pid.py:64 */
+    int t87 = (t81 || t86); /* eq. P3, pid.py:64 */
+    int32_t t90 = (t87) ? 1 : 0; /* eq. P3, pid.py:65 */
+    int32_t t93 = abcq_mul_q_fit(t51, GK(KI_P_2), 32); /* eq. P3, pid.py:66 */
+    int32_t t94 = abcq_shr_round32(st->integral, 4) + (t93 * (int32_t)2); /* eq. P3, pid.py:66 */
+    int32_t t97 = clamp32(t94, (-106954752), 106954752); /* eq. P3, pid.py:66 */
+    int32_t t98 = (t87) ? st->integral : (t97 * (int32_t)16); /* eq. P3, pid.py:66 */
     st->z = t25;
     st->v = t27;
     st->a = t29;

@@ -46,16 +46,25 @@ static inline void abc_telemetry_fill(const abc_state_t *c, float *out)
     out[PIDSTATE_U_C0_US] = abc_q_to_f(c->u_c0, 15);
 }
 
-/* host port accessors (hal_host.c host_get, host_theta) of the paper ABC's s, D_m-hat and Theta-hat:
- * this law has none of them */
+/* host port accessors (hal_host.c host_get, host_law_state): the reported s, s_eps and D_m-hat as raw
+ * fields, 0 where the law reports none (the Q-format integer);
+ * the law's states by their index (the Q-format integer) */
 static inline int32_t abc_law_host_s(const abc_state_t *c) { (void)c; return 0; }
 static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { (void)c; return 0; }
 static inline int32_t abc_law_host_dm(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_theta(const abc_state_t *c, uint32_t k)
+
+#define ABC_LAW_N_STATES 6u
+static inline int32_t abc_law_host_state(const abc_state_t *c, uint32_t k)
 {
-    (void)c;
-    (void)k;
-    return 0;
+    switch (k) {
+    case 0u: return (int32_t)c->z;
+    case 1u: return (int32_t)c->v;
+    case 2u: return (int32_t)c->a;
+    case 3u: return (int32_t)c->r;
+    case 4u: return (int32_t)c->r1;
+    case 5u: return (int32_t)c->integral;
+    default: return 0;
+    }
 }
 
 #endif /* ABC_LAW_H */

@@ -41,16 +41,43 @@ static inline void abc_telemetry_fill(const abc_state_t *c, float *out)
     out[ABCSTATE_D_M_US] = (float)c->dm;
 }
 
-/* host port accessors (hal_host.c host_get, host_theta) of the paper ABC's s, D_m-hat and Theta-hat:
- * this law has none of them */
-static inline int32_t abc_law_host_s(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_dm(const abc_state_t *c) { (void)c; return 0; }
-static inline int32_t abc_law_host_theta(const abc_state_t *c, uint32_t k)
+/* host port accessors (hal_host.c host_get, host_law_state): the reported s, s_eps and D_m-hat as raw
+ * fields, 0 where the law reports none (float32 truncated to an integer);
+ * the law's states by their index (the float32 bit pattern) */
+static inline int32_t abc_law_host_s(const abc_state_t *c) { return (int32_t)c->s; }
+static inline int32_t abc_law_host_s_eps(const abc_state_t *c) { return (int32_t)c->s_eps; }
+static inline int32_t abc_law_host_dm(const abc_state_t *c) { return (int32_t)c->dm; }
+
+#define ABC_LAW_N_STATES 18u
+static inline int32_t abc_law_f32_bits(float x)
 {
-    (void)c;
-    (void)k;
-    return 0;
+    union { float f; int32_t i; } u;
+    u.f = x;
+    return u.i;
+}
+static inline int32_t abc_law_host_state(const abc_state_t *c, uint32_t k)
+{
+    switch (k) {
+    case 0u: return abc_law_f32_bits(c->z);
+    case 1u: return abc_law_f32_bits(c->v);
+    case 2u: return abc_law_f32_bits(c->a);
+    case 3u: return abc_law_f32_bits(c->r);
+    case 4u: return abc_law_f32_bits(c->r1);
+    case 5u: return abc_law_f32_bits(c->theta0);
+    case 6u: return abc_law_f32_bits(c->theta1);
+    case 7u: return abc_law_f32_bits(c->theta2);
+    case 8u: return abc_law_f32_bits(c->theta3);
+    case 9u: return abc_law_f32_bits(c->theta4);
+    case 10u: return abc_law_f32_bits(c->theta5);
+    case 11u: return abc_law_f32_bits(c->theta6);
+    case 12u: return abc_law_f32_bits(c->theta7);
+    case 13u: return abc_law_f32_bits(c->theta8);
+    case 14u: return abc_law_f32_bits(c->dm);
+    case 15u: return abc_law_f32_bits(c->b);
+    case 16u: return abc_law_f32_bits(c->e_prev);
+    case 17u: return abc_law_f32_bits(c->e1_prev);
+    default: return 0;
+    }
 }
 
 #endif /* ABC_LAW_H */

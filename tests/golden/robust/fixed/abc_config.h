@@ -46,13 +46,13 @@
 #define ABC_F_S 7 /* s, L/s^2: sliding surface */
 #define ABC_F_SATV 28 /* satv, : sat(s/epsilon) */
 #define ABC_F_S_EPS 7 /* s_eps, L/s^2: tuning error */
-#define ABC_F_W_REC 27 /* w_rec, : 1 / the sum of the rule weights */
-#define ABC_F_FZ 18 /* fz, µs: Theta-hat^T Xi */
-#define ABC_F_U_C0 19 /* u_c0, µs: command before the dead-zone translation */
+#define ABC_F_W_REC 29 /* w_rec, : 1 / the sum of the rule weights */
+#define ABC_F_FZ 20 /* fz, µs: Theta-hat^T Xi */
+#define ABC_F_U_C0 21 /* u_c0, µs: command before the dead-zone translation */
 #define ABC_F_U_C 24 /* u_c, µs: u_c */
 #define ABC_F_U 24 /* u, µs: after saturation */
 #define ABC_F_DL 8 /* dl, L/s: adaptation step */
-#define ABC_F_THETA_NORM 12 /* theta_norm, µs: ||Theta-hat|| after the step */
+#define ABC_F_THETA_NORM 14 /* theta_norm, µs: ||Theta-hat|| after the step */
 
 /* run-time gains: st->gains[] (docs/model.md, "Tunable gains"): the tunables' float32 bits, then the
  * constants derived from them (abcq_gain) */
