@@ -58,8 +58,9 @@ static bool wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want)
 
 /* The crystal's frequency against HSI, before the PLL multiplies it (a 25 MHz crystal on the 8 MHz
  * setting would run the PLL at 3 times its limits). TIM11 CH1 captures HSE_RTC = HSE / RTCPRE
- * (TIM11_OR TI1_RMP = 11, RM0090 19.6 (TIM11_OR); RTCPRE 31 keeps it below 1 MHz for any crystal up to 31 MHz,
- * RM0090 6.3.3) every 8 edges, its counter on the HSI-driven APB2 (all dividers 1 here): two successive
+ * (TIM11_OR TI1_RMP = 10, RM0090 19.6 (TIM11_OR); 00, 01 and 11 connect the GPIO pin instead, so 11
+ * would capture nothing and fall back to HSI on every boot; RTCPRE 31 keeps HSE_RTC below 1 MHz for any
+ * crystal up to 31 MHz, RM0090 6.3.3) every 8 edges, its counter on the HSI-driven APB2 (all dividers 1 here): two successive
  * captures are HSI * 31 * 8 / HSE ticks apart (496 at 8 MHz). Accepted within 1/8 of that: HSI is
  * factory-trimmed to 1 % at 25 C and drifts by a few percent over temperature (DS9405, HSI table). */
 #define HSE_CHECK_RTCPRE 31u
@@ -79,7 +80,7 @@ static bool hse_matches_hsi(void)
     reg &= ~RCC_CFGR_RTCPRE_MASK;
     reg |= RCC_CFGR_RTCPRE(HSE_CHECK_RTCPRE);
     RCC_CFGR = reg;
-    TIM_OR(TIM11_BASE) = 3u;
+    TIM_OR(TIM11_BASE) = TIM11_OR_TI1_RMP_HSE_RTC;
     TIM_PSC(TIM11_BASE) = 0u;
     TIM_ARR(TIM11_BASE) = 0xFFFFu;
     TIM_CCMR1(TIM11_BASE) = TIM_CCMR1_CC1S_TI1 | TIM_CCMR1_IC1PSC_8;

@@ -284,7 +284,8 @@
 #define TIM_CNT(base)            MMIO32((base) + 0x24u)
 #define TIM_PSC(base)            MMIO32((base) + 0x28u)
 #define TIM_ARR(base)            MMIO32((base) + 0x2Cu)
-#define TIM_OR(base)             MMIO32((base) + 0x50u)   /* TIM11: TI1_RMP bits 1:0, 11 = HSE_RTC */
+#define TIM_OR(base)             MMIO32((base) + 0x50u)   /* TIM11_OR: TI1_RMP bits 1:0 */
+#define TIM11_OR_TI1_RMP_HSE_RTC  (2u << 0)   /* 10: HSE_RTC on TIM11_CH1; 00, 01, 11: the GPIO (ST's HAL TIM_TIM11_HSE) */
 #define TIM_SR_CC1IF             (1u << 1)
 #define TIM_CCER_CC1E            (1u << 0)
 #define TIM_CCMR1_CC1S_TI1       (1u << 0)    /* CC1 input, IC1 on TI1 */

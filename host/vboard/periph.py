@@ -478,7 +478,8 @@ class IWDG(Reg):
 
 class TIM11(Reg):
     """TIM11 as the crystal check uses it (RM0090 19.6): CH1 input capture of HSE_RTC = HSE / RTCPRE
-    (TIM11_OR TI1_RMP = 11; RCC_CFGR RTCPRE, RM0090 6.3.3) with the IC1 prescaler (CCMR1 IC1PSC), the
+    (TIM11_OR TI1_RMP = 10 only: 00, 01 and 11 connect the GPIO pin, whose input is not modelled, so no edge
+    is captured; RCC_CFGR RTCPRE, RM0090 6.3.3) with the IC1 prescaler (CCMR1 IC1PSC), the
     counter at the APB2 timer clock / (PSC + 1) up to ARR. Captures are computed when SR or CCR1 is read:
     HSE_RTC edges at k * RTCPRE / f_HSE from power-on (only while the HSE is ready), every IC1PSC-th edge
     after CC1E captures CNT, sets CC1IF (CC1OF when CC1IF was still set); a CCR1 read clears CC1IF. The
@@ -500,7 +501,7 @@ class TIM11(Reg):
 
     def _edge_ps(self):
         rtcpre = (self.rcc.regs[0x08] >> 16) & 0x1F
-        if rtcpre < 2 or not self.rcc.hse_rdy or self.r[0x50] & 3 != 3:
+        if rtcpre < 2 or not self.rcc.hse_rdy or self.r[0x50] & 3 != 0b10:
             return None
         return rtcpre * 1e12 / self.rcc.hse_hz
 

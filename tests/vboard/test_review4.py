@@ -100,6 +100,38 @@ def test_tim11_model_captures_hse_rtc_at_the_crystal_frequency(elf):
         assert (caps[1][0] - caps[0][0]) / 1e12 >= HSE_CHECK_EDGES / hse_hz   # read a capture period apart
 
 
+RCC_CFGR, RCC_APB2ENR, TIM11 = 0x40023808, 0x40023844, 0x40014800
+
+
+def test_tim11_captures_hse_rtc_only_with_ti1_rmp_10(elf):
+    """The model change: TIM11_OR TI1_RMP = 10 connects HSE_RTC to TIM11_CH1; 00, 01 and 11 connect the GPIO
+    pin (ST's HAL: TIM_TIM11_HSE = 0x2, TIM_TIM11_GPIO = 0), which the board does not drive. The old model took
+    11 as HSE_RTC, so the image's crystal check, which wrote 11, passed there and would have captured nothing
+    on the silicon: every boot on HSI, the thruster held. Set up by hand on a running board as clock.c does
+    (RTCPRE 31, IC1 every 8 edges): captures with 10 only."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(30_000)
+    b.poke(RCC_APB2ENR, b.peek(RCC_APB2ENR) | 1 << 18)
+    b.poke(RCC_CFGR, (b.peek(RCC_CFGR) & ~(0x1F << 16)) | 31 << 16)
+    per_us = HSE_CHECK_EDGES / 8.0                  # 8 MHz / 31, every 8th edge: 31 us
+    got = {}
+    for rmp in (0b00, 0b01, 0b11, 0b10):
+        for off, v in ((0x00, 0), (0x20, 0), (0x10, 0), (0x50, rmp), (0x28, 0), (0x2C, 0xFFFF),
+                       (0x18, 1 | 3 << 2), (0x20, 1), (0x00, 1)):
+            b.poke(TIM11 + off, v)
+        n0 = len(b.tim11.captures)
+        t_end = b.t_us + 10 * per_us
+        while b.t_us < t_end and not b.peek(TIM11 + 0x10) & 0x2:
+            b.run_us(b.t_us + per_us / 4)
+        got[rmp] = bool(b.peek(TIM11 + 0x10) & 0x2)
+        if got[rmp]:
+            b.peek(TIM11 + 0x34)                    # the capture, read as the image reads it (clears CC1IF)
+            assert len(b.tim11.captures) == n0 + 1
+    assert got == {0b00: False, 0b01: False, 0b11: False, 0b10: True}, got
+
+
 def _run_with_crystal(elf, hse_hz):
     from host.vboard.loop import ElfLoop, parse_mavlink
     from host.plant import load_plant
