@@ -295,9 +295,13 @@ class I2C(Reg):
         if self.m.debug_access:
             return                                            # a debugger's read (VirtualBoard.peek): no poll
         self.polls += 1
-        if self.polls >= 3 and not self.m._rd_mask.read()[0] & 1:
-            # not inside an IRQ-masked window: there the silicon runs the few instructions at core speed,
-            # and skipping time would let bus events land inside a window that is short on the chip
+        if self.polls < 3:
+            return
+        primask, basepri = self.m._rd_mask.read()
+        if not primask & 1 and not basepri & 0xF0:
+            # not inside an IRQ-masked window (PRIMASK, or BASEPRI masking some priority): there the silicon
+            # runs the few instructions at core speed, and skipping time would let bus events land inside a
+            # window that is short on the chip
             t_next = self.m.next_event_t()
             limit = self.m.now_ps() + 20_000_000              # 20 µs when no bus event is coming
             if self.ev is not None and not self.ev.cancelled:

@@ -240,6 +240,59 @@ def test_i2c_model_sb_needs_an_sr1_read_then_a_dr_write(elf):
     assert not i2c.sr1 & 1 and i2c.sr1 & (1 << 1)     # ADDR
 
 
+POLL_LOOP = 0x2002FE00
+# ldr r1, [r0, #0x14] (I2C_SR1); subs r2, #1; bne 0b; b .
+POLL_CODE = bytes.fromhex("4169" "013a" "fcd1" "fee7")
+
+
+def _masked_polls(b, n, primask=0, basepri=0):
+    """Run n reads of I2C_SR1 in a loop on the core with PRIMASK/BASEPRI as given (the bus idle: no event
+    due); returns (cycles the model skipped meanwhile, instructions run, board time in ps)."""
+    m = b.m
+    done = []
+    if not getattr(b, "_poll_hooked", False):
+        m.uc.mem_write(POLL_LOOP, POLL_CODE)
+        m.add_code_hook(POLL_LOOP + 6, lambda: done.append(1) if getattr(b, "_poll_on", False) else None)
+        b._poll_hooked, b._poll_done = True, done
+    done = b._poll_done
+    done.clear()
+    m.uc.reg_write(m.A.UC_ARM_REG_R0, 0x40005400)
+    m.uc.reg_write(m.A.UC_ARM_REG_R2, n)
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, primask)
+    m.uc.reg_write(m.A.UC_ARM_REG_BASEPRI, basepri)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, POLL_LOOP | 1)
+    m.sleeping = False
+    b._poll_on = True
+    s0, i0, t0 = m.skipped, m.instructions, m.now_ps()
+    while not done:
+        b.run_us(b.t_us + 5)
+    b._poll_on = False
+    return m.skipped - s0, m.instructions - i0, m.now_ps() - t0
+
+
+def test_i2c_status_polls_skip_no_time_inside_an_irq_masked_window(elf):
+    """The model change: a loop that keeps reading an I2C status register lets time pass to the next bus
+    event (at most 20 us a poll), but not while interrupts are masked (PRIMASK, or BASEPRI masking any
+    priority): there the silicon runs the window's few instructions at core speed, and a skip would stretch
+    a window the driver keeps short (1-byte read: clear ADDR and set STOP back to back) until a byte could
+    end inside it. 300 polls with PRIMASK set, and with BASEPRI 0x10, take no skipped cycle and last what
+    their instructions take at CPI + wait states; the same polls unmasked skip. The old model skipped in
+    every case."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    while b.i2c.state != "idle" or b.i2c.ev is not None:
+        b.run_us(b.t_us + 50)
+    hclk = b.rcc.tree()["hclk_hz"]
+    for pm, bp in ((1, 0), (0, 0x10)):
+        skipped, instr, dt = _masked_polls(b, 300, primask=pm, basepri=bp)
+        want = instr * b.m._cpi_eff * 10**12 // hclk
+        assert skipped == 0 and instr >= 900 and abs(dt - want) <= 10**12 // hclk, (pm, bp, skipped, instr, dt, want)
+    skipped, instr, dt = _masked_polls(b, 300)
+    assert skipped > 0 and dt > 100 * 10**6, (skipped, dt)      # unmasked: more than 100 us for 300 polls
+
+
 # ---- risk 3: a fault reset at any phase of the ESC pulse -----------------------------------------------
 
 FAULTS = 1000
