@@ -393,18 +393,24 @@ class FlashIface(Reg):
             self.bad("write", off, value)
         old = self.acr
         value &= 0x1F0F
-        if value & (1 << 11) and (old | value) & (1 << 9) and not (old & (1 << 11)):
-            self.note("FLASH_ACR.ICRST written with ICEN = 1 (RM0090 3.9.1: only while the I-cache is off)")
-        if value & (1 << 12) and (old | value) & (1 << 10) and not (old & (1 << 12)):
-            self.note("FLASH_ACR.DCRST written with DCEN = 1 (RM0090 3.9.1: only while the D-cache is off)")
-        if value & (1 << 9) and value & (1 << 11) or value & (1 << 10) and value & (1 << 12):
-            self.note("FLASH_ACR: a cache enabled while its reset bit is still set (RM0090 3.9.1)")
-        for bit, what in ((11, "I"), (12, "D")):
-            if value & (1 << bit) and not old & (1 << bit) and not value & (1 << (bit - 2)):
-                self.cache_resets.append((self.m.now_ps(), what))
+        for rst, en, what in ((11, 9, "I"), (12, 10, "D")):
+            if value & (1 << rst) and not old & (1 << rst):
+                if (old | value) & (1 << en):
+                    # RM0090 3.9.1: the reset bit "can be written only when the cache is disabled": taken as
+                    # ignored (no reset), before or in the same write as the enable
+                    self.note(f"FLASH_ACR.{what}CRST written with {what}CEN = 1 (RM0090 3.9.1: only while "
+                              f"the cache is disabled): ignored, the cache not reset")
+                    value &= ~(1 << rst)
+                else:
+                    self.cache_resets.append((self.m.now_ps(), what))
+            if value & (1 << en) and value & (1 << rst) and not (old & (1 << en) and old & (1 << rst)):
+                self.note(f"FLASH_ACR: {what}CEN set while {what}CRST is still set (RM0090 3.9.1): the cache "
+                          f"is held in reset")
         self.acr = value                # ICRST/DCRST stay as written (RM0090 3.9.1): the firmware clears them
-        # the wait states count on every instruction while the ART instruction cache is off
-        self.m.set_cpi(ws=0 if value & (1 << 9) else value & 0xF)
+        # the wait states count on every instruction while the ART instruction cache is off, or held in reset
+        # (ICRST still set: this model's reading, every fetch a miss)
+        icache = value & (1 << 9) and not value & (1 << 11)
+        self.m.set_cpi(ws=0 if icache else value & 0xF)
 
     def _write_optcr(self, value):
         """OPTCR (RM0090 3.9.10): ignored while OPTLOCK is set; OPTLOCK written 1 locks it again; OPTSTRT

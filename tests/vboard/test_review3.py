@@ -366,6 +366,48 @@ def test_sector_erase_resets_the_caches(elf, tmp_path):
     assert not [n for n in fl.notes if "ICRST" in n or "DCRST" in n or "reset bit" in n]
 
 
+FLASH_ACR = 0x40023C00
+ICEN, DCEN, ICRST, DCRST = 1 << 9, 1 << 10, 1 << 11, 1 << 12
+
+
+def test_flash_acr_keeps_the_cache_reset_bits_and_resets_only_a_disabled_cache(elf):
+    """The model change: FLASH_ACR keeps ICRST/DCRST as written (RM0090 3.9.1; the old model dropped them,
+    so they read 0 as if self-clearing), a reset bit written while its cache is enabled does nothing (it "can
+    be written only when the cache is disabled") and is noted, and a cache enabled with its reset bit still
+    set is noted and taken as held in reset (the flash wait states count again). Three drivers, written by
+    hand into the running board's ACR: clock.c/flash.c's order (off, reset, clear, on) resets both caches;
+    the reset with the caches on resets nothing; the reset never cleared is caught."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(100_000)
+    fl = b.flash
+    on = b.peek(FLASH_ACR)
+    assert on & (ICEN | DCEN) == ICEN | DCEN and not on & (ICRST | DCRST) and b.m.ws == 0
+    latency = on & 0xF
+    off = on & ~(ICEN | DCEN)
+
+    def drive(*values):
+        n0, k0 = len(fl.cache_resets), len(fl.notes)
+        for v in values:
+            b.poke(FLASH_ACR, v)
+        return sorted(w for _, w in fl.cache_resets[n0:]), fl.notes[k0:]
+
+    resets, notes = drive(off, off | ICRST | DCRST, off, on)             # the firmware's cache_reset()
+    assert resets == ["D", "I"] and notes == [] and b.peek(FLASH_ACR) == on and b.m.ws == 0
+
+    resets, notes = drive(on | ICRST | DCRST, on)                         # reset bits with the caches on
+    assert resets == [] and len(notes) == 2 and all("ignored" in n for n in notes), notes
+
+    resets, notes = drive(off, off | ICRST | DCRST, on | ICRST | DCRST)   # the reset bits never cleared
+    assert resets == ["D", "I"]
+    assert b.peek(FLASH_ACR) & (ICRST | DCRST) == ICRST | DCRST           # kept as written
+    assert len(notes) == 2 and all("held in reset" in n for n in notes), notes
+    assert b.m.ws == latency > 0                                          # no I-cache: wait states again
+    b.poke(FLASH_ACR, on)
+    assert b.m.ws == 0
+
+
 # ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
 
 def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_counted(elf, tmp_path):
