@@ -148,6 +148,21 @@ def _inject_busy_before_d1_read(b):
     return st
 
 
+def _d1_stores(b):
+    """Every value the image stores into the MS5837 driver's d1_raw, as (t_ps, value), from now on."""
+    sens = b.image.struct_offsets("app")["sensor"]
+    addr = b.image.sym("g_app") + sens + b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
+    out = []
+    b.m.uc.hook_add(b.m.U.UC_HOOK_MEM_WRITE, lambda uc, acc, a, size, v, u: out.append((b.m.now_ps(), v)),
+                    None, addr, addr + 3)
+    return out
+
+
+def _d1_after_injection(stores, st):
+    """The D1 the driver took from the injected read: the first store after the sensor answered it."""
+    return next(v for t, v in stores if t >= st["t"])
+
+
 def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     """BUSY stays set before an ADC read: begin() recovers the bus (SWRST leaves CR1 = PE), and the read
     must still ACK its first two bytes. Before the fix ACK/POS were set before begin(), so byte 1 was NACKed,
@@ -159,6 +174,7 @@ def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     b.run_us(200_000)
     assert b.sample_count() > 0
     st = _inject_busy_before_d1_read(b)
+    stores = _d1_stores(b)
     rec0 = b.board_diag()["i2c_recoveries"]
     st["go"] = True
     b.run_us(b.t_us + 100_000)
@@ -166,11 +182,71 @@ def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     d = b.board_diag()
     assert d["i2c_recoveries"] == rec0 + 1
     assert b.i2c.after_nack == 0, "bytes clocked in after a NACK (0xFF filler)"
-    sens = b.image.struct_offsets("app")["sensor"]
-    off = b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
-    got = b.m.read_u32(b.image.sym("g_app") + sens + off)
+    got = _d1_after_injection(stores, st)
     assert got == st["want"], (hex(got), hex(st["want"]))
     assert b.m.fault is None
+
+
+OLD_BEGIN_FIX = """    cr1_clear(~ack_pos & (I2C_CR1_ACK | I2C_CR1_POS));
+    cr1_set(ack_pos);
+    cr1_set(I2C_CR1_START);"""
+OLD_BEGIN_TOP = """    int rc;
+
+    if (!wait_clear(&I2C_SR2(I2C_DEV), I2C_SR2_BUSY)) {"""
+
+
+@pytest.fixture(scope="module")
+def old_i2c_elf(elf, tmp_path_factory):
+    """The image with bug 2's driver put back: board_i2c_read's ACK/POS set before begin()'s BUSY wait and
+    bus recovery (whose SWRST clears them), as before the fix; everything else today's source."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    tmp = tmp_path_factory.mktemp("old_i2c")
+    fw = tmp / "firmware_stm32"
+    shutil.copytree(root / "firmware_stm32", fw, ignore=shutil.ignore_patterns("__pycache__"))
+    src = (fw / "board" / "i2c.c").read_text()
+    assert src.count(OLD_BEGIN_FIX) == 1 and src.count(OLD_BEGIN_TOP) == 1
+    src = src.replace(OLD_BEGIN_FIX, "    cr1_set(I2C_CR1_START);").replace(
+        OLD_BEGIN_TOP, "    int rc;\n\n    cr1_clear(~ack_pos & (I2C_CR1_ACK | I2C_CR1_POS));\n    cr1_set(ack_pos);\n"
+        "    if (!wait_clear(&I2C_SR2(I2C_DEV), I2C_SR2_BUSY)) {")
+    (fw / "board" / "i2c.c").write_text(src)
+    base = Path(elf).parent.parent                       # the images fixture's generated controller and MAVLink
+    p = subprocess.run(["make", "-s", "-C", str(fw), "firmware", f"BUILD={tmp / 'build'}",
+                        f"GEN={base / 'generated'}", f"MAVLINK={base / 'mavlink'}"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    return tmp / "build" / "abc-depth.elf"
+
+
+def test_the_old_driver_reads_filler_bytes_with_ok_after_a_recovery(old_i2c_elf):
+    """What the model's clocking after a NACK makes visible: with bug 2's driver (ACK/POS lost in the
+    recovery's SWRST), the 3-byte ADC read after a bus recovery NACKs byte 1, the peripheral clocks bytes 2
+    and 3 in as 0xFF (the sensor has let SDA go), and the call returns OK: D1 = (b1 << 16) | 0xFFFF, no bus
+    error counted. The old model stopped clocking after the NACK, so the same driver timed out there (an
+    error, counted) and the wrong value never reached the driver."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(old_i2c_elf)
+    b.run_us(200_000)
+    assert b.sample_count() > 0
+    st = _inject_busy_before_d1_read(b)
+    stores = _d1_stores(b)
+    d0 = b.board_diag()
+    st["go"] = True
+    b.run_us(b.t_us + 100_000)
+    assert st["done"] and "want" in st
+    d = b.board_diag()
+    assert d["i2c_recoveries"] == d0["i2c_recoveries"] + 1
+    got = _d1_after_injection(stores, st)
+    errs = {k: d[k] - d0[k] for k in ("i2c_nack", "i2c_timeout", "i2c_bus_error")}
+    print(f"\nold driver after a recovery: D1 0x{got:06x} (the sensor sent 0x{st['want']:06x}); "
+          f"bytes after the NACK {b.i2c.after_nack}; error counters {errs}")
+    assert b.i2c.after_nack == 2
+    assert got == (st["want"] & 0xFF0000) | 0xFFFF != st["want"]
+    assert not any(errs.values()), errs
 
 
 def test_i2c_model_keeps_clocking_after_a_nack(elf):
