@@ -484,6 +484,38 @@ def test_flash_acr_keeps_the_cache_reset_bits_and_resets_only_a_disabled_cache(e
     assert b.m.ws == 0
 
 
+FLASH_KEYR, FLASH_SR, FLASH_CR = 0x40023C04, 0x40023C0C, 0x40023C10
+
+
+def test_flash_eop_is_set_only_with_eopie(elf):
+    """The model change: EOP is set at the end of an operation only when EOPIE is set (RM0090 FLASH_SR: "set
+    only if the end of operation interrupts are enabled"). A driver that waits for EOP with EOPIE = 0 waits
+    forever on the silicon; the old model set EOP after every operation, so such a driver passed. A sector
+    erase by hand (unlock, SER, SNB, STRT; BSY read until clear), once without EOPIE and once with it."""
+    from host.vboard.board import VirtualBoard
+
+    erase_us = 3000.0
+    b = VirtualBoard(elf, flash_timing={"program_us": 16.0, "erase_128k_us": erase_us})
+    b.run_us(100_000)
+    snb = b.flash.map.log[1]
+    eop, busy = {}, {}
+    for eopie in (0, 1):
+        b.poke(FLASH_SR, 0xF3)                                   # rc_w1: EOP and the errors cleared
+        b.poke(FLASH_KEYR, 0x45670123)
+        b.poke(FLASH_KEYR, 0xCDEF89AB)
+        cr = 2 << 8 | snb << 3 | 1 << 1 | eopie << 24            # PSIZE x32, SNB, SER, EOPIE
+        b.poke(FLASH_CR, cr)
+        t0 = b.t_us
+        b.poke(FLASH_CR, cr | 1 << 16)                           # STRT
+        assert b.peek(FLASH_SR) & 1 << 16                        # BSY
+        b.wait_for(lambda: not b.peek(FLASH_SR) & 1 << 16, 10 * erase_us, "the erase's end", step_us=50)
+        busy[eopie] = b.t_us - t0
+        eop[eopie] = bool(b.peek(FLASH_SR) & 1)
+        b.poke(FLASH_CR, 1 << 31)                                # LOCK
+    assert eop == {0: False, 1: True}, eop
+    assert all(erase_us <= t <= erase_us + 100 for t in busy.values()), busy
+
+
 # ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
 
 def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_counted(elf, tmp_path):
