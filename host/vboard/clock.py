@@ -367,6 +367,11 @@ class FlashIface(Reg):
             self.sr &= ~(value & 0xF3)
             return
         if off == 0x10:                 # CR
+            if self.m.now_ps() < self.bsy_until and not self.m.debug_access:
+                # RM0090 (erase and program operations): FLASH_CR cannot be written while BSY is set; the write
+                # stalls the AHB bus, so the core, until BSY clears (whatever bank the operation is in)
+                self.note("FLASH_CR written while BSY (RM0090: the bus stalls until BSY clears)")
+                self.m.stall_until(self.bsy_until)
             if self.cr & 0x80000000:
                 self.note("FLASH_CR written while locked (RM0090 3.9.7: ignored)")
                 if value & 0x80000000:

@@ -516,6 +516,48 @@ def test_flash_eop_is_set_only_with_eopie(elf):
     assert all(erase_us <= t <= erase_us + 100 for t in busy.values()), busy
 
 
+STORE_CODE = 0x2002FE40
+# str r1, [r0, #0x10] (FLASH_CR); b .
+STORE_BYTES = bytes.fromhex("0161" "fee7")
+
+
+def test_flash_cr_written_while_busy_stalls_the_core(elf):
+    """The model change: FLASH_CR cannot be written while BSY is set; the write stalls the bus, and so the
+    core, until BSY clears (RM0090, erase and program operations). With the log in bank 2 (1 MB, DB1M) an erase
+    lets the code run; a store to FLASH_CR during it stalls the core to the erase's end and is noted. The old
+    model took the write at once, so a driver that touched FLASH_CR mid-erase (and lost the read-while-write
+    it was built for) passed."""
+    from host.vboard.board import VirtualBoard
+
+    erase_us = 5000.0
+    b = VirtualBoard(elf, flash_kb=1024, db1m=True, flash_timing={"program_us": 16.0, "erase_128k_us": erase_us})
+    b.run_us(100_000)
+    m, fl = b.m, b.flash
+    b.poke(FLASH_KEYR, 0x45670123)
+    b.poke(FLASH_KEYR, 0xCDEF89AB)
+    cr = 2 << 8 | fl.map.log[1] << 3 | 1 << 1
+    b.poke(FLASH_CR, cr)
+    b.poke(FLASH_CR, cr | 1 << 16)                           # the erase, in bank 2: the core runs on
+    t_end = fl.bsy_until
+    assert not [s for s in m.stalls if s[1] == t_end]
+    m.uc.mem_write(STORE_CODE, STORE_BYTES)
+    m.uc.reg_write(m.A.UC_ARM_REG_R0, 0x40023C00)
+    m.uc.reg_write(m.A.UC_ARM_REG_R1, 1 << 31)               # LOCK
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, STORE_CODE | 1)
+    m.sleeping = False
+    t_store = m.now_ps()
+    b.run_us(b.t_us + 200)
+    stall = [s for s in m.stalls if s[1] == t_end]
+    assert len(stall) == 1 and stall[0][0] - t_store < 10**6, (stall, t_store)   # from the store (within 1 us)
+    assert any("FLASH_CR written while BSY" in n for n in fl.notes)
+    i0 = m.instructions
+    b.run_us(t_end / 10**6 - 10)
+    assert m.instructions - i0 == 0                         # stalled to the end of the erase
+    b.run_us(t_end / 10**6 + 100)
+    assert m.instructions - i0 > 0
+
+
 # ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
 
 def test_erase_at_the_datasheet_maximum_stalls_the_core_and_the_uplink_loss_is_counted(elf, tmp_path):

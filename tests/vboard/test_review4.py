@@ -452,6 +452,7 @@ def test_erase_in_bank_2_loses_no_uplink_byte(elf, tmp_path):
     assert [round(m.param_value, 6) for m in pv if m.param_id == "GATE_NOISE_M"][-1] == 0.007   # the second set
     assert b.loop_entries - loops0 > 1000                     # the superloop ran (1 kHz) through the erase
     assert not [s for s in b.m.stalls if s[1] > t0 and s[1] - s[0] > 10**9]   # no stall of the erase's length
+    assert not [n for n in b.flash.notes if "while BSY" in n]                  # FLASH_CR left alone meanwhile
     lp.run_until_us(t1 / 1e6 + 4_000_000)
     assert set(range(10)) <= {m.param_index for m in _sent(b, n_tx, "PARAM_VALUE")}   # every read answered (paced)
     assert b.m.reset_log == [] and b.iwdg.expiries == 0
