@@ -148,6 +148,21 @@ def _inject_busy_before_d1_read(b):
     return st
 
 
+def _d1_stores(b):
+    """Every value the image stores into the MS5837 driver's d1_raw, as (t_ps, value), from now on."""
+    sens = b.image.struct_offsets("app")["sensor"]
+    addr = b.image.sym("g_app") + sens + b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
+    out = []
+    b.m.uc.hook_add(b.m.U.UC_HOOK_MEM_WRITE, lambda uc, acc, a, size, v, u: out.append((b.m.now_ps(), v)),
+                    None, addr, addr + 3)
+    return out
+
+
+def _d1_after_injection(stores, st):
+    """The D1 the driver took from the injected read: the first store after the sensor answered it."""
+    return next(v for t, v in stores if t >= st["t"])
+
+
 def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     """BUSY stays set before an ADC read: begin() recovers the bus (SWRST leaves CR1 = PE), and the read
     must still ACK its first two bytes. Before the fix ACK/POS were set before begin(), so byte 1 was NACKed,
@@ -159,6 +174,7 @@ def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     b.run_us(200_000)
     assert b.sample_count() > 0
     st = _inject_busy_before_d1_read(b)
+    stores = _d1_stores(b)
     rec0 = b.board_diag()["i2c_recoveries"]
     st["go"] = True
     b.run_us(b.t_us + 100_000)
@@ -166,11 +182,71 @@ def test_i2c_read_after_a_bus_recovery_reads_the_sensor(elf):
     d = b.board_diag()
     assert d["i2c_recoveries"] == rec0 + 1
     assert b.i2c.after_nack == 0, "bytes clocked in after a NACK (0xFF filler)"
-    sens = b.image.struct_offsets("app")["sensor"]
-    off = b.image.struct_offsets("ms5837_dev_t")["d1_raw"]
-    got = b.m.read_u32(b.image.sym("g_app") + sens + off)
+    got = _d1_after_injection(stores, st)
     assert got == st["want"], (hex(got), hex(st["want"]))
     assert b.m.fault is None
+
+
+OLD_BEGIN_FIX = """    cr1_clear(~ack_pos & (I2C_CR1_ACK | I2C_CR1_POS));
+    cr1_set(ack_pos);
+    cr1_set(I2C_CR1_START);"""
+OLD_BEGIN_TOP = """    int rc;
+
+    if (!wait_clear(&I2C_SR2(I2C_DEV), I2C_SR2_BUSY)) {"""
+
+
+@pytest.fixture(scope="module")
+def old_i2c_elf(elf, tmp_path_factory):
+    """The image with bug 2's driver put back: board_i2c_read's ACK/POS set before begin()'s BUSY wait and
+    bus recovery (whose SWRST clears them), as before the fix; everything else today's source."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    tmp = tmp_path_factory.mktemp("old_i2c")
+    fw = tmp / "firmware_stm32"
+    shutil.copytree(root / "firmware_stm32", fw, ignore=shutil.ignore_patterns("__pycache__"))
+    src = (fw / "board" / "i2c.c").read_text()
+    assert src.count(OLD_BEGIN_FIX) == 1 and src.count(OLD_BEGIN_TOP) == 1
+    src = src.replace(OLD_BEGIN_FIX, "    cr1_set(I2C_CR1_START);").replace(
+        OLD_BEGIN_TOP, "    int rc;\n\n    cr1_clear(~ack_pos & (I2C_CR1_ACK | I2C_CR1_POS));\n    cr1_set(ack_pos);\n"
+        "    if (!wait_clear(&I2C_SR2(I2C_DEV), I2C_SR2_BUSY)) {")
+    (fw / "board" / "i2c.c").write_text(src)
+    base = Path(elf).parent.parent                       # the images fixture's generated controller and MAVLink
+    p = subprocess.run(["make", "-s", "-C", str(fw), "firmware", f"BUILD={tmp / 'build'}",
+                        f"GEN={base / 'generated'}", f"MAVLINK={base / 'mavlink'}"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    return tmp / "build" / "abc-depth.elf"
+
+
+def test_the_old_driver_reads_filler_bytes_with_ok_after_a_recovery(old_i2c_elf):
+    """What the model's clocking after a NACK makes visible: with bug 2's driver (ACK/POS lost in the
+    recovery's SWRST), the 3-byte ADC read after a bus recovery NACKs byte 1, the peripheral clocks bytes 2
+    and 3 in as 0xFF (the sensor has let SDA go), and the call returns OK: D1 = (b1 << 16) | 0xFFFF, no bus
+    error counted. The old model stopped clocking after the NACK, so the same driver timed out there (an
+    error, counted) and the wrong value never reached the driver."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(old_i2c_elf)
+    b.run_us(200_000)
+    assert b.sample_count() > 0
+    st = _inject_busy_before_d1_read(b)
+    stores = _d1_stores(b)
+    d0 = b.board_diag()
+    st["go"] = True
+    b.run_us(b.t_us + 100_000)
+    assert st["done"] and "want" in st
+    d = b.board_diag()
+    assert d["i2c_recoveries"] == d0["i2c_recoveries"] + 1
+    got = _d1_after_injection(stores, st)
+    errs = {k: d[k] - d0[k] for k in ("i2c_nack", "i2c_timeout", "i2c_bus_error")}
+    print(f"\nold driver after a recovery: D1 0x{got:06x} (the sensor sent 0x{st['want']:06x}); "
+          f"bytes after the NACK {b.i2c.after_nack}; error counters {errs}")
+    assert b.i2c.after_nack == 2
+    assert got == (st["want"] & 0xFF0000) | 0xFFFF != st["want"]
+    assert not any(errs.values()), errs
 
 
 def test_i2c_model_keeps_clocking_after_a_nack(elf):
@@ -238,6 +314,59 @@ def test_i2c_model_sb_needs_an_sr1_read_then_a_dr_write(elf):
     i2c.write(0x10, 4, 0x76 << 1)                    # now as RM0090 asks
     b.run_us(b.t_us + 200)
     assert not i2c.sr1 & 1 and i2c.sr1 & (1 << 1)     # ADDR
+
+
+POLL_LOOP = 0x2002FE00
+# ldr r1, [r0, #0x14] (I2C_SR1); subs r2, #1; bne 0b; b .
+POLL_CODE = bytes.fromhex("4169" "013a" "fcd1" "fee7")
+
+
+def _masked_polls(b, n, primask=0, basepri=0):
+    """Run n reads of I2C_SR1 in a loop on the core with PRIMASK/BASEPRI as given (the bus idle: no event
+    due); returns (cycles the model skipped meanwhile, instructions run, board time in ps)."""
+    m = b.m
+    done = []
+    if not getattr(b, "_poll_hooked", False):
+        m.uc.mem_write(POLL_LOOP, POLL_CODE)
+        m.add_code_hook(POLL_LOOP + 6, lambda: done.append(1) if getattr(b, "_poll_on", False) else None)
+        b._poll_hooked, b._poll_done = True, done
+    done = b._poll_done
+    done.clear()
+    m.uc.reg_write(m.A.UC_ARM_REG_R0, 0x40005400)
+    m.uc.reg_write(m.A.UC_ARM_REG_R2, n)
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, primask)
+    m.uc.reg_write(m.A.UC_ARM_REG_BASEPRI, basepri)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, POLL_LOOP | 1)
+    m.sleeping = False
+    b._poll_on = True
+    s0, i0, t0 = m.skipped, m.instructions, m.now_ps()
+    while not done:
+        b.run_us(b.t_us + 5)
+    b._poll_on = False
+    return m.skipped - s0, m.instructions - i0, m.now_ps() - t0
+
+
+def test_i2c_status_polls_skip_no_time_inside_an_irq_masked_window(elf):
+    """The model change: a loop that keeps reading an I2C status register lets time pass to the next bus
+    event (at most 20 us a poll), but not while interrupts are masked (PRIMASK, or BASEPRI masking any
+    priority): there the silicon runs the window's few instructions at core speed, and a skip would stretch
+    a window the driver keeps short (1-byte read: clear ADDR and set STOP back to back) until a byte could
+    end inside it. 300 polls with PRIMASK set, and with BASEPRI 0x10, take no skipped cycle and last what
+    their instructions take at CPI + wait states; the same polls unmasked skip. The old model skipped in
+    every case."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(200_000)
+    while b.i2c.state != "idle" or b.i2c.ev is not None:
+        b.run_us(b.t_us + 50)
+    hclk = b.rcc.tree()["hclk_hz"]
+    for pm, bp in ((1, 0), (0, 0x10)):
+        skipped, instr, dt = _masked_polls(b, 300, primask=pm, basepri=bp)
+        want = instr * b.m._cpi_eff * 10**12 // hclk
+        assert skipped == 0 and instr >= 900 and abs(dt - want) <= 10**12 // hclk, (pm, bp, skipped, instr, dt, want)
+    skipped, instr, dt = _masked_polls(b, 300)
+    assert skipped > 0 and dt > 100 * 10**6, (skipped, dt)      # unmasked: more than 100 us for 300 polls
 
 
 # ---- risk 3: a fault reset at any phase of the ESC pulse -----------------------------------------------
@@ -311,6 +440,122 @@ def test_sector_erase_resets_the_caches(elf, tmp_path):
     assert kinds == ["D", "I"], fl.cache_resets
     assert fl.acr & 0x700 == 0x700 and not fl.acr & 0x1800          # PRFTEN, ICEN, DCEN on; resets cleared
     assert not [n for n in fl.notes if "ICRST" in n or "DCRST" in n or "reset bit" in n]
+
+
+FLASH_ACR = 0x40023C00
+ICEN, DCEN, ICRST, DCRST = 1 << 9, 1 << 10, 1 << 11, 1 << 12
+
+
+def test_flash_acr_keeps_the_cache_reset_bits_and_resets_only_a_disabled_cache(elf):
+    """The model change: FLASH_ACR keeps ICRST/DCRST as written (RM0090 3.9.1; the old model dropped them,
+    so they read 0 as if self-clearing), a reset bit written while its cache is enabled does nothing (it "can
+    be written only when the cache is disabled") and is noted, and a cache enabled with its reset bit still
+    set is noted and taken as held in reset (the flash wait states count again). Three drivers, written by
+    hand into the running board's ACR: clock.c/flash.c's order (off, reset, clear, on) resets both caches;
+    the reset with the caches on resets nothing; the reset never cleared is caught."""
+    from host.vboard.board import VirtualBoard
+
+    b = VirtualBoard(elf)
+    b.run_us(100_000)
+    fl = b.flash
+    on = b.peek(FLASH_ACR)
+    assert on & (ICEN | DCEN) == ICEN | DCEN and not on & (ICRST | DCRST) and b.m.ws == 0
+    latency = on & 0xF
+    off = on & ~(ICEN | DCEN)
+
+    def drive(*values):
+        n0, k0 = len(fl.cache_resets), len(fl.notes)
+        for v in values:
+            b.poke(FLASH_ACR, v)
+        return sorted(w for _, w in fl.cache_resets[n0:]), fl.notes[k0:]
+
+    resets, notes = drive(off, off | ICRST | DCRST, off, on)             # the firmware's cache_reset()
+    assert resets == ["D", "I"] and notes == [] and b.peek(FLASH_ACR) == on and b.m.ws == 0
+
+    resets, notes = drive(on | ICRST | DCRST, on)                         # reset bits with the caches on
+    assert resets == [] and len(notes) == 2 and all("ignored" in n for n in notes), notes
+
+    resets, notes = drive(off, off | ICRST | DCRST, on | ICRST | DCRST)   # the reset bits never cleared
+    assert resets == ["D", "I"]
+    assert b.peek(FLASH_ACR) & (ICRST | DCRST) == ICRST | DCRST           # kept as written
+    assert len(notes) == 2 and all("held in reset" in n for n in notes), notes
+    assert b.m.ws == latency > 0                                          # no I-cache: wait states again
+    b.poke(FLASH_ACR, on)
+    assert b.m.ws == 0
+
+
+FLASH_KEYR, FLASH_SR, FLASH_CR = 0x40023C04, 0x40023C0C, 0x40023C10
+
+
+def test_flash_eop_is_set_only_with_eopie(elf):
+    """The model change: EOP is set at the end of an operation only when EOPIE is set (RM0090 FLASH_SR: "set
+    only if the end of operation interrupts are enabled"). A driver that waits for EOP with EOPIE = 0 waits
+    forever on the silicon; the old model set EOP after every operation, so such a driver passed. A sector
+    erase by hand (unlock, SER, SNB, STRT; BSY read until clear), once without EOPIE and once with it."""
+    from host.vboard.board import VirtualBoard
+
+    erase_us = 3000.0
+    b = VirtualBoard(elf, flash_timing={"program_us": 16.0, "erase_128k_us": erase_us})
+    b.run_us(100_000)
+    snb = b.flash.map.log[1]
+    eop, busy = {}, {}
+    for eopie in (0, 1):
+        b.poke(FLASH_SR, 0xF3)                                   # rc_w1: EOP and the errors cleared
+        b.poke(FLASH_KEYR, 0x45670123)
+        b.poke(FLASH_KEYR, 0xCDEF89AB)
+        cr = 2 << 8 | snb << 3 | 1 << 1 | eopie << 24            # PSIZE x32, SNB, SER, EOPIE
+        b.poke(FLASH_CR, cr)
+        t0 = b.t_us
+        b.poke(FLASH_CR, cr | 1 << 16)                           # STRT
+        assert b.peek(FLASH_SR) & 1 << 16                        # BSY
+        b.wait_for(lambda: not b.peek(FLASH_SR) & 1 << 16, 10 * erase_us, "the erase's end", step_us=50)
+        busy[eopie] = b.t_us - t0
+        eop[eopie] = bool(b.peek(FLASH_SR) & 1)
+        b.poke(FLASH_CR, 1 << 31)                                # LOCK
+    assert eop == {0: False, 1: True}, eop
+    assert all(erase_us <= t <= erase_us + 100 for t in busy.values()), busy
+
+
+STORE_CODE = 0x2002FE40
+# str r1, [r0, #0x10] (FLASH_CR); b .
+STORE_BYTES = bytes.fromhex("0161" "fee7")
+
+
+def test_flash_cr_written_while_busy_stalls_the_core(elf):
+    """The model change: FLASH_CR cannot be written while BSY is set; the write stalls the bus, and so the
+    core, until BSY clears (RM0090, erase and program operations). With the log in bank 2 (1 MB, DB1M) an erase
+    lets the code run; a store to FLASH_CR during it stalls the core to the erase's end and is noted. The old
+    model took the write at once, so a driver that touched FLASH_CR mid-erase (and lost the read-while-write
+    it was built for) passed."""
+    from host.vboard.board import VirtualBoard
+
+    erase_us = 5000.0
+    b = VirtualBoard(elf, flash_kb=1024, db1m=True, flash_timing={"program_us": 16.0, "erase_128k_us": erase_us})
+    b.run_us(100_000)
+    m, fl = b.m, b.flash
+    b.poke(FLASH_KEYR, 0x45670123)
+    b.poke(FLASH_KEYR, 0xCDEF89AB)
+    cr = 2 << 8 | fl.map.log[1] << 3 | 1 << 1
+    b.poke(FLASH_CR, cr)
+    b.poke(FLASH_CR, cr | 1 << 16)                           # the erase, in bank 2: the core runs on
+    t_end = fl.bsy_until
+    assert not [s for s in m.stalls if s[1] == t_end]
+    m.uc.mem_write(STORE_CODE, STORE_BYTES)
+    m.uc.reg_write(m.A.UC_ARM_REG_R0, 0x40023C00)
+    m.uc.reg_write(m.A.UC_ARM_REG_R1, 1 << 31)               # LOCK
+    m.uc.reg_write(m.A.UC_ARM_REG_PRIMASK, 1)
+    m.uc.reg_write(m.A.UC_ARM_REG_PC, STORE_CODE | 1)
+    m.sleeping = False
+    t_store = m.now_ps()
+    b.run_us(b.t_us + 200)
+    stall = [s for s in m.stalls if s[1] == t_end]
+    assert len(stall) == 1 and stall[0][0] - t_store < 10**6, (stall, t_store)   # from the store (within 1 us)
+    assert any("FLASH_CR written while BSY" in n for n in fl.notes)
+    i0 = m.instructions
+    b.run_us(t_end / 10**6 - 10)
+    assert m.instructions - i0 == 0                         # stalled to the end of the erase
+    b.run_us(t_end / 10**6 + 100)
+    assert m.instructions - i0 > 0
 
 
 # ---- the flash model: BSY for the erase and program times, the core stalled meanwhile --------------------
