@@ -10,6 +10,9 @@
  * otherwise it joins the paced stream as its parameter's bit, so that a burst of PARAM_SETs costs the link
  * at most its share and the list goes on (each parameter once per round).
  *
+ * Write coalescing (params.h): the changes the write window held are counted (PARAMS_STAT_COALESCED) and told
+ * at most every PARAM_COALESCED_NOTE_S when the count moved: STATUSTEXT "ABC: params: held H writes W".
+ *
  * SYSID_MYGCS: a new value is held (and answered) but takes effect, and is stored, only once a frame from
  * that system id has passed the uplink policy within PARAM_GCS_CONFIRM_S; otherwise it is dropped, the
  * value in force is sent again and a STATUSTEXT says so (docs/telemetry.md, "Parameters").
@@ -36,7 +39,8 @@
 #define CREDIT_MAX 64000           /* milli-bytes: about one frame, so the stream never bursts */
 #define CREDIT_MIN (-(int32_t)(FRAME_MAX * 1000.0f))   /* the floor: at most one frame of debt */
 #define SHARE_MIN (0.05f * APP_LINK_BPS)  /* a floor, should the streams ever take it all */
-#define REFILL_DT_MAX_US 1000000u   /* a longer gap between passes refills as much as 1 s (the credit is full by then) */
+#define REFILL_DT_MAX_US 1000000u
+#define PARAM_COALESCED_NOTE_S 10u   /* a longer gap between passes refills as much as 1 s (the credit is full by then) */
 
 static uint32_t g_queue[(PARAMS_COUNT + 31u) / 32u];   /* PARAM_VALUE to send, one bit per index */
 static uint32_t g_next;                                 /* where the round-robin goes on */
@@ -44,6 +48,8 @@ static int32_t g_credit;                                /* milli-bytes, CREDIT_M
 static uint32_t g_credit_rem;                           /* the refill's remainder (milli-byte x us) */
 static uint32_t g_t_us;
 static uint32_t g_errors_seen;
+static uint32_t g_coalesced_seen;                       /* PARAMS_STAT_COALESCED as last told */
+static uint32_t g_t_coalesced_us;                       /* when it was last told */
 static struct {
     float value;      /* SYSID_MYGCS waiting to be heard */
     uint32_t t_us;    /* when it was set */
@@ -58,6 +64,8 @@ void param_proto_init(void)
     g_credit_rem = 0u;
     g_t_us = abc_hal_micros();
     g_errors_seen = params_stat(PARAMS_STAT_ERRORS);
+    g_coalesced_seen = params_stat(PARAMS_STAT_COALESCED);
+    g_t_coalesced_us = g_t_us;
     memset(&g_gcs_pending, 0, sizeof(g_gcs_pending));
 }
 
@@ -223,5 +231,17 @@ void param_proto_poll(telem_t *t, app_t *app, uint32_t now)
     if (errors != g_errors_seen) {
         g_errors_seen = errors;
         telem_note(t, MAV_SEVERITY_ERROR, "ABC: params: flash write failed, kept in RAM");
+    }
+    errors = params_stat(PARAMS_STAT_COALESCED);
+    if (errors != g_coalesced_seen && !t->note_pending &&
+        (uint32_t)(now - g_t_coalesced_us) >= PARAM_COALESCED_NOTE_S * 1000000u) {
+        /* the write window at work (a flood, or a tuning script): changes held, records written, since boot */
+        char text[50] = "ABC: params: held ";
+        g_coalesced_seen = errors;
+        g_t_coalesced_us = now;
+        telem_append_u32(text, sizeof(text), errors);
+        telem_append_str(text, sizeof(text), " writes ");
+        telem_append_u32(text, sizeof(text), params_stat(PARAMS_STAT_WRITES));
+        telem_note(t, MAV_SEVERITY_INFO, text);
     }
 }

@@ -7,6 +7,7 @@
 
 #include <string.h>
 
+#include "abc_hal.h"
 #include "param_store.h"
 
 typedef struct {
@@ -33,6 +34,13 @@ static float g_values[PARAMS_COUNT];   /* the values in force (a gain: the one s
 static pstore_t g_store;
 static uint8_t g_pending;              /* a record waits for an erase */
 static params_origin_t g_origin;
+/* write coalescing (params.h, PARAMS_WRITE_MIN_S): changed values wait in RAM for their record */
+static uint8_t g_dirty;                /* values in force that no record holds yet */
+static uint8_t g_recent;               /* a record was written less than PARAMS_WRITE_MIN_S ago (at g_t_write) */
+static uint8_t g_idle_flush;           /* the thruster went idle with values waiting: write them soon */
+static uint8_t g_was_idle;             /* the thruster was idle at the last params_flush */
+static uint32_t g_t_write;             /* abc_hal_micros() of the last record written (or tried) */
+static uint32_t g_coalesced;           /* accepted changes the rate limit held for a later record */
 #ifdef ABC_SIGNING
 static uint64_t g_sign_ts;             /* the signing-timestamp floor stored with the values */
 #endif
@@ -141,6 +149,12 @@ params_origin_t params_boot(void)
     }
     memset(&g_store, 0, sizeof(g_store));
     g_pending = 0u;
+    g_dirty = 0u;
+    g_recent = 0u;
+    g_idle_flush = 0u;
+    g_was_idle = 1u;                       /* a boot: the thruster at neutral (arming) */
+    g_t_write = 0u;
+    g_coalesced = 0u;
 #ifdef ABC_SIGNING
     g_sign_ts = 0u;
 #endif
@@ -198,6 +212,12 @@ static int store(int may_erase)
 #endif
     r = pstore_save(&g_store, PARAMS_LAYOUT, raw, PARAMS_WORDS, may_erase);
     g_pending = r == 1 ? 1u : 0u;
+    if (r != 1) {                          /* written (or failed: kept in RAM, said once; not retried before the window) */
+        g_dirty = 0u;
+        g_idle_flush = 0u;
+        g_recent = 1u;
+        g_t_write = abc_hal_micros();
+    }
     return r;
 }
 
@@ -243,7 +263,12 @@ int params_set(abc_state_t *ctl, uint32_t idx, float value, int may_erase)
     (void)ctl;
     if (g_values[idx] != value) {
         g_values[idx] = value;
-        (void)store(may_erase);
+        g_dirty = 1u;
+        if (!g_recent && !g_pending) {
+            (void)store(may_erase);          /* the first change after a quiet window: its record at once */
+        } else if (!g_pending) {
+            g_coalesced += 1u;               /* held: the record written when the window ends (params_flush) */
+        }
     }
     return 0;
 }
@@ -282,8 +307,21 @@ int32_t params_find(const char *id)
 
 void params_flush(int may_erase)
 {
-    if (g_pending && (may_erase || pstore_erasing(&g_store))) {
-        (void)store(may_erase);                  /* an erase that runs is polled to its end, then the record */
+    const uint32_t now = abc_hal_micros();
+    const uint32_t since = now - g_t_write;
+    if (may_erase && !g_was_idle && g_dirty) {
+        g_idle_flush = 1u;                       /* disarmed (or MANUAL, failsafe) with values waiting */
+    }
+    g_was_idle = may_erase ? 1u : 0u;
+    if (g_recent && since >= PARAMS_WRITE_MIN_S * 1000000u) {
+        g_recent = 0u;                           /* the window is over (polled every pass: no wrap of the clock) */
+    }
+    if (g_pending) {
+        if (may_erase || pstore_erasing(&g_store)) {
+            (void)store(may_erase);              /* an erase that runs is polled to its end, then the record */
+        }
+    } else if (g_dirty && (!g_recent || (g_idle_flush && since >= PARAMS_WRITE_IDLE_MIN_MS * 1000u))) {
+        (void)store(may_erase);                  /* the values held by the window, or at disarm */
     }
 }
 
@@ -296,6 +334,8 @@ uint32_t params_stat(int what)
     case PARAMS_STAT_PENDING: return g_pending;
     case PARAMS_STAT_ORIGIN: return (uint32_t)g_origin;
     case PARAMS_STAT_SEQ: return g_store.seq;
+    case PARAMS_STAT_COALESCED: return g_coalesced;
+    case PARAMS_STAT_DIRTY: return g_dirty;
     default: return 0u;
     }
 }

@@ -49,7 +49,15 @@ params_origin_t params_boot(void);
 /* After every abc_init (app_init calls it): the stored tunable gains into the controller. */
 void params_apply_controller(abc_state_t *ctl);
 
-/* Set parameter idx to value: 0 accepted (applied at once, stored in flash), -1 refused (out of its
+/* Write coalescing (docs/telemetry.md, "Parameter storage"): a change is in force at once; its record is
+ * written at once when no record was written in the last PARAMS_WRITE_MIN_S, else the changed values wait in
+ * RAM (dirty) and one record holds them all when the window ends, or when the thruster goes idle (disarm,
+ * MANUAL, failsafe) once the last record is PARAMS_WRITE_IDLE_MIN_MS old. A power cut inside the window loses
+ * the values held (the previous ones come back). The signing floor's records are not held. */
+#define PARAMS_WRITE_MIN_S 10u
+#define PARAMS_WRITE_IDLE_MIN_MS 1000u
+
+/* Set parameter idx to value: 0 accepted (applied at once, stored in flash as above), -1 refused (out of its
  * range, not finite, -0.0 or subnormal, not whole where it must be, breaking an order pair; nothing changes). */
 int params_set(abc_state_t *ctl, uint32_t idx, float value, int may_erase);
 
@@ -66,8 +74,10 @@ const char *params_name(uint32_t idx);
 /* Index of the parameter called id (param_id, 16 chars, not necessarily NUL-terminated), or -1. */
 int32_t params_find(const char *id);
 
-/* A record not written yet: it needed an erase while the thruster was running (written now if may_erase),
- * or its erase is still running (polled; written once it is over). Once a superloop pass. */
+/* A record not written yet: values held by the write window (written once it ends, or at the thruster's idle
+ * edge), a record that needed an erase while the thruster was running (written now if may_erase), or whose
+ * erase is still running (polled; written once it is over). Once a superloop pass, may_erase: the thruster is
+ * idle (gcs_thruster_idle). */
 void params_flush(int may_erase);
 
 #ifdef ABC_SIGNING
@@ -80,9 +90,11 @@ uint64_t params_sign_ts(void);
 int params_sign_store(uint64_t ts, int may_erase);
 #endif
 
-/* flash writes, erases, errors; 1 while a record waits for its erase */
+/* flash writes, erases, errors; 1 while a record waits for its erase; where the boot's values came from; the
+ * newest record's sequence number; accepted changes the write window held for a later record; 1 while changed
+ * values wait for their record */
 uint32_t params_stat(int what);
 enum params_stat_id { PARAMS_STAT_WRITES = 0, PARAMS_STAT_ERASES, PARAMS_STAT_ERRORS, PARAMS_STAT_PENDING,
-                      PARAMS_STAT_ORIGIN, PARAMS_STAT_SEQ };
+                      PARAMS_STAT_ORIGIN, PARAMS_STAT_SEQ, PARAMS_STAT_COALESCED, PARAMS_STAT_DIRTY };
 
 #endif /* PARAMS_H */

@@ -5,6 +5,7 @@
 #ifndef TELEM_LINK_H
 #define TELEM_LINK_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #include "abc_mavlink.h"
@@ -25,6 +26,9 @@ void telem_send(telem_t *t, const mavlink_message_t *msg);
 void telem_ack(telem_t *t, uint16_t command, uint8_t result, int32_t tag, uint8_t to_sys, uint8_t to_comp);
 /* 1 when a frame addressed to (sys, comp) is for this vehicle (0 = broadcast). */
 int telem_for_us(uint8_t sys, uint8_t comp);
+/* Append a NUL-terminated string, or the decimal digits of v, to the NUL-terminated string s (size n), truncating. */
+void telem_append_str(char *s, size_t n, const char *a);
+void telem_append_u32(char *s, size_t n, uint32_t v);
 /* Queue a STATUSTEXT for the next free slot of the STATUSTEXT budget (one at a time; a newer one
  * replaces an unsent one). */
 void telem_note(telem_t *t, uint8_t severity, const char *text);

@@ -115,7 +115,7 @@ void telem_state_values(const app_t *app, float out[TELEM_STATE_N])
 }
 
 /* Append the NUL-terminated string a to the NUL-terminated string s (size n), truncating. */
-static void append_str(char *s, size_t n, const char *a)
+void telem_append_str(char *s, size_t n, const char *a)
 {
     size_t len = 0u;
     while (len < n && s[len] != '\0') {
@@ -130,7 +130,7 @@ static void append_str(char *s, size_t n, const char *a)
 }
 
 /* Append the decimal digits of v to the NUL-terminated string s (size n), truncating. */
-static void append_u32(char *s, size_t n, uint32_t v)
+void telem_append_u32(char *s, size_t n, uint32_t v)
 {
     char digits[10];
     size_t k = 0u, len = 0u;
@@ -603,7 +603,7 @@ void telem_poll(telem_t *t, app_t *app)
         } else if ((t->boot_notes & ABC_HAL_FLAG_WATCHDOG_RESET) != 0u) {
             /* with the count since power-on, for the logger and the ground station */
             char text[32] = "ABC: watchdog reset #";
-            append_u32(text, sizeof(text), t->boot_watchdog_resets);
+            telem_append_u32(text, sizeof(text), t->boot_watchdog_resets);
             send_text(t, MAV_SEVERITY_CRITICAL, text);
             t->boot_notes &= ~ABC_HAL_FLAG_WATCHDOG_RESET;
         } else if ((t->boot_notes & ABC_HAL_FLAG_CLOCK_FALLBACK) != 0u) {
@@ -670,11 +670,11 @@ void telem_poll(telem_t *t, app_t *app)
         t->t_next_counts_us = now + TELEM_COUNTS_PERIOD_US;
         if (rej != t->rep_rejected || rtr != t->rep_retries || fail != t->rep_failed) {
             char text[50] = "ABC: rej ";
-            append_u32(text, sizeof(text), rej);
-            append_str(text, sizeof(text), " retry ");
-            append_u32(text, sizeof(text), rtr);
-            append_str(text, sizeof(text), " lost ");
-            append_u32(text, sizeof(text), fail);
+            telem_append_u32(text, sizeof(text), rej);
+            telem_append_str(text, sizeof(text), " retry ");
+            telem_append_u32(text, sizeof(text), rtr);
+            telem_append_str(text, sizeof(text), " lost ");
+            telem_append_u32(text, sizeof(text), fail);
             send_text(t, MAV_SEVERITY_INFO, text);
             t->rep_rejected = rej;
             t->rep_retries = rtr;

@@ -13,8 +13,9 @@ from pymavlink.dialects.v20 import common as m2
 from pymavlink.generator.mavcrc import x25crc
 
 from codegen import telemetry as tm
-from codegen.contract import PARAMS, params_values, settings_values
+from codegen.contract import PARAMS, params_layout, params_values, settings_values
 from codegen.profile import load_profile
+from codegen.resources import firmware_dir
 from host.firmware_sim import FirmwareSim
 from host.plant import load_plant
 
@@ -283,18 +284,24 @@ def texts(msgs):
     return [m.text for m in of(msgs, "STATUSTEXT")]
 
 
+# a change inside this window after a record waits for the window's end (params.h, write coalescing)
+WINDOW_US = 1_000_000 * int(next(ln.split()[2].rstrip("u") for ln in (firmware_dir() / "app/params.h").read_text()
+                                 .splitlines() if ln.startswith("#define PARAMS_WRITE_MIN_S ")))
+
+
 def test_parameters_survive_a_power_cycle(tmp_path):
     f = tmp_path / "params.bin"
     lk = Link(param_file=f)
     lk.run(4_000_000)
     lk.ask(m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.004, 9))
-    lk.ask(m2.MAVLink_param_set_message(1, 1, b"ARMING_S", 2.0, 9))
+    lk.ask(m2.MAVLink_param_set_message(1, 1, b"ARMING_S", 2.0, 9))   # held by the write window ...
+    lk.run(WINDOW_US)                                                   # ... and written at its end
     lk.fw.power_cycle()
     out = lk.run(1_500_000)
     assert lk.fw.get("GATE_NOISE_UM") == 4000 and lk.fw.get("ARMING_US") == 2_000_000
     assert not any("params" in t for t in texts(out))
     assert read_all(lk)["GATE_NOISE_M"] == pytest.approx(0.004)
-    # the file is the log: one record per change (sequence 1, 2), CRC-32 as zlib's
+    # the file is the log: one record per change here (sequence 1, 2), CRC-32 as zlib's
     data = f.read_bytes()
     n = lk.fw.lib.host_param_count()
     size = 4 * (3 + n + 1)
@@ -327,6 +334,7 @@ def test_a_write_cut_short_keeps_the_previous_values(tmp_path, cut):
     lk = Link(param_file=f)
     lk.run(4_000_000)
     lk.ask(m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.004, 9))
+    lk.run(WINDOW_US)                          # the next change is written at once
     lk.fw.lib.host_param_cut_after(cut)        # the power goes after `cut` words of the next record
     lk.ask(m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.006, 9))
     lk.fw.power_cycle()
@@ -339,22 +347,36 @@ def test_a_write_cut_short_keeps_the_previous_values(tmp_path, cut):
 
 
 def test_the_log_rolls_over_and_waits_for_a_neutral_thruster_to_erase(tmp_path):
-    lk = Link(param_file=tmp_path / "params.bin")
+    """Both sectors full of good records (sector 1 the newer): the next change needs sector 0 erased, which waits
+    while the thruster runs (the value in force at once all the same), and happens in MANUAL."""
+    prof, f = load_profile(), tmp_path / "params.bin"
+    n = len(PARAMS) + len(tunables(prof))
+    layout = (params_layout() ^ ((n - len(PARAMS)) << 8)) & 0xFFFF
+    defaults = [q.default_in(prof) for q in PARAMS] + [t.default for t in tunables(prof)]
+    i = next(i for i, q in enumerate(PARAMS) if q.name == "GATE_NOISE_M")
+    words, sector = 3 + n + 1, 16384
+    per_sector = sector // (4 * words)
+    data = bytearray(b"\xff" * (2 * sector))
+    for s_ in (0, 1):
+        for k in range(per_sector):
+            vals = list(defaults)
+            vals[i] = 0.001 + 1e-5 * (s_ * per_sector + k)
+            body = struct.pack("<3I", 0xA5C00000 | layout, s_ * per_sector + k + 1, n) + struct.pack(f"<{n}f", *vals)
+            data[s_ * sector + k * 4 * words:s_ * sector + (k + 1) * 4 * words] = body + struct.pack("<I", zlib.crc32(body))
+    f.write_bytes(bytes(data))
+    lk = Link(param_file=f)
     lk.run(4_000_000)
-    lib, i = lk.fw.lib, next(i for i, q in enumerate(PARAMS) if q.name == "GATE_NOISE_M")
-    rec = 4 * (3 + lib.host_param_count() + 1)
-    per_sector = 16384 // rec
-    for k in range(per_sector):               # fills sector 0 (armed, depth hold: appends need no erase)
-        assert lib.host_param_set(i, 0.001 + 1e-5 * k) == 0
-    assert lib.host_param_stat(100) == 0 and lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 0
-    assert lib.host_param_set(i, 0.0042) == 0  # sector 1 is blank: no erase yet
-    for k in range(per_sector - 1):
-        assert lib.host_param_set(i, 0.002 + 1e-5 * k) == 0
+    lib = lk.fw.lib
+    assert lk.fw.get("GATE_NOISE_UM") == round(1e6 * (0.001 + 1e-5 * (2 * per_sector - 1)))   # the newest record
     assert lib.host_param_set(i, 0.0043) == 0  # sector 0 must be erased first: not while the thruster runs
+    lk.run(WINDOW_US + 100_000)                # however long it waits
     assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 1 and lib.host_param_stat(100) == 0
     assert lk.fw.get("GATE_NOISE_UM") == 4300    # in force at once all the same
     lk.ask(cmd(m2.MAV_CMD_DO_SET_MODE, 1, 19), 100_000)   # MANUAL: thruster neutral, the erase may stall
     assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 0 and lib.host_param_stat(100) == 1
+    raw = f.read_bytes()
+    assert struct.unpack("<3I", raw[:12]) == (0xA5C00000 | layout, 2 * per_sector + 1, n)
+    assert raw[4 * words:sector] == b"\xff" * (sector - 4 * words)
     lk.fw.power_cycle()
     lk.run(1_000_000)
     assert lk.fw.get("GATE_NOISE_UM") == 4300
