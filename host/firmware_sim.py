@@ -49,10 +49,13 @@ uint16_t abc_hal_pwm_write_us(uint16_t us);
 uint32_t telem_count(int what);
 int host_param_file(const char *path);
 void host_param_cut_after(int32_t words);
+void host_param_cut(int32_t kind, int32_t n, uint32_t seed);
+int host_param_sector_bytes(uint32_t bytes);
 uint32_t host_param_stat(int what);
 int host_param_set(uint32_t idx, float value);
 float host_param_get(uint32_t idx);
 uint32_t host_param_count(void);
+int host_param_ok(uint32_t idx);
 """ + host_enum_cdef("host_get_id") + "\n" + host_enum_cdef("host_telem_id") + "\n" + \
     host_enum_cdef("telem_count_id", "app/telemetry.h") + "\n" + host_enum_cdef("params_stat_id", "app/params.h") + \
     "\n" + host_enum_cdef("params_origin", "app/params.h")

@@ -31,6 +31,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 SLOW = (
     "tests/vboard/",                    # the firmware ELF on the virtual board (builds four images per session)
     "tests/fuzz/",                      # libFuzzer runs; the sanitizer builds of the replay harness
+    "tests/firmware/test_power_cut.py",             # 100 power cuts and power-ons of the host build
+    "tests/telemetry/test_param_coalescing.py",     # minutes of simulated PARAM_SET floods
     "tests/host/test_calibrate_firmware.py",        # `abcdepth vehicle --pty` processes, minutes of board time
     "tests/host/test_experiments.py",               # E1-E3 on three controllers (module fixture)
     "tests/host/test_cli_json.py",                  # every command end to end, a cross-built ELF

@@ -38,6 +38,13 @@ static uint8_t g_flash[ABC_HAL_PARAM_SECTORS][HOST_PARAM_SECTOR_BYTES];
 static char g_flash_path[1024];
 static int32_t g_flash_cut = -1;   /* words still programmed before the power is cut; -1: no cut */
 static uint32_t g_flash_erases, g_flash_programs;
+static uint32_t g_sector_bytes = HOST_PARAM_SECTOR_BYTES;   /* host_param_sector_bytes: a smaller log */
+/* a torn power cut (host_param_cut): at the n-th word programmed (kind 0) or the n-th erase (kind 1) */
+static struct {
+    int32_t kind, n;
+    uint32_t rng;
+    uint8_t armed, fired;
+} g_tear;
 /* the chip's unique id on the host port: a fixed, documented value ("ABCDEPTHHOST") */
 static const uint8_t k_host_uid[12] = {'A', 'B', 'C', 'D', 'E', 'P', 'T', 'H', 'H', 'O', 'S', 'T'};
 
@@ -154,12 +161,44 @@ static void flash_save(void)
 
 uint32_t abc_hal_param_sector_size(void)
 {
-    return HOST_PARAM_SECTOR_BYTES;
+    return g_sector_bytes;
+}
+
+/* xorshift32: the torn bits of a power cut (seeded by host_param_cut) */
+static uint32_t tear_rand(void)
+{
+    uint32_t x = g_tear.rng;
+    x ^= x << 13;
+    x ^= x >> 17;
+    x ^= x << 5;
+    g_tear.rng = x;
+    return x;
+}
+
+/* 1 when this operation (kind 0 a word, 1 an erase) is the one the power cut tears; after it nothing reaches
+ * the flash (power_off) */
+static int tear_now(int32_t kind)
+{
+    if (!g_tear.armed || g_tear.kind != kind) {
+        return 0;
+    }
+    if (g_tear.n > 0) {
+        g_tear.n -= 1;
+        return 0;
+    }
+    g_tear.armed = 0u;
+    g_tear.fired = 1u;
+    return 1;
+}
+
+static int power_off(void)
+{
+    return g_tear.fired || g_flash_cut == 0;
 }
 
 int abc_hal_param_read(uint32_t s, uint32_t off, void *buf, uint32_t n)
 {
-    if (s >= ABC_HAL_PARAM_SECTORS || off > HOST_PARAM_SECTOR_BYTES || n > HOST_PARAM_SECTOR_BYTES - off) {
+    if (s >= ABC_HAL_PARAM_SECTORS || off > g_sector_bytes || n > g_sector_bytes - off) {
         return -1;
     }
     memcpy(buf, &g_flash[s][off], n);
@@ -171,7 +210,22 @@ int abc_hal_param_erase(uint32_t s)
     if (s >= ABC_HAL_PARAM_SECTORS) {
         return -1;
     }
-    memset(g_flash[s], 0xFF, HOST_PARAM_SECTOR_BYTES);
+    if (power_off()) {
+        return 0;                               /* the power is gone: nothing changes any more */
+    }
+    if (tear_now(1)) {
+        /* an erase cut short: a prefix erased, then every word with some of its bits set (erasing sets bits to
+         * 1; where it stopped, any mix), the rest as it was */
+        uint32_t words = g_sector_bytes / 4u, done = tear_rand() % (words + 1u), i, w;
+        uint32_t torn = done + tear_rand() % (words - done + 1u);
+        for (i = 0u; i < words; ++i) {
+            memcpy(&w, &g_flash[s][4u * i], 4u);
+            w = i < done ? 0xFFFFFFFFu : i < torn ? (w | tear_rand()) : w;
+            memcpy(&g_flash[s][4u * i], &w, 4u);
+        }
+    } else {
+        memset(g_flash[s], 0xFF, g_sector_bytes);
+    }
     g_flash_erases += 1u;
     flash_save();
     return 0;
@@ -185,20 +239,25 @@ int abc_hal_param_busy(void)
 int abc_hal_param_program(uint32_t s, uint32_t off, const uint32_t *words, uint32_t n)
 {
     uint32_t i, k;
-    if (s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u || off > HOST_PARAM_SECTOR_BYTES ||
-        n > (HOST_PARAM_SECTOR_BYTES - off) / 4u) {
+    if (s >= ABC_HAL_PARAM_SECTORS || (off & 3u) != 0u || off > g_sector_bytes ||
+        n > (g_sector_bytes - off) / 4u) {
         return -1;
     }
     g_flash_programs += 1u;
     for (i = 0u; i < n; ++i) {
-        if (g_flash_cut == 0) {
+        uint32_t clear;
+        if (power_off()) {
             break;   /* the power went: nothing more reaches the flash (until host_param_file, a power cycle) */
         }
         if (g_flash_cut > 0) {
             g_flash_cut -= 1;
         }
+        clear = ~words[i];
+        if (tear_now(0)) {
+            clear &= tear_rand();     /* a word cut short: some of the bits it clears are cleared */
+        }
         for (k = 0u; k < 4u; ++k) {   /* programming clears bits only, as flash does */
-            g_flash[s][off + 4u * i + k] &= (uint8_t)(words[i] >> (8u * k));
+            g_flash[s][off + 4u * i + k] &= (uint8_t)~(clear >> (8u * k));
         }
     }
     flash_save();
@@ -217,6 +276,7 @@ int host_param_file(const char *path)
     memset(g_flash, 0xFF, sizeof(g_flash));
     g_flash_path[0] = '\0';
     g_flash_cut = -1;
+    memset(&g_tear, 0, sizeof(g_tear));
     if (path == NULL || path[0] == '\0') {
         return 0;   /* no file: an erased flash that lives as long as the process */
     }
@@ -238,11 +298,34 @@ void host_param_cut_after(int32_t words)
     g_flash_cut = words;
 }
 
+void host_param_cut(int32_t kind, int32_t n, uint32_t seed)
+{
+    g_tear.kind = kind;
+    g_tear.n = n;
+    g_tear.rng = seed != 0u ? seed : 0x9E3779B9u;
+    g_tear.armed = kind >= 0 ? 1u : 0u;
+    g_tear.fired = 0u;
+}
+
+int host_param_sector_bytes(uint32_t bytes)
+{
+    if (bytes < 64u || bytes > HOST_PARAM_SECTOR_BYTES || (bytes & 3u) != 0u) {
+        return -1;
+    }
+    g_sector_bytes = bytes;
+    return 0;
+}
+
 uint32_t host_param_stat(int what)
 {
     switch (what) {
     case 100: return g_flash_erases;
     case 101: return g_flash_programs;
+    case 102: return g_tear.fired;
+#ifdef ABC_SIGNING
+    case 103: return (uint32_t)params_sign_ts();
+    case 104: return (uint32_t)(params_sign_ts() >> 32);
+#endif
     default: return params_stat(what);
     }
 }

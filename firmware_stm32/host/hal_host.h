@@ -49,7 +49,16 @@ int host_param_file(const char *path);
 /* only the next `words` programmed words reach the flash, then the power is cut: nothing more is written
  * until host_param_file (a power cycle) - a test of the log */
 void host_param_cut_after(int32_t words);
-/* params_stat() ids (params.h), and 100: erases, 101: program operations of the port */
+/* A torn power cut (issue 25, item 5): at the n-th word programmed from now (kind 0) or the n-th erase (kind 1;
+ * n from 0, kind < 0: none) the operation is torn - a word gets a random part of the bits it clears (seeded), an
+ * erase leaves a prefix erased, then words with random bits set, the rest as it was - and after it nothing
+ * reaches the flash until host_param_file (the power cycle). host_param_stat(102) is 1 once it happened. */
+void host_param_cut(int32_t kind, int32_t n, uint32_t seed);
+/* the parameter sectors' size (before host_param_file; 64 .. HOST_PARAM_SECTOR_BYTES, a multiple of 4): a smaller
+ * log rolls over sooner (power-cut tests); 0, or -1 when refused */
+int host_param_sector_bytes(uint32_t bytes);
+/* params_stat() ids (params.h), and 100: erases, 101: program operations of the port, 102: the torn cut
+ * happened, 103/104: the signing floor in force (params_sign_ts, signed builds) */
 uint32_t host_param_stat(int what);
 int host_param_set(uint32_t idx, float value);
 float host_param_get(uint32_t idx);
