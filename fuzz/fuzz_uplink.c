@@ -4,7 +4,9 @@
  *
  * Per input: erased parameter flash, host_boot, the arming time in 20 ms passes against a healthy MS5837 (a C
  * model: the PROM and the raw values fuzz/run.py computes with host/ms5837_model.py), then disarmed by the
- * harness; then the input, 16 bytes per 1 ms pass (a little faster than the 9600-baud radio), then 300 ms more.
+ * harness (the libFuzzer build boots once and copies that state back for every input: FUZZ_SNAPSHOT below; the
+ * replay build boots for every input); then the input, 16 bytes per 1 ms pass (a little faster than the 9600-baud radio), then 300 ms more
+ * in 10 ms passes.
  * After every pass the invariants hold, or the harness aborts (a crash for libFuzzer):
  *   - the PWM is inside the profile's band, and neutral once disarmed for two control periods;
  *   - armed only after a valid arm: the armed state is the one the firmware's own accepted arm/disarm
@@ -77,12 +79,21 @@ int host_i2c_read(uint8_t addr7, uint8_t *buf, size_t n)
     return ABC_BUS_OK;
 }
 
-/* ---- the invariants ---- */
+/* after the input: 300 ms of passes, 10 ms apart (the superloop is time-driven; a pass sends at most one paced
+ * PARAM_VALUE, and 10 ms of the link carries about 10 bytes: fewer, longer passes send the same frames) */
+#define FUZZ_TAIL_PASSES 30u
+#define FUZZ_TAIL_PASS_US 10000u
+
+/* ---- the invariants (the harness's own state: outside the snapshot) ---- */
+#ifdef FUZZ_SNAPSHOT
+#pragma clang section bss="" data=""
+#endif
 static uint32_t g_now;
 static int g_expect_armed;
 static uint32_t g_t_disarmed;
 static uint8_t g_down[HOST_UART_BUF * 2u];
 static uint32_t g_down_n;
+static uint32_t g_down_hash;   /* FNV-1a of every downlink frame after the boot (the replay prints it) */
 
 static void fail(const char *what)
 {
@@ -125,6 +136,12 @@ static void scan_downlink(void)
                 }
             }
         }
+        {
+            uint32_t k;
+            for (k = 0u; k < flen; ++k) {
+                g_down_hash = (g_down_hash ^ g_down[pos + k]) * 16777619u;
+            }
+        }
         pos += flen;
     }
     memmove(g_down, g_down + pos, g_down_n - pos);
@@ -163,10 +180,11 @@ static void pass(uint32_t t)
     host_pass(t);
 }
 
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+/* The boot every input starts from: erased flash, host_boot, the arming time in 20 ms passes, disarmed. Returns the
+ * time after it. */
+static uint32_t boot(void)
 {
     uint32_t t;
-    size_t pos = 0u;
     (void)host_param_file((const char *)0);   /* an erased flash, as a new board */
     g_pending = -1;
     g_conv = 0u;
@@ -178,7 +196,64 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         g_down_n = 0u;
         (void)host_uart_take(g_down, (uint32_t)sizeof(g_down));
     }
+    if (host_get(HOST_MODE) != 1) {
+        fail("the boot did not reach depth control");
+    }
     host_set_armed(0);
+    return t;
+}
+
+#ifdef FUZZ_SNAPSHOT
+/* The booted state, kept once and copied back per input (fuzz/snapshot_section.h): every global and static of
+ * the application, the host port and the MAVLink library (and the harness's sensor model) lives in the sections
+ * abc_state_bss / abc_state_data, whose bounds the linker gives. The copy is word by word through volatile
+ * pointers, outside AddressSanitizer: it copies the globals' redzones as they are (their shadow is untouched). */
+extern char __start_abc_state_bss[], __stop_abc_state_bss[], __start_abc_state_data[], __stop_abc_state_data[];
+static uint64_t *g_snap;
+static uint32_t g_snap_t;
+
+__attribute__((no_sanitize("address", "undefined"))) static void copy_words(char *dst, const char *src, size_t n)
+{
+    volatile uint64_t *d = (volatile uint64_t *)(void *)dst;
+    const volatile uint64_t *s = (const volatile uint64_t *)(const void *)src;
+    size_t i;
+    for (i = 0u; i < n / 8u; ++i) {
+        d[i] = s[i];
+    }
+}
+
+static uint32_t start(void)
+{
+    const size_t nb = (size_t)(__stop_abc_state_bss - __start_abc_state_bss);
+    const size_t nd = (size_t)(__stop_abc_state_data - __start_abc_state_data);
+    if (g_snap == NULL) {
+        g_snap_t = boot();
+        g_snap = (uint64_t *)malloc(nb + nd + 16u);
+        if (g_snap == NULL || (nb % 8u) != 0u || (nd % 8u) != 0u) {
+            fail("the state snapshot (section sizes not whole words, or no memory)");
+        }
+        copy_words((char *)g_snap, __start_abc_state_bss, nb);
+        copy_words((char *)g_snap + nb, __start_abc_state_data, nd);
+    } else {
+        copy_words(__start_abc_state_bss, (const char *)g_snap, nb);
+        copy_words(__start_abc_state_data, (const char *)g_snap + nb, nd);
+    }
+    g_down_n = 0u;
+    g_now = g_snap_t;
+    return g_snap_t;
+}
+#else
+static uint32_t start(void)
+{
+    return boot();
+}
+#endif
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    uint32_t t = start();
+    size_t pos = 0u;
+    g_down_hash = 2166136261u;
     g_expect_armed = 0;
     g_t_disarmed = t;
     while (pos < size) {
@@ -189,8 +264,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         pass(t);
         check();
     }
-    for (pos = 0u; pos < 300u; ++pos) {   /* the answers, paced or not */
-        t += 1000u;
+    for (pos = 0u; pos < FUZZ_TAIL_PASSES; ++pos) {   /* the answers, paced or not: 300 ms in 10 ms passes */
+        t += FUZZ_TAIL_PASS_US;
         pass(t);
         check();
     }
@@ -213,9 +288,9 @@ int main(int argc, char **argv)
         n = fread(buf, 1u, sizeof(buf), f);
         (void)fclose(f);
         (void)LLVMFuzzerTestOneInput(buf, n);
-        printf("%s: %u bytes, invariants held, armed %d, frames received %d, commands applied %u\n", argv[i],
-               (unsigned)n, g_expect_armed, (int)host_telem(HOST_TELEM_RX_FRAMES),
-               (unsigned)telem_count(TELEM_COUNT_CMDS_APPLIED));
+        printf("%s: %u bytes, invariants held, armed %d, frames received %d, commands applied %u, downlink %08x\n",
+               argv[i], (unsigned)n, g_expect_armed, (int)host_telem(HOST_TELEM_RX_FRAMES),
+               (unsigned)telem_count(TELEM_COUNT_CMDS_APPLIED), (unsigned)g_down_hash);
     }
     return 0;
 }

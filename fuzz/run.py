@@ -38,6 +38,8 @@ VARIANTS = ("unsigned", "signed")
 TEST_KEY = hashlib.sha256(b"abc-depth fuzz test key (not a vehicle's)").digest()
 FUZZ_FLAGS = ["-g", "-O1", "-fno-omit-frame-pointer", "-Wno-sign-conversion", "-fsanitize=fuzzer,address,undefined",
               "-fno-sanitize-recover=undefined"]
+# boot once, copy the state back per input (fuzz_uplink.c FUZZ_SNAPSHOT; clang's section pragma)
+SNAPSHOT_FLAGS = ["-DFUZZ_SNAPSHOT", "-include", str(FUZZ / "snapshot_section.h")]
 STANDALONE_FLAGS = ["-g", "-O1", "-fno-omit-frame-pointer", "-Wno-sign-conversion", "-fsanitize=address,undefined",
                     "-fno-sanitize-recover=undefined", "-DFUZZ_STANDALONE"]
 
@@ -93,10 +95,14 @@ def compile_harness(variant: str, cc: str, flags: list[str], exe: Path) -> Path:
 def build(variant: str) -> Path:
     if shutil.which("clang") is None:
         raise SystemExit("fuzz: clang not found (Debian: apt-get install clang)")
-    return compile_harness(variant, "clang", FUZZ_FLAGS, BUILD / variant / "fuzz_uplink")
+    return compile_harness(variant, "clang", FUZZ_FLAGS + SNAPSHOT_FLAGS, BUILD / variant / "fuzz_uplink")
 
 
-def build_standalone(variant: str) -> Path:
+def build_standalone(variant: str, snapshot: bool = False) -> Path:
+    """The replay build: a fresh boot per input; with `snapshot` (clang) the libFuzzer build's boot-once state copy,
+    so that a test can show the two give the same runs."""
+    if snapshot:
+        return compile_harness(variant, "clang", STANDALONE_FLAGS + SNAPSHOT_FLAGS, BUILD / variant / "replay_snapshot")
     cc = os.environ.get("CC") or ("gcc" if shutil.which("gcc") else "clang")
     return compile_harness(variant, cc, STANDALONE_FLAGS, BUILD / variant / "replay_uplink")
 
