@@ -2,6 +2,10 @@
 
     python fuzz/run.py --seconds 60 [--variant unsigned|signed|both] [--jobs 1]
     python fuzz/run.py --replay FILE...        # the standalone build (gcc or clang, ASan + UBSan), no libFuzzer
+    python fuzz/run.py --coverage-only         # the line coverage of the corpus (llvm-cov) of the five uplink files
+
+After a run it prints the line coverage of gcs.c, param_proto.c, params.c, param_store.c and telemetry.c by the
+working corpus, the seeds and the regression inputs (clang's source-based coverage, llvm-cov).
 
 Everything goes to build/fuzz/<variant>/: the sources the build needs (the default profile's generated
 controller, the MAVLink C library from pymavlink's mavgen, the MS5837 constants, with signing a test key that
@@ -195,12 +199,53 @@ def run(variant: str, seconds: int, jobs: int = 1) -> dict:
             "tail": "\n".join(log.strip().splitlines()[-25:])}
 
 
+COVERED = ("gcs.c", "param_proto.c", "params.c", "param_store.c", "telemetry.c")
+
+
+def coverage(variant: str) -> dict[str, tuple[int, int]]:
+    """Line coverage of COVERED by the working corpus, the seeds and the regression inputs: the replay build with
+    clang's source-based coverage (-fprofile-instr-generate -fcoverage-mapping; no sanitizers, a fresh boot per
+    input), llvm-profdata and llvm-cov. {file: (lines covered, lines)}."""
+    for tool in ("llvm-profdata", "llvm-cov"):
+        if shutil.which(tool) is None:
+            raise SystemExit(f"fuzz: {tool} not found (Debian: apt-get install llvm)")
+    exe = compile_harness(variant, "clang", ["-g", "-O0", "-Wno-sign-conversion", "-DFUZZ_STANDALONE",
+                                             "-fprofile-instr-generate", "-fcoverage-mapping"],
+                          BUILD / variant / "replay_coverage")
+    inputs = [f for d in (BUILD / variant / "corpus", write_seeds(variant), FUZZ / "regressions" / variant)
+              if d.is_dir() for f in sorted(d.iterdir()) if f.is_file()]
+    raw, prof = BUILD / variant / "coverage.profraw", BUILD / variant / "coverage.profdata"
+    for k in range(0, len(inputs), 200):           # the command line in pieces
+        part = BUILD / variant / f"coverage-{k}.profraw"
+        r = subprocess.run([str(exe), *map(str, inputs[k:k + 200])], capture_output=True, text=True,
+                           env={**os.environ, "LLVM_PROFILE_FILE": str(part)})
+        if r.returncode != 0:
+            raise SystemExit(f"fuzz: the coverage replay failed:\n{r.stderr[-2000:]}")
+    parts = sorted((BUILD / variant).glob("coverage-*.profraw"))
+    subprocess.run(["llvm-profdata", "merge", "-sparse", *map(str, parts), "-o", str(prof)], check=True)
+    for q in parts:
+        q.unlink()
+    raw.unlink(missing_ok=True)
+    app = firmware_dir() / "app"
+    r = subprocess.run(["llvm-cov", "report", str(exe), f"-instr-profile={prof}", *[str(app / f) for f in COVERED]],
+                       capture_output=True, text=True, check=True)
+    out = {}
+    for line in r.stdout.splitlines():
+        f = line.split()
+        if f and Path(f[0]).name in COVERED:
+            # Filename Regions Missed Cover Functions Missed Executed Lines Missed Cover ...
+            lines, missed = int(f[7]), int(f[8])
+            out[Path(f[0]).name] = (lines - missed, lines)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=int, default=60)
     ap.add_argument("--variant", choices=VARIANTS + ("both",), default="both")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--replay", nargs="*", default=None, help="replay these inputs on the standalone build")
+    ap.add_argument("--coverage-only", action="store_true", help="only the line coverage of the corpus as it is")
     a = ap.parse_args(argv)
     variants = VARIANTS if a.variant == "both" else (a.variant,)
     if a.replay is not None:
@@ -211,12 +256,16 @@ def main(argv=None) -> int:
         return rc
     bad = 0
     for v in variants:
-        res = run(v, a.seconds, a.jobs)
-        print(f"fuzz {v}: {res['execs']} executions in {a.seconds} s, exit {res['returncode']}, "
-              f"crashes: {', '.join(res['crashes']) or 'none'} (log: {res['log']})")
-        if res["returncode"] != 0 or res["crashes"]:
-            print(res["tail"], file=sys.stderr)
-            bad = 1
+        if not a.coverage_only:
+            res = run(v, a.seconds, a.jobs)
+            print(f"fuzz {v}: {res['execs']} executions in {a.seconds} s, exit {res['returncode']}, "
+                  f"crashes: {', '.join(res['crashes']) or 'none'} (log: {res['log']})")
+            if res["returncode"] != 0 or res["crashes"]:
+                print(res["tail"], file=sys.stderr)
+                bad = 1
+        cov = coverage(v)
+        print(f"fuzz {v}: line coverage of the corpus: " +
+              ", ".join(f"{f} {c}/{n} ({100 * c / n:.1f} %)" for f, (c, n) in cov.items()))
     return bad
 
 
