@@ -162,6 +162,31 @@ def seed_frames(variant: str) -> dict[str, bytes]:
                            m2.MAVLink_mission_request_list_message(1, 1, 0),
                            m2.MAVLink_ping_message(1, 2, 0, 0), m2.MAVLink_timesync_message(0, 5)),
         "ftp": g.pack(m2.MAVLink_file_transfer_protocol_message(0, 1, 1, bytes([1, 0, 0, 3, 0, 0, 0]) + bytes(244))),
+        # the handlers' other branches (each a real frame a ground station may send)
+        "requests_more": g.pack(cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_HEARTBEAT),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_SYS_STATUS),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_VFR_HUD),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, 9999),
+                                cmd(m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0),
+                                cmd(m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0.0), cmd(31999)),
+        "broadcast": g.pack(cmd(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=0),
+                            m2.MAVLink_set_position_target_local_ned_message(7, 0, 0, m2.MAV_FRAME_LOCAL_NED,
+                                                                             0b0000110111111011, 0, 0, 0.7, 0, 0, 0,
+                                                                             0, 0, 0, 0, 0),
+                            m2.MAVLink_param_set_message(0, 0, b"GATE_NOISE_M", 0.004, 9),
+                            m2.MAVLink_param_request_list_message(0, 0)),
+        "modes": g.pack(arm, cmd(m2.MAV_CMD_DO_SET_MODE, 1, 9), cmd(m2.MAV_CMD_DO_SET_MODE, 1, 3),
+                        cmd(m2.MAV_CMD_DO_SET_MODE, 0, 2), m2.MAVLink_set_mode_message(1, 1, 9),
+                        m2.MAVLink_set_mode_message(1, 0, 2)),
+        "setpoint_retry": g.pack(arm, sp, sp, m2.MAVLink_set_position_target_local_ned_message(
+            1001, 1, 1, m2.MAV_FRAME_LOCAL_NED, 0b0000110111111011, 0, 0, 99.0, 0, 0, 0, 0, 0, 0, 0, 0)),
+        "calibration_abort": g.pack(arm, cmd(CAL_COMMAND, 1.0), hb, cmd(CAL_COMMAND, 0.0), cmd(CAL_COMMAND, 7.0)),
+        "param_types": g.pack(m2.MAVLink_param_set_message(1, 1, b"ARMING_S", 3.0, m2.MAV_PARAM_TYPE_INT32),
+                              m2.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9),
+                              m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.004, 9),
+                              m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.005, 9),
+                              m2.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1),
+                              m2.MAVLink_param_request_read_message(1, 1, b"", 500)),
     }
     v1 = m2.MAVLink(None, srcSystem=255, srcComponent=190)
     seeds["mavlink1"] = arm.pack(v1, force_mavlink1=True)
