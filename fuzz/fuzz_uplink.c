@@ -12,7 +12,9 @@
  *   - armed only after a valid arm: the armed state is the one the firmware's own accepted arm/disarm
  *     COMMAND_ACKs (result_param2: 2 arm, 1 disarm) last announced on the downlink (starting disarmed);
  *   - every parameter in force is inside its box (params_check: range, whole numbers, order, not the
- *     vehicle's own id), and finite.
+ *     vehicle's own id), and finite;
+ *   - after the input (build without signing, 255 still the ground station), a PARAM_REQUEST_READ of index 0 is
+ *     answered within one round of the paced parameter stream at the floor of its share (stream_answers).
  * AddressSanitizer and UndefinedBehaviorSanitizer catch the rest. Built without libFuzzer (FUZZ_STANDALONE, gcc
  * or clang) it replays the files named on its command line: the regression inputs (fuzz/regressions).
  */
@@ -94,6 +96,9 @@ static uint32_t g_t_disarmed;
 static uint8_t g_down[HOST_UART_BUF * 2u];
 static uint32_t g_down_n;
 static uint32_t g_down_hash;   /* FNV-1a of every downlink frame after the boot (the replay prints it) */
+static int g_pv0_seen;         /* a PARAM_VALUE of index 0 went down since the harness's own read */
+static int32_t g_rx_input;     /* frames received from the input (before the harness's own read) */
+static uint32_t g_cmds_input;  /* commands applied from the input */
 
 static void fail(const char *what)
 {
@@ -118,6 +123,9 @@ static void scan_downlink(void)
             break;
         }
         msgid = g_down[pos + 7u] | ((uint32_t)g_down[pos + 8u] << 8) | ((uint32_t)g_down[pos + 9u] << 16);
+        if (msgid == 22u && len >= 8u && g_down[pos + 16u] == 0u && g_down[pos + 17u] == 0u) {
+            g_pv0_seen = 1;   /* PARAM_VALUE: param_value f32, param_count u16, param_index u16 (= 0), ... */
+        }
         if (msgid == 77u) {   /* COMMAND_ACK: command u16, result u8, progress u8, result_param2 i32, ... */
             uint8_t p[10] = {0};
             memcpy(p, &g_down[pos + 10u], len < sizeof(p) ? len : sizeof(p));
@@ -179,6 +187,56 @@ static void pass(uint32_t t)
     g_now = t;
     host_pass(t);
 }
+
+#ifndef ABC_SIGNING
+/* X.25 CRC (CRC-16/MCRF4XX) of MAVLink, one byte */
+static uint16_t crc_x25(uint16_t crc, uint8_t b)
+{
+    uint8_t tmp = (uint8_t)(b ^ (uint8_t)(crc & 0xFFu));
+    tmp ^= (uint8_t)(tmp << 4);
+    return (uint16_t)((crc >> 8) ^ ((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+}
+
+/* The parameter stream answers after the input: once the uplink has been quiet past the parser's gap, the ground
+ * station (255, 190) reads index 0; its PARAM_VALUE must come within one round of the paced list at the floor of
+ * its share (every parameter once, FUZZ_PV_FRAME bytes each at 5 % of the link), plus two frames. Only while 255
+ * is the ground station in force (an input may have moved SYSID_MYGCS; the build without signing: this harness
+ * has no key to sign with). */
+#define FUZZ_PV_FRAME 37u
+static void stream_answers(uint32_t t)
+{
+    const int32_t gcs = params_find("SYSID_MYGCS");
+    const uint32_t share_bps = APP_UART_BAUD / 10u / 20u;
+    const uint32_t bound_us = (uint32_t)(((uint64_t)(host_param_count() + 2u) * FUZZ_PV_FRAME * 1000000u) / share_bps);
+    uint8_t f[12 + 4] = {0xFDu, 4u, 0u, 0u, 0u, 255u, 190u, 20u, 0u, 0u, 0u, 0u, 1u, 1u, 0u, 0u};
+    uint16_t crc = 0xFFFFu;
+    uint32_t k, t0;
+    if (gcs < 0 || host_param_get((uint32_t)gcs) != 255.0f) {
+        return;
+    }
+    for (k = 0u; k < 15u; ++k) {   /* 150 ms of quiet: a partial frame of the input is dropped */
+        t += FUZZ_TAIL_PASS_US;
+        pass(t);
+        check();
+    }
+    for (k = 1u; k < 14u; ++k) {
+        crc = crc_x25(crc, f[k]);
+    }
+    crc = crc_x25(crc, 214u);      /* PARAM_REQUEST_READ's CRC_EXTRA */
+    f[14] = (uint8_t)crc;
+    f[15] = (uint8_t)(crc >> 8);
+    g_pv0_seen = 0;
+    (void)host_uart_give(f, sizeof(f));
+    for (t0 = t; !g_pv0_seen; ) {
+        if ((uint32_t)(t - t0) > bound_us) {
+            fail("the parameter stream did not answer a read within one paced round after the input");
+        }
+        t += FUZZ_TAIL_PASS_US;
+        pass(t);
+        check();
+    }
+}
+#endif
 
 /* The boot every input starts from: erased flash, host_boot, the arming time in 20 ms passes, disarmed. Returns the
  * time after it. */
@@ -269,6 +327,11 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         pass(t);
         check();
     }
+    g_rx_input = host_telem(HOST_TELEM_RX_FRAMES);
+    g_cmds_input = telem_count(TELEM_COUNT_CMDS_APPLIED);
+#ifndef ABC_SIGNING
+    stream_answers(t);
+#endif
     return 0;
 }
 
@@ -289,8 +352,7 @@ int main(int argc, char **argv)
         (void)fclose(f);
         (void)LLVMFuzzerTestOneInput(buf, n);
         printf("%s: %u bytes, invariants held, armed %d, frames received %d, commands applied %u, downlink %08x\n",
-               argv[i], (unsigned)n, g_expect_armed, (int)host_telem(HOST_TELEM_RX_FRAMES),
-               (unsigned)telem_count(TELEM_COUNT_CMDS_APPLIED), (unsigned)g_down_hash);
+               argv[i], (unsigned)n, g_expect_armed, (int)g_rx_input, (unsigned)g_cmds_input, (unsigned)g_down_hash);
     }
     return 0;
 }
