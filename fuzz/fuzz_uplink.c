@@ -4,13 +4,17 @@
  *
  * Per input: erased parameter flash, host_boot, the arming time in 20 ms passes against a healthy MS5837 (a C
  * model: the PROM and the raw values fuzz/run.py computes with host/ms5837_model.py), then disarmed by the
- * harness; then the input, 16 bytes per 1 ms pass (a little faster than the 9600-baud radio), then 300 ms more.
+ * harness (the libFuzzer build boots once and copies that state back for every input: FUZZ_SNAPSHOT below; the
+ * replay build boots for every input); then the input, 16 bytes per 1 ms pass (a little faster than the 9600-baud radio), then 300 ms more
+ * in 10 ms passes.
  * After every pass the invariants hold, or the harness aborts (a crash for libFuzzer):
  *   - the PWM is inside the profile's band, and neutral once disarmed for two control periods;
  *   - armed only after a valid arm: the armed state is the one the firmware's own accepted arm/disarm
  *     COMMAND_ACKs (result_param2: 2 arm, 1 disarm) last announced on the downlink (starting disarmed);
  *   - every parameter in force is inside its box (params_check: range, whole numbers, order, not the
- *     vehicle's own id), and finite.
+ *     vehicle's own id), and finite;
+ *   - after the input (build without signing, 255 still the ground station), a PARAM_REQUEST_READ of index 0 is
+ *     answered within one round of the paced parameter stream at the floor of its share (stream_answers).
  * AddressSanitizer and UndefinedBehaviorSanitizer catch the rest. Built without libFuzzer (FUZZ_STANDALONE, gcc
  * or clang) it replays the files named on its command line: the regression inputs (fuzz/regressions).
  */
@@ -77,12 +81,24 @@ int host_i2c_read(uint8_t addr7, uint8_t *buf, size_t n)
     return ABC_BUS_OK;
 }
 
-/* ---- the invariants ---- */
+/* after the input: 300 ms of passes, 10 ms apart (the superloop is time-driven; a pass sends at most one paced
+ * PARAM_VALUE, and 10 ms of the link carries about 10 bytes: fewer, longer passes send the same frames) */
+#define FUZZ_TAIL_PASSES 30u
+#define FUZZ_TAIL_PASS_US 10000u
+
+/* ---- the invariants (the harness's own state: outside the snapshot) ---- */
+#ifdef FUZZ_SNAPSHOT
+#pragma clang section bss="" data=""
+#endif
 static uint32_t g_now;
 static int g_expect_armed;
 static uint32_t g_t_disarmed;
 static uint8_t g_down[HOST_UART_BUF * 2u];
 static uint32_t g_down_n;
+static uint32_t g_down_hash;   /* FNV-1a of every downlink frame after the boot (the replay prints it) */
+static int g_pv0_seen;         /* a PARAM_VALUE of index 0 went down since the harness's own read */
+static int32_t g_rx_input;     /* frames received from the input (before the harness's own read) */
+static uint32_t g_cmds_input;  /* commands applied from the input */
 
 static void fail(const char *what)
 {
@@ -107,6 +123,9 @@ static void scan_downlink(void)
             break;
         }
         msgid = g_down[pos + 7u] | ((uint32_t)g_down[pos + 8u] << 8) | ((uint32_t)g_down[pos + 9u] << 16);
+        if (msgid == 22u && len >= 8u && g_down[pos + 16u] == 0u && g_down[pos + 17u] == 0u) {
+            g_pv0_seen = 1;   /* PARAM_VALUE: param_value f32, param_count u16, param_index u16 (= 0), ... */
+        }
         if (msgid == 77u) {   /* COMMAND_ACK: command u16, result u8, progress u8, result_param2 i32, ... */
             uint8_t p[10] = {0};
             memcpy(p, &g_down[pos + 10u], len < sizeof(p) ? len : sizeof(p));
@@ -123,6 +142,12 @@ static void scan_downlink(void)
                 } else {
                     fail("an accepted arm/disarm ack without its tag");
                 }
+            }
+        }
+        {
+            uint32_t k;
+            for (k = 0u; k < flen; ++k) {
+                g_down_hash = (g_down_hash ^ g_down[pos + k]) * 16777619u;
             }
         }
         pos += flen;
@@ -163,10 +188,61 @@ static void pass(uint32_t t)
     host_pass(t);
 }
 
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+#ifndef ABC_SIGNING
+/* X.25 CRC (CRC-16/MCRF4XX) of MAVLink, one byte */
+static uint16_t crc_x25(uint16_t crc, uint8_t b)
+{
+    uint8_t tmp = (uint8_t)(b ^ (uint8_t)(crc & 0xFFu));
+    tmp ^= (uint8_t)(tmp << 4);
+    return (uint16_t)((crc >> 8) ^ ((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+}
+
+/* The parameter stream answers after the input: once the uplink has been quiet past the parser's gap, the ground
+ * station (255, 190) reads index 0; its PARAM_VALUE must come within one round of the paced list at the floor of
+ * its share (every parameter once, FUZZ_PV_FRAME bytes each at 5 % of the link), plus two frames. Only while 255
+ * is the ground station in force (an input may have moved SYSID_MYGCS; the build without signing: this harness
+ * has no key to sign with). */
+#define FUZZ_PV_FRAME 37u
+static void stream_answers(uint32_t t)
+{
+    const int32_t gcs = params_find("SYSID_MYGCS");
+    const uint32_t share_bps = APP_UART_BAUD / 10u / 20u;
+    const uint32_t bound_us = (uint32_t)(((uint64_t)(host_param_count() + 2u) * FUZZ_PV_FRAME * 1000000u) / share_bps);
+    uint8_t f[12 + 4] = {0xFDu, 4u, 0u, 0u, 0u, 255u, 190u, 20u, 0u, 0u, 0u, 0u, 1u, 1u, 0u, 0u};
+    uint16_t crc = 0xFFFFu;
+    uint32_t k, t0;
+    if (gcs < 0 || host_param_get((uint32_t)gcs) != 255.0f) {
+        return;
+    }
+    for (k = 0u; k < 15u; ++k) {   /* 150 ms of quiet: a partial frame of the input is dropped */
+        t += FUZZ_TAIL_PASS_US;
+        pass(t);
+        check();
+    }
+    for (k = 1u; k < 14u; ++k) {
+        crc = crc_x25(crc, f[k]);
+    }
+    crc = crc_x25(crc, 214u);      /* PARAM_REQUEST_READ's CRC_EXTRA */
+    f[14] = (uint8_t)crc;
+    f[15] = (uint8_t)(crc >> 8);
+    g_pv0_seen = 0;
+    (void)host_uart_give(f, sizeof(f));
+    for (t0 = t; !g_pv0_seen; ) {
+        if ((uint32_t)(t - t0) > bound_us) {
+            fail("the parameter stream did not answer a read within one paced round after the input");
+        }
+        t += FUZZ_TAIL_PASS_US;
+        pass(t);
+        check();
+    }
+}
+#endif
+
+/* The boot every input starts from: erased flash, host_boot, the arming time in 20 ms passes, disarmed. Returns the
+ * time after it. */
+static uint32_t boot(void)
 {
     uint32_t t;
-    size_t pos = 0u;
     (void)host_param_file((const char *)0);   /* an erased flash, as a new board */
     g_pending = -1;
     g_conv = 0u;
@@ -178,7 +254,64 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         g_down_n = 0u;
         (void)host_uart_take(g_down, (uint32_t)sizeof(g_down));
     }
+    if (host_get(HOST_MODE) != 1) {
+        fail("the boot did not reach depth control");
+    }
     host_set_armed(0);
+    return t;
+}
+
+#ifdef FUZZ_SNAPSHOT
+/* The booted state, kept once and copied back per input (fuzz/snapshot_section.h): every global and static of
+ * the application, the host port and the MAVLink library (and the harness's sensor model) lives in the sections
+ * abc_state_bss / abc_state_data, whose bounds the linker gives. The copy is word by word through volatile
+ * pointers, outside AddressSanitizer: it copies the globals' redzones as they are (their shadow is untouched). */
+extern char __start_abc_state_bss[], __stop_abc_state_bss[], __start_abc_state_data[], __stop_abc_state_data[];
+static uint64_t *g_snap;
+static uint32_t g_snap_t;
+
+__attribute__((no_sanitize("address", "undefined"))) static void copy_words(char *dst, const char *src, size_t n)
+{
+    volatile uint64_t *d = (volatile uint64_t *)(void *)dst;
+    const volatile uint64_t *s = (const volatile uint64_t *)(const void *)src;
+    size_t i;
+    for (i = 0u; i < n / 8u; ++i) {
+        d[i] = s[i];
+    }
+}
+
+static uint32_t start(void)
+{
+    const size_t nb = (size_t)(__stop_abc_state_bss - __start_abc_state_bss);
+    const size_t nd = (size_t)(__stop_abc_state_data - __start_abc_state_data);
+    if (g_snap == NULL) {
+        g_snap_t = boot();
+        g_snap = (uint64_t *)malloc(nb + nd + 16u);
+        if (g_snap == NULL || (nb % 8u) != 0u || (nd % 8u) != 0u) {
+            fail("the state snapshot (section sizes not whole words, or no memory)");
+        }
+        copy_words((char *)g_snap, __start_abc_state_bss, nb);
+        copy_words((char *)g_snap + nb, __start_abc_state_data, nd);
+    } else {
+        copy_words(__start_abc_state_bss, (const char *)g_snap, nb);
+        copy_words(__start_abc_state_data, (const char *)g_snap + nb, nd);
+    }
+    g_down_n = 0u;
+    g_now = g_snap_t;
+    return g_snap_t;
+}
+#else
+static uint32_t start(void)
+{
+    return boot();
+}
+#endif
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    uint32_t t = start();
+    size_t pos = 0u;
+    g_down_hash = 2166136261u;
     g_expect_armed = 0;
     g_t_disarmed = t;
     while (pos < size) {
@@ -189,11 +322,16 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         pass(t);
         check();
     }
-    for (pos = 0u; pos < 300u; ++pos) {   /* the answers, paced or not */
-        t += 1000u;
+    for (pos = 0u; pos < FUZZ_TAIL_PASSES; ++pos) {   /* the answers, paced or not: 300 ms in 10 ms passes */
+        t += FUZZ_TAIL_PASS_US;
         pass(t);
         check();
     }
+    g_rx_input = host_telem(HOST_TELEM_RX_FRAMES);
+    g_cmds_input = telem_count(TELEM_COUNT_CMDS_APPLIED);
+#ifndef ABC_SIGNING
+    stream_answers(t);
+#endif
     return 0;
 }
 
@@ -213,9 +351,8 @@ int main(int argc, char **argv)
         n = fread(buf, 1u, sizeof(buf), f);
         (void)fclose(f);
         (void)LLVMFuzzerTestOneInput(buf, n);
-        printf("%s: %u bytes, invariants held, armed %d, frames received %d, commands applied %u\n", argv[i],
-               (unsigned)n, g_expect_armed, (int)host_telem(HOST_TELEM_RX_FRAMES),
-               (unsigned)telem_count(TELEM_COUNT_CMDS_APPLIED));
+        printf("%s: %u bytes, invariants held, armed %d, frames received %d, commands applied %u, downlink %08x\n",
+               argv[i], (unsigned)n, g_expect_armed, (int)g_rx_input, (unsigned)g_cmds_input, (unsigned)g_down_hash);
     }
     return 0;
 }

@@ -2,6 +2,10 @@
 
     python fuzz/run.py --seconds 60 [--variant unsigned|signed|both] [--jobs 1]
     python fuzz/run.py --replay FILE...        # the standalone build (gcc or clang, ASan + UBSan), no libFuzzer
+    python fuzz/run.py --coverage-only         # the line coverage of the corpus (llvm-cov) of the five uplink files
+
+After a run it prints the line coverage of gcs.c, param_proto.c, params.c, param_store.c and telemetry.c by the
+working corpus, the seeds and the regression inputs (clang's source-based coverage, llvm-cov).
 
 Everything goes to build/fuzz/<variant>/: the sources the build needs (the default profile's generated
 controller, the MAVLink C library from pymavlink's mavgen, the MS5837 constants, with signing a test key that
@@ -38,6 +42,8 @@ VARIANTS = ("unsigned", "signed")
 TEST_KEY = hashlib.sha256(b"abc-depth fuzz test key (not a vehicle's)").digest()
 FUZZ_FLAGS = ["-g", "-O1", "-fno-omit-frame-pointer", "-Wno-sign-conversion", "-fsanitize=fuzzer,address,undefined",
               "-fno-sanitize-recover=undefined"]
+# boot once, copy the state back per input (fuzz_uplink.c FUZZ_SNAPSHOT; clang's section pragma)
+SNAPSHOT_FLAGS = ["-DFUZZ_SNAPSHOT", "-include", str(FUZZ / "snapshot_section.h")]
 STANDALONE_FLAGS = ["-g", "-O1", "-fno-omit-frame-pointer", "-Wno-sign-conversion", "-fsanitize=address,undefined",
                     "-fno-sanitize-recover=undefined", "-DFUZZ_STANDALONE"]
 
@@ -93,10 +99,14 @@ def compile_harness(variant: str, cc: str, flags: list[str], exe: Path) -> Path:
 def build(variant: str) -> Path:
     if shutil.which("clang") is None:
         raise SystemExit("fuzz: clang not found (Debian: apt-get install clang)")
-    return compile_harness(variant, "clang", FUZZ_FLAGS, BUILD / variant / "fuzz_uplink")
+    return compile_harness(variant, "clang", FUZZ_FLAGS + SNAPSHOT_FLAGS, BUILD / variant / "fuzz_uplink")
 
 
-def build_standalone(variant: str) -> Path:
+def build_standalone(variant: str, snapshot: bool = False) -> Path:
+    """The replay build: a fresh boot per input; with `snapshot` (clang) the libFuzzer build's boot-once state copy,
+    so that a test can show the two give the same runs."""
+    if snapshot:
+        return compile_harness(variant, "clang", STANDALONE_FLAGS + SNAPSHOT_FLAGS, BUILD / variant / "replay_snapshot")
     cc = os.environ.get("CC") or ("gcc" if shutil.which("gcc") else "clang")
     return compile_harness(variant, cc, STANDALONE_FLAGS, BUILD / variant / "replay_uplink")
 
@@ -152,6 +162,31 @@ def seed_frames(variant: str) -> dict[str, bytes]:
                            m2.MAVLink_mission_request_list_message(1, 1, 0),
                            m2.MAVLink_ping_message(1, 2, 0, 0), m2.MAVLink_timesync_message(0, 5)),
         "ftp": g.pack(m2.MAVLink_file_transfer_protocol_message(0, 1, 1, bytes([1, 0, 0, 3, 0, 0, 0]) + bytes(244))),
+        # the handlers' other branches (each a real frame a ground station may send)
+        "requests_more": g.pack(cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_HEARTBEAT),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_SYS_STATUS),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_VFR_HUD),
+                                cmd(m2.MAV_CMD_REQUEST_MESSAGE, 9999),
+                                cmd(m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0),
+                                cmd(m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0.0), cmd(31999)),
+        "broadcast": g.pack(cmd(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=0),
+                            m2.MAVLink_set_position_target_local_ned_message(7, 0, 0, m2.MAV_FRAME_LOCAL_NED,
+                                                                             0b0000110111111011, 0, 0, 0.7, 0, 0, 0,
+                                                                             0, 0, 0, 0, 0),
+                            m2.MAVLink_param_set_message(0, 0, b"GATE_NOISE_M", 0.004, 9),
+                            m2.MAVLink_param_request_list_message(0, 0)),
+        "modes": g.pack(arm, cmd(m2.MAV_CMD_DO_SET_MODE, 1, 9), cmd(m2.MAV_CMD_DO_SET_MODE, 1, 3),
+                        cmd(m2.MAV_CMD_DO_SET_MODE, 0, 2), m2.MAVLink_set_mode_message(1, 1, 9),
+                        m2.MAVLink_set_mode_message(1, 0, 2)),
+        "setpoint_retry": g.pack(arm, sp, sp, m2.MAVLink_set_position_target_local_ned_message(
+            1001, 1, 1, m2.MAV_FRAME_LOCAL_NED, 0b0000110111111011, 0, 0, 99.0, 0, 0, 0, 0, 0, 0, 0, 0)),
+        "calibration_abort": g.pack(arm, cmd(CAL_COMMAND, 1.0), hb, cmd(CAL_COMMAND, 0.0), cmd(CAL_COMMAND, 7.0)),
+        "param_types": g.pack(m2.MAVLink_param_set_message(1, 1, b"ARMING_S", 3.0, m2.MAV_PARAM_TYPE_INT32),
+                              m2.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9),
+                              m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.004, 9),
+                              m2.MAVLink_param_set_message(1, 1, b"GATE_NOISE_M", 0.005, 9),
+                              m2.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1),
+                              m2.MAVLink_param_request_read_message(1, 1, b"", 500)),
     }
     v1 = m2.MAVLink(None, srcSystem=255, srcComponent=190)
     seeds["mavlink1"] = arm.pack(v1, force_mavlink1=True)
@@ -189,12 +224,53 @@ def run(variant: str, seconds: int, jobs: int = 1) -> dict:
             "tail": "\n".join(log.strip().splitlines()[-25:])}
 
 
+COVERED = ("gcs.c", "param_proto.c", "params.c", "param_store.c", "telemetry.c")
+
+
+def coverage(variant: str) -> dict[str, tuple[int, int]]:
+    """Line coverage of COVERED by the working corpus, the seeds and the regression inputs: the replay build with
+    clang's source-based coverage (-fprofile-instr-generate -fcoverage-mapping; no sanitizers, a fresh boot per
+    input), llvm-profdata and llvm-cov. {file: (lines covered, lines)}."""
+    for tool in ("llvm-profdata", "llvm-cov"):
+        if shutil.which(tool) is None:
+            raise SystemExit(f"fuzz: {tool} not found (Debian: apt-get install llvm)")
+    exe = compile_harness(variant, "clang", ["-g", "-O0", "-Wno-sign-conversion", "-DFUZZ_STANDALONE",
+                                             "-fprofile-instr-generate", "-fcoverage-mapping"],
+                          BUILD / variant / "replay_coverage")
+    inputs = [f for d in (BUILD / variant / "corpus", write_seeds(variant), FUZZ / "regressions" / variant)
+              if d.is_dir() for f in sorted(d.iterdir()) if f.is_file()]
+    raw, prof = BUILD / variant / "coverage.profraw", BUILD / variant / "coverage.profdata"
+    for k in range(0, len(inputs), 200):           # the command line in pieces
+        part = BUILD / variant / f"coverage-{k}.profraw"
+        r = subprocess.run([str(exe), *map(str, inputs[k:k + 200])], capture_output=True, text=True,
+                           env={**os.environ, "LLVM_PROFILE_FILE": str(part)})
+        if r.returncode != 0:
+            raise SystemExit(f"fuzz: the coverage replay failed:\n{r.stderr[-2000:]}")
+    parts = sorted((BUILD / variant).glob("coverage-*.profraw"))
+    subprocess.run(["llvm-profdata", "merge", "-sparse", *map(str, parts), "-o", str(prof)], check=True)
+    for q in parts:
+        q.unlink()
+    raw.unlink(missing_ok=True)
+    app = firmware_dir() / "app"
+    r = subprocess.run(["llvm-cov", "report", str(exe), f"-instr-profile={prof}", *[str(app / f) for f in COVERED]],
+                       capture_output=True, text=True, check=True)
+    out = {}
+    for line in r.stdout.splitlines():
+        f = line.split()
+        if f and Path(f[0]).name in COVERED:
+            # Filename Regions Missed Cover Functions Missed Executed Lines Missed Cover ...
+            lines, missed = int(f[7]), int(f[8])
+            out[Path(f[0]).name] = (lines - missed, lines)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=int, default=60)
     ap.add_argument("--variant", choices=VARIANTS + ("both",), default="both")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--replay", nargs="*", default=None, help="replay these inputs on the standalone build")
+    ap.add_argument("--coverage-only", action="store_true", help="only the line coverage of the corpus as it is")
     a = ap.parse_args(argv)
     variants = VARIANTS if a.variant == "both" else (a.variant,)
     if a.replay is not None:
@@ -205,12 +281,16 @@ def main(argv=None) -> int:
         return rc
     bad = 0
     for v in variants:
-        res = run(v, a.seconds, a.jobs)
-        print(f"fuzz {v}: {res['execs']} executions in {a.seconds} s, exit {res['returncode']}, "
-              f"crashes: {', '.join(res['crashes']) or 'none'} (log: {res['log']})")
-        if res["returncode"] != 0 or res["crashes"]:
-            print(res["tail"], file=sys.stderr)
-            bad = 1
+        if not a.coverage_only:
+            res = run(v, a.seconds, a.jobs)
+            print(f"fuzz {v}: {res['execs']} executions in {a.seconds} s, exit {res['returncode']}, "
+                  f"crashes: {', '.join(res['crashes']) or 'none'} (log: {res['log']})")
+            if res["returncode"] != 0 or res["crashes"]:
+                print(res["tail"], file=sys.stderr)
+                bad = 1
+        cov = coverage(v)
+        print(f"fuzz {v}: line coverage of the corpus: " +
+              ", ".join(f"{f} {c}/{n} ({100 * c / n:.1f} %)" for f, (c, n) in cov.items()))
     return bad
 
 
