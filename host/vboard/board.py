@@ -16,6 +16,7 @@ from .af_table import af_for
 from .i2c import I2C, BusFaults, SensorBridge
 from .clock import PWR, RCC, FlashIface, FlashMap, ParamFlash
 from .periph import GPIO, IWDG, TIM, TIM11
+from .dwt import DWT
 from .scs import DBGMCU, SCS
 from .usart import USART
 
@@ -54,6 +55,8 @@ class VirtualBoard:
         m.set_cpi(cpi)                            # cycles per instruction (core.py Machine.set_cpi)
         self.scs = SCS(m)
         m.map_periph(0xE000E000, 0x1000, self.scs)
+        self.dwt = self.scs.dwt = DWT(m, self.scs)     # DWT_CYCCNT (dwt.py)
+        m.map_periph(0xE0001000, 0x1000, self.dwt)
         self.dbgmcu = DBGMCU(m)
         m.map_periph(0xE0042000, 0x400, self.dbgmcu)
         self.rcc = RCC(m, hse_hz=hse_hz, lsi_hz=lsi_hz, hsi_hz=hsi_hz, hse_ok=hse_ok)

@@ -32,6 +32,7 @@ class SCS:
     def __init__(self, m):
         self.m = m
         m.nvic, m.scb = self, self
+        self.dwt = None                      # the DWT model (dwt.py), told when TRCENA changes
         self.reset("power-on")
 
     def reset(self, cause):
@@ -49,6 +50,9 @@ class SCS:
         self.mpu_rbar = [0] * 8
         self.mpu_rasr = [0] * 8
         self._mpu_apply()
+        if cause == "power-on" or not hasattr(self, "demcr"):
+            self.demcr = 0                   # DEMCR (0xDFC): TRCENA (bit 24) enables the DWT (dwt.py); in the
+                                             # debug reset domain: a system reset keeps it (ARMv7-M C1.6.5)
         # SysTick
         self.st_csr = 0
         self.st_rvr = 0
@@ -199,6 +203,8 @@ class SCS:
             return self.mpu_rasr[self.mpu_rnr]
         if off == 0xF34:
             return self.fpccr
+        if off == 0xDFC:
+            return self.demcr
         raise Stop("unmodelled SCS read", self.m.pc, self.m.image.symbolize(self.m.pc), f"0x{0xE000E000 + off:08x}")
 
     def write(self, off, size, value):
@@ -274,6 +280,10 @@ class SCS:
             self._mpu_apply()
         elif off == 0xF34:
             self.fpccr = value & 0xC0000001
+        elif off == 0xDFC:
+            self.demcr = value & 0x010F07F1                    # TRCENA, the vector-catch and monitor bits
+            if self.dwt is not None:
+                self.dwt.enable_changed()
         else:
             raise Stop("unmodelled SCS write", m.pc, m.image.symbolize(m.pc), f"0x{0xE000E000 + off:08x} <- 0x{value:x}")
 
