@@ -381,6 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     from host.vboard.cli import add_board_parser
 
     add_board_parser(sub)
+    from host.pil.serial_cli import add_pil_parser
+
+    add_pil_parser(sub)
     from host.telemetry.cli import add_keygen_parser, add_log_parser, add_plot_parser
 
     add_log_parser(sub)
