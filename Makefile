@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: setup demo test test-fast bench firmware flash clean goldens fuzz
+.PHONY: setup demo test test-fast bench firmware flash clean goldens fuzz pil-image
 
 setup: $(VENV)/.installed
 
@@ -43,6 +43,13 @@ firmware: setup
 	   && echo "firmware: signing with the key in $(SIGNING_KEY)"; else rm -f $(FW_BUILD)/signing/abc_signing_key.h; fi
 	$(MAKE) --no-print-directory -C firmware_stm32 firmware BUILD=$(FW_BUILD) GEN=$(FW_BUILD)/generated MAVLINK=$(FW_BUILD)/mavlink \
 	  $(if $(SIGNING_KEY),SIGNING=$(FW_BUILD)/signing)
+
+# the board's PIL image (docs/pil.md "PIL over the serial port"): the board layer and the generated controller
+# of PROFILE (LAW=file) behind the PIL protocol on USART1 at PIL_BAUD; prints the ELF's path (a .bin beside it)
+pil-image: setup
+	@command -v arm-none-eabi-gcc >/dev/null || { echo "pil-image: arm-none-eabi-gcc not found; install it" \
+	  "(Debian: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)"; exit 1; }
+	$(ABCDEPTH) pil --build --profile $(or $(PROFILE),paper) $(if $(LAW),--law $(LAW)) --baud $(or $(PIL_BAUD),115200)
 
 flash: firmware
 	@if command -v st-flash >/dev/null; then st-flash --reset write $(FW_BUILD)/abc-depth.bin 0x08000000; \
