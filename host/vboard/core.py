@@ -132,6 +132,7 @@ class Machine:
         self.reset_log: list = []          # (t_ps, cause)
         self.stalls: list = []             # (t_from_ps, t_to_ps) of core stalls (flash operations)
         self._wfi_hit = False
+        self._held_pc, self._held_n = None, 64   # run_until: the allowance while an interrupt is held by a mask
         # counter
         self._lib = hook_lib()
         self._img = ctypes.create_string_buffer(self.flash, len(self.flash))
@@ -523,7 +524,13 @@ class Machine:
                     continue
             n = max(1, self._instr(self.cycles_until(t_next)))
             if held:
-                n = min(n, 64)
+                # a masked pending interrupt: stop again soon to see the mask lifted. The counter stops at a
+                # block's entry when the block would reach the limit, so a block longer than the allowance
+                # would never run (a livelock: seen with interrupts off around a long straight-line step);
+                # the allowance doubles while the pc has not moved
+                self._held_n = 64 if self.pc != self._held_pc else min(2 * self._held_n, 1024)   # QEMU: <= 512 per block
+                self._held_pc = self.pc
+                n = min(n, self._held_n)
             self.counter.limit = self.counter.count + n
             self._wfi_hit = False
             try:
