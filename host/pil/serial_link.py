@@ -274,9 +274,8 @@ class PilSession:
             sp = twin.init()
             crc = struct.unpack("<I", link.request(OP_INIT, what="INIT")[:4])[0]
             res.init_checks += 1
-            if crc != zlib.crc32(self.codec.pack(sp)):
-                self._compare_full(sp, name, -1)
-                return res
+            if crc != zlib.crc32(self.codec.pack(sp)) and not self._compare_full(sp, name, -1):
+                return res                         # abc_init on the board differs from the twin's init
             if tun:
                 ok, sp = twin.tunable_set(sp, (i := grng.randrange(len(tun))), draw_gain(grng, tun[i]))
                 res.gain_changes += ok
