@@ -343,13 +343,13 @@ def cycles_figure(cycles: list, path: Path, title: str) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     lo, hi = min(cycles), max(cycles)
-    ax.hist(cycles, bins=min(80, max(1, hi - lo + 1)), color="tab:blue")
+    ax.hist(cycles, bins=min(80, max(1, hi - lo + 1)), color="tab:blue", log=True)   # log: rare slow steps show
     med = statistics.median_low(cycles)
     for x, lab in ((lo, "min"), (med, "median"), (hi, "max")):
         ax.axvline(x, color="k", lw=0.8, ls="--")
         ax.annotate(f"{lab} {x}", (x, ax.get_ylim()[1] * 0.9), rotation=90, fontsize=7, ha="right")
     ax.set_xlabel("DWT_CYCCNT cycles per abc_step")
-    ax.set_ylabel("steps")
+    ax.set_ylabel("steps (log scale)")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
