@@ -1,8 +1,15 @@
 """Command line: a thin layer over the library; one place where errors become exit codes."""
 from __future__ import annotations
 
-import argparse
-import sys
+import os
+
+# numpy's OpenBLAS starts one thread per core for the calibration fit's small least-squares problems, which
+# made the fit about 9x slower on 2 cores (measured); one thread, unless the user chose otherwise.  Set before
+# anything imports numpy (host/__init__.py and codegen/__init__.py import nothing).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
 from pathlib import Path
 
 from codegen.profile import ProfileError, load_profile
@@ -389,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     from host.calibrate.cli import add_calibrate_parser
 
     add_calibrate_parser(sub)
+    from host.tune.cli import add_tune_parser
+
+    add_tune_parser(sub)
     return ap
 
 
