@@ -19,91 +19,23 @@ numbers into codegen/profiles/robust.toml (the extended ABC, and the [pid] and [
 compared with), and ADRC's into codegen/profiles/adrc.toml ([adrc] and the [tunable] box of
 omega_c, [0.5, 2] x the winner).  paper.toml is never written: it stays the published law and its E1-E3 numbers.
 
+The search itself is host/tune/core.py (`abcdepth tune` runs it on a calibration's distribution).
+
 Run: python bench/tune.py [paper-abc|robust|pid|ardusub|adrc ...] [--n N] [--round 1|2] [--write]
 (round 2: the grids re-centred on round 1's winners where those sat on an edge)
 """
 from __future__ import annotations
 
 import argparse
-import itertools
 import re
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-TRAIN_SEED = 7
-N_TRAIN = 60          # plants drawn; the feasible ones (about 40 %) are scored
-BUDGET = 36           # candidates per controller
-FAIL_PENALTY_M = 0.10
-RMSE_CAP_M = 0.10     # a lost run counts as 10 cm (its failure is in the penalty)
-EXPERIMENTS = ("e1", "e2", "e4")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-GRIDS = {
-    "paper-abc": ("abc", "paper", {
-        "units.length_unit_m": [1e-4, 5e-5, 3e-5],
-        "estimator.bandwidth_hz": [0.3, 0.5, 0.7],
-        "bounds.omega": [(20.0, 5.5), (17.5, 8.0)],
-        "fuzzy.sets": [(0.1, 0.033), (0.3, 0.1)],
-    }),
-    "robust": ("abc", "robust", {
-        "gains.gamma": [0.01, 0.015],
-        "gains.lambda": [0.6, 0.75, 0.9],
-        "extensions.trim_gamma": [0.007, 0.01, 0.014],
-        "estimator.bandwidth_hz": [0.5, 0.7],
-    }),
-    "pid": ("pid", "paper", {
-        "pid.kp_us_per_m": [450.0, 600.0, 900.0],
-        "pid.ki_us_per_m_s": [200.0, 300.0],
-        "pid.kd_us_s_per_m": [300.0, 400.0, 600.0],
-        "estimator.bandwidth_hz": [0.5, 0.7],
-    }),
-    "ardusub": ("ardusub", "paper", {
-        "ardusub.pos_p": [3.0, 5.0, 8.0],
-        "ardusub.vel_p": [18.0, 27.0, 40.0],
-        "ardusub.acc_i": [0.02, 0.05],
-        "estimator.bandwidth_hz": [0.5, 0.7],
-    }),
-    # ADRC's observer is its estimator (it does not use [estimator]): omega_o is in its grid instead
-    "adrc": ("law", "adrc", {
-        "adrc.omega_o_rad_s": [3.0, 4.5, 6.0],
-        "adrc.omega_c_rad_s": [1.2, 1.8, 2.4, 3.0],
-        "adrc.b0_m_s2_per_us": [0.004, 0.0055, 0.0075],
-    }),
-}
-#: round 2: every grid re-centred on its round-1 winner where that sat on an edge (same budget, same score)
-GRIDS_ROUND2 = {
-    "paper-abc": ("abc", "paper", {
-        "units.length_unit_m": [7e-5, 5e-5, 4e-5],
-        "estimator.bandwidth_hz": [0.5, 0.7, 0.9],
-        "bounds.omega": [(20.0, 5.5), (22.5, 3.0)],
-        "fuzzy.sets": [(0.1, 0.033), (0.3, 0.1)],
-    }),
-    "robust": ("abc", "robust", {
-        "gains.gamma": [0.007, 0.01, 0.013],
-        "gains.lambda": [0.8, 0.9, 1.05],
-        "extensions.trim_gamma": [0.005, 0.007],
-        "estimator.bandwidth_hz": [0.7, 0.9],
-    }),
-    "pid": ("pid", "paper", {
-        "pid.kp_us_per_m": [500.0, 600.0, 750.0],
-        "pid.ki_us_per_m_s": [250.0, 300.0, 400.0],
-        "pid.kd_us_s_per_m": [350.0, 450.0],
-        "estimator.bandwidth_hz": [0.7, 0.9],
-    }),
-    "ardusub": ("ardusub", "paper", {
-        "ardusub.pos_p": [4.0, 5.0, 6.5],
-        "ardusub.vel_p": [40.0, 55.0, 75.0],
-        "ardusub.acc_i": [0.01, 0.02],
-        "estimator.bandwidth_hz": [0.7, 0.9],
-    }),
-    "adrc": ("law", "adrc", {
-        "adrc.omega_o_rad_s": [2.25, 3.0, 3.75],
-        "adrc.omega_c_rad_s": [2.4, 3.0, 3.6, 4.2],
-        "adrc.b0_m_s2_per_us": [0.003, 0.004, 0.005],
-    }),
-}
-#: keys whose winner is shared by the profile's laws (one estimator per firmware): written from the robust ABC
-SHARED = ("estimator.bandwidth_hz",)
+from host.tune.core import (BUDGET, EXPERIMENTS, FAIL_PENALTY_M, GRIDS, GRIDS_ROUND2, N_TRAIN,  # noqa: E402,F401
+                             SHARED, TRAIN_SEED, apply, combos)
+from host.tune import core  # noqa: E402
 
 
 def training_plants():
@@ -142,46 +74,23 @@ def combos(grid: dict) -> list[dict]:
     return [dict(zip(keys, vals)) for vals in itertools.product(*grid.values())]
 
 
-def _work(args):
-    """Score a group of candidates (one batched run per experiment) on the training plants."""
-    kind, base, cands, n, seed = args
-    from codegen.profile import load_profile
-    from host.sweep import runner
-    from host.sweep.dist import load_distribution
-    from host.sweep.engine import EXPERIMENTS as EX
-
-    prof = load_profile(base)
-    ctls = []
-    for i, c in enumerate(cands):
-        ref = f"cand{i}"
-        runner._PROFILE_CACHE[ref] = apply(prof, c)
-        runner._CTL_CACHE.pop((kind, ref), None)
-        ctls.append((ref, kind, ref))
-    spec = runner.SweepSpec(load_distribution("default"), seed, n, ctls, [EX[e] for e in EXPERIMENTS], chunk=n)
-    res = runner.run_chunk(spec, 0)
-    # feasible plants per experiment (E4: before and after its change), as the sweep's summary counts them
-    feas = {(p["plant"], e) for p in res["plants"] for e in EXPERIMENTS
-            if p.get(f"feasibility_{e}", p["feasibility"]) == "feasible"}
-    out = []
-    for i, c in enumerate(cands):
-        recs = [r for r in res["records"] if r["controller"] == f"cand{i}" and (r["plant"], r["experiment"]) in feas]
-        rm = sum(min(r["rmse_m"], RMSE_CAP_M) for r in recs) / len(recs)
-        fail = sum(not r["pass"] for r in recs) / len(recs)
-        osc = sum(bool(r["oscillating"]) for r in recs) / len(recs)  # printed, not scored
-        out.append((rm + FAIL_PENALTY_M * fail, rm, fail, osc, c))
-    return out
-
-
 def tune(name: str, n: int = N_TRAIN, seed: int = TRAIN_SEED, workers: int = 2, rnd: int = 1):
+    """bench/tune.py's procedure (host/tune/core.py): the grid alone (no default candidate), on the sweep's
+    default distribution, feasible plants only."""
+    from codegen.profile import load_profile
+    from host.sweep.dist import load_distribution
+
     if seed in (1, 2):
         raise SystemExit("the training seed must not be an evaluation seed (1, 2)")
     kind, base, grid = (GRIDS if rnd == 1 else GRIDS_ROUND2)[name]
     cs = combos(grid)
     assert len(cs) == BUDGET, (name, len(cs))
-    groups = [cs[i::workers * 3] for i in range(workers * 3)]
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        results = sorted((r for rs in ex.map(_work, [(kind, base, g, n, seed) for g in groups if g]) for r in rs),
-                         key=lambda r: r[0])
+    prof = load_profile(base)
+    profs = [apply(prof, c) for c in cs]
+    res = core.evaluate(kind, profs, prof, load_distribution("default"), seed, n, EXPERIMENTS, workers)
+    keep = core.holdable(res, EXPERIMENTS)
+    scored = [core.score(core.records_of(res, core.profile_ref(p)), keep) for p in profs]
+    results = sorted(((s["score"], s["rmse"], s["fail"], s["osc"], c) for s, c in zip(scored, cs)), key=lambda r: r[0])
     best = results[0][-1]
     print(f"# {name} (round {rnd}): {len(cs)} candidates on {n} plants of seed {seed} (feasible ones), experiments "
           f"{','.join(EXPERIMENTS)}; score = mean RMSE + {FAIL_PENALTY_M} m x fail share")

@@ -33,6 +33,12 @@ def add_calibrate_parser(sub) -> None:
     c.add_argument("--seed", type=number(0, 2**63 - 1, integer=True), default=None,
                    help="the simulated plant's noise seed (default: the plant file's)")
     c.add_argument("--json", action="store_true", help="the fit as JSON on stdout")
+    t = c.add_argument_group("tuning (--tune: abcdepth tune on the fit, into OUT/tune/)")
+    t.add_argument("--tune", action="store_true", help="then tune the profile's law on the fit's distribution, verify "
+                                                       "it against the default gains and write OUT/tune/")
+    from host.tune.cli import add_tune_args
+
+    add_tune_args(t, standalone=False)
     c.set_defaults(func=cmd_calibrate)
 
 
@@ -70,6 +76,10 @@ def cmd_calibrate(a) -> int:
     if a.from_log is None and a.plant is None and a.port is None:
         raise ProfileError("give --plant FILE (simulate the procedure), --from-log CSV (fit a recorded run) or "
                            "--port URL (run it on a vehicle)")
+    if not a.tune:
+        for flag, given in (("--controller", a.controller is not None), ("--grid", a.grid is not None)):
+            if given:
+                raise ProfileError(f"{flag} is for the tuning: add --tune")
     check_output(a.out, "--out", is_dir=True)
     prof = load_profile(a.profile)
     if a.port is not None:
@@ -108,7 +118,12 @@ def cmd_calibrate(a) -> int:
         plant = load_base_plant(a.plant)
         res = calibrate_plant(prof, plant, seed=a.seed, progress=sys.stderr)
         source = f"simulated run on {plant.name}" + (f" (seed {a.seed})" if a.seed is not None else "")
+    tuned = _tune(a, prof, res) if a.tune else None     # before anything is written: a refusal writes nothing
     paths = write_outputs(Path(a.out), res, source)
+    if tuned is not None:
+        from host.tune.cli import summary_line, write_outputs as write_tune
+
+        summary_line(tuned, write_tune(Path(a.out) / "tune", tuned, f"the fit of {source}"))
     f = res.fit
     ci = f.ci
     print(f"calibrate: dead-zone [{f.u_l:.1f}, {f.u_r:.1f}] µs (95 %: [{ci['u_l'][0]:.1f}, {ci['u_l'][1]:.1f}], "
@@ -119,5 +134,24 @@ def cmd_calibrate(a) -> int:
     if a.json:
         d = f.as_json()
         d["stopping_distance_m"] = res.stopping_m
+        if tuned is not None:
+            from host.tune.cli import outcome_json
+
+            d["tune"] = outcome_json(tuned)
         print(dumps(d))
     return 0
+
+
+def _tune(a, prof, res):
+    """`abcdepth tune` on this fit: the fitted plant, its distribution, the --profile's law (or --controller)."""
+    import os
+
+    from host.plant import plant_from_dict
+    from host.sweep.dist import Distribution
+    from host.tune.cli import run_tune
+
+    plant = plant_from_dict(res.plant_dict, src="the fitted plant")
+    dist = Distribution(res.dist_dict, "the fit's distribution (plant_dist.toml)")
+    workers = a.workers if a.workers is not None else (os.cpu_count() or 1)
+    return run_tune(plant, dist, "the fit's distribution (plant_dist.toml)", a.controller, prof, a.grid, a.budget,
+                    a.tune_n, a.tune_seed, a.verify_n, workers, progress=sys.stderr)
