@@ -82,12 +82,15 @@ def calibrate_plant(profile: Profile, plant: PlantParams, seed: int | None = Non
 
 def read_log(path) -> Record:
     """A recorded run: the logger's CSV (columns time_s, depth_m, pwm_us; header row; extra columns such as
-    `filled` ignored), or a .tlog of the firmware's calibration (its CALREC frames, `read_tlog`)."""
+    `filled` ignored; a last line without its newline, cut by a killed logger, is dropped), or a .tlog of the firmware's calibration (its CALREC frames, `read_tlog`)."""
     if str(path).lower().endswith(".tlog"):
         return read_tlog(path)
+    from host.telemetry.writers import whole_lines
+
     try:
         with open(path, newline="") as f:
-            rows = list(csv.reader(f))
+            # the logger's guarantee: only the last line can be cut (a SIGKILL mid-write); whole lines only
+            rows = list(csv.reader(whole_lines(f.read()).splitlines()))
     except OSError as exc:
         raise ProfileError(f"--from-log {path}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:

@@ -292,6 +292,20 @@ def test_read_log_reads_what_calibrate_log_fits(tmp_path, run):
     assert r2.fit.u_r == pytest.approx(res.fit.u_r, abs=0.05)
 
 
+def test_read_log_drops_a_last_row_cut_by_a_killed_logger(tmp_path):
+    """The logger's guarantee is whole lines but the last (writers.whole_lines): a row cut inside its PWM
+    ("15" of "1515") is dropped, not read as a 15 µs command."""
+    rows = [(0.05 * i, 1.0 + 0.001 * i, 1500.0 + (i % 30)) for i in range(40)]
+    text = "time_s,depth_m,pwm_us\n" + "".join(f"{t:.2f},{z:.4f},{u:.1f}\n" for t, z, u in rows)
+    path = tmp_path / "cut.csv"
+    path.write_text(text + "2.00,1.0400,15")
+    rec = read_log(path)
+    assert len(rec.t) == len(rows)
+    assert np.array_equal(rec.pwm, np.array([u for _, _, u in rows]))
+    path.write_text(text)                 # a whole file: every row
+    assert len(read_log(path).t) == len(rows)
+
+
 def test_the_fit_uncertainty_as_a_distribution_file(tmp_path, run):
     """plant_dist.toml: plants drawn around the fit with its standard deviations (what a sweep or a tuning
     over the fit's uncertainty draws from)."""
