@@ -72,6 +72,12 @@ def one(job) -> dict:
     except Exception as exc:  # noqa: BLE001 - the bench reports every refusal and abort
         row["error"] = str(exc).splitlines()[0][:110]
         return row
+    row["wall"] = time.time() - t0
+    return fit_row(row, res, pl)
+
+
+def fit_row(row: dict, res, pl) -> dict:
+    """The row's errors of a calibration `res` of plant `pl`, and whether each interval holds the truth."""
     f, tr = res.fit, truth(pl)
     for n in PARAMS + OTHER:
         v = f.tau if n == "tau" else f.value(n)
@@ -88,7 +94,7 @@ def one(job) -> dict:
         row[n + "_run"] = 100.0 * (f.value(n) / m - 1.0)
         row[n + "_run_in"] = bool(f.ci[n][0] <= m <= f.ci[n][1])
     row.update(duration=res.record.duration_s, recoveries=res.recoveries, period_fit=f.disturbance["period_s"],
-               amp_fit=f.disturbance["amplitude_n"], wall=time.time() - t0)
+               amp_fit=f.disturbance["amplitude_n"])
     return row
 
 

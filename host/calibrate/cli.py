@@ -154,4 +154,4 @@ def _tune(a, prof, res):
     dist = Distribution(res.dist_dict, "the fit's distribution (plant_dist.toml)")
     workers = a.workers if a.workers is not None else (os.cpu_count() or 1)
     return run_tune(plant, dist, "the fit's distribution (plant_dist.toml)", a.controller, prof, a.grid, a.budget,
-                    a.tune_n, a.tune_seed, a.verify_n, workers, progress=sys.stderr)
+                    a.tune_n, a.tune_seed, a.verify_n, workers, progress=sys.stderr, min_gain=a.min_gain)

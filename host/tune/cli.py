@@ -39,6 +39,8 @@ def add_tune_args(g, standalone: bool = True) -> None:
                    help="training plants' seed (and the budget's sample of the grid)")
     g.add_argument("--verify-n", type=number(1, 100_000, integer=True), default=VERIFY_N,
                    help="verification plants (seed: --tune-seed + 1), tuned against default")
+    g.add_argument("--min-gain", type=number(0.0, 0.99), default=core.MIN_GAIN,
+                   help="the winner replaces the default gains only if it scores this fraction lower on the training plants")
     g.add_argument("--grid", action="append", default=None, metavar="SECTION.KEY=V1,V2,...",
                    help="tune these profile keys over these values instead of the controller's grid (repeatable)")
     g.add_argument("--workers", type=number(1, 1024, integer=True), default=None,
@@ -127,7 +129,8 @@ def resolve_target(controller: str | None, profile: str | None, law: str | None,
 
 
 def run_tune(plant, dist, dist_src: str, controller: str | None, profile: Profile, grid_items, budget: int, n: int,
-             seed: int, verify_n: int, workers: int, law: str | None = None, progress=None) -> Outcome:
+             seed: int, verify_n: int, workers: int, law: str | None = None, progress=None,
+             min_gain: float = core.MIN_GAIN) -> Outcome:
     """Tune `profile`'s law for the fitted `plant` on `dist` and verify; ProfileError (nothing written) when the
     default or the winner cannot be generated, or no training plant can hold depth."""
     from host.calibrate.api import fitted_profile
@@ -138,6 +141,10 @@ def run_tune(plant, dist, dist_src: str, controller: str | None, profile: Profil
     if not grid:
         raise ProfileError(f"tune: the law {base.law!r} has no tunable gain and reads no estimator bandwidth: nothing to "
                            "tune; give --grid SECTION.KEY=V1,V2,...")
+    if not base.u_cl < round(plant.u_l, 2) < 0.0 < round(plant.u_r, 2) < base.u_cr:
+        raise ProfileError(f"--plant {plant.name}: its dead-zone [{plant.u_l:g}, {plant.u_r:g}] µs does not lie inside the "
+                           f"profile's [thruster] saturation_us [{base.u_cl:g}, {base.u_cr:g}]; widen saturation_us in "
+                           "the profile (--profile) or check the plant file")
     try:
         default = fitted_profile(base, plant.u_l, plant.u_r)
     except ProfileError as exc:
@@ -145,9 +152,9 @@ def run_tune(plant, dist, dist_src: str, controller: str | None, profile: Profil
                            f"profile: {exc}") from None
     core.check_provable(default, f"the default profile with the fitted dead-zone ({base.source or base.name})")
     say = (lambda msg: print(msg, file=progress)) if progress else (lambda msg: None)
-    say(f"tune: {name}, up to {budget} candidates on {n} plants of {dist_src} (seed {seed}), E1, E2, E4")
-    tuning = core.tune(name, kind, default, grid, dist, n=n, seed=seed, budget=budget, workers=workers,
-                       progress=(lambda i, m: say(f"tune: batch {i}/{m}")) if progress else None)
+    head = f"tune: {name}, up to {budget} candidates on {n} plants of {dist_src} (seed {seed}), E1, E2, E4: batch"
+    tuning = core.tune(name, kind, default, grid, dist, n=n, seed=seed, budget=budget, workers=workers, min_gain=min_gain,
+                       progress=(lambda i, m: say(f"{head} {i}/{m} done")) if progress else None)
     best = tuning.best
     tuned = best.profile
     if best.index != 0:
@@ -194,7 +201,7 @@ def cmd_tune(a) -> int:
     dist, dist_src = load_dist_for(Path(path), a.dist, read_toml(path, "plant"))
     dist.plant_dict(a.tune_seed, 0)     # a distribution that gives no valid plant: one line before any run
     out = run_tune(plant, dist, dist_src, name, base, a.grid, a.budget, a.tune_n, a.tune_seed, a.verify_n,
-                   _workers(a), law=None, progress=sys.stderr)
+                   _workers(a), law=None, progress=sys.stderr, min_gain=a.min_gain)
     paths = write_outputs(Path(a.out), out, f"plant file {Path(path).name}")
     summary_line(out, paths)
     if a.json:

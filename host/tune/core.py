@@ -9,7 +9,8 @@ runs, exact = sim), and is scored (lower is better, m):
 
 over the runs whose plant can hold depth in the profile's band (the sweep's feasibility class,
 per experiment; E4 through its change).  `tune()` always scores the base profile as candidate 0, so
-the winner scores at most the base profile's on the training plants; ties go to the lower index.
+the winner scores at most the base profile's on the training plants; ties go to the lower index, and
+a winner must beat the base profile's score by MIN_GAIN (2 %) to replace its gains.
 
 The grids: bench/tune.py's for the bundled controllers (GRIDS, GRIDS_ROUND2), and for any law
 module `law_grid`: each of its tunables at 2/3, 1 and 3/2 times the profile's value (inside its
@@ -32,6 +33,9 @@ BUDGET = 36           # candidates per controller
 FAIL_PENALTY_M = 0.10
 RMSE_CAP_M = 0.10     # a lost run counts as 10 cm (its failure is in the penalty)
 EXPERIMENTS = ("e1", "e2", "e4")
+#: a candidate replaces the default gains only when it scores this much lower (a fraction of the default's
+#: score): smaller differences are within what other plants of the same distribution change
+MIN_GAIN = 0.02
 GROUP = 6             # candidates per batched task (fixed: the numbers do not depend on the worker count)
 
 GRIDS = {
@@ -226,6 +230,23 @@ def holdable(results: list[dict], experiments, classes=("feasible",)) -> set:
             if p.get(f"feasibility_{e}", p["feasibility"]) in classes}
 
 
+def plants_in(dist, seed: int, n: int, band: Profile, experiments, classes) -> set:
+    """holdable()'s pairs computed from the plants alone (no run): the sweep's feasibility in the profile's band."""
+    from host.sweep.engine import EXPERIMENTS as EX
+    from host.sweep.runmetrics import feasibility, feasibility_under
+
+    lim = (band.u_cl, band.u_cr)
+    out = set()
+    for i in range(n):
+        p = dist.plant(seed, i)
+        cls = feasibility(p, lim)[0]
+        for e in experiments:
+            sc = EX[e].scenario
+            if (feasibility_under(p, lim, sc)[0] if sc is not None else cls) in classes:
+                out.add((i, e))
+    return out
+
+
 def score(records: list[dict], keep: set) -> dict:
     """The score of one controller's records over the kept (plant, experiment) runs."""
     recs = [r for r in records if (r["plant"], r["experiment"]) in keep]
@@ -270,6 +291,7 @@ class Tuning:
     budget: int
     classes: tuple
     n_holdable: int                   # training plants scored (any experiment)
+    min_gain: float = 0.0
 
     @property
     def default(self) -> Candidate:
@@ -287,11 +309,12 @@ class Tuning:
 
 def tune(name: str, kind: str, base: Profile, grid: dict, dist, n: int = N_TRAIN, seed: int = TRAIN_SEED,
          budget: int = BUDGET, workers: int = 1, experiments=EXPERIMENTS, classes=("feasible",),
-         sample_seed: int | None = None, progress=None) -> Tuning:
+         sample_seed: int | None = None, min_gain: float = MIN_GAIN, progress=None) -> Tuning:
     """Score the base profile and the grid's candidates (at most `budget` in all) on the first `n` plants of
     (dist, seed); the winner is the lowest score (ties: the lower index).  Candidates that are no valid
-    profile are left out (their status says why).  With no plant of `classes`, the marginal ones are scored
-    too; with none of those either, ProfileError."""
+    profile are left out (their status says why).  The winner replaces the default gains (candidate 0) only
+    when it scores at least `min_gain` (a fraction) lower; else the default is kept.  With no plant of
+    `classes`, the marginal ones are scored too; with none of those either, ProfileError (before any run)."""
     cands = []
     seen: dict = {}
     for i, c in enumerate(candidates(grid, budget, seed if sample_seed is None else sample_seed)):
@@ -306,21 +329,24 @@ def tune(name: str, kind: str, base: Profile, grid: dict, dist, n: int = N_TRAIN
         seen[p.sha256] = i
         cands.append(Candidate(i, c, p))
     live = [c for c in cands if c.status == "scored"]
-    results = evaluate(kind, [c.profile for c in live], base, dist, seed, n, experiments, workers, progress=progress)
     used = tuple(classes)
-    keep = holdable(results, experiments, used)
+    keep = plants_in(dist, seed, n, base, experiments, used)      # before any run: a refusal costs nothing
     if not keep and "marginal" not in used:
         used = used + ("marginal",)
-        keep = holdable(results, experiments, used)
+        keep = plants_in(dist, seed, n, base, experiments, used)
     if not keep:
         raise ProfileError(f"tune: none of the {n} training plants (seed {seed}) can hold depth in the profile's band "
                            f"[{base.u_cl:g}, {base.u_cr:g}] µs (the sweep's feasibility): the thrust is too weak for "
                            "the buoyancy and disturbance; check the plant file, or widen the profile's saturation_us")
+    results = evaluate(kind, [c.profile for c in live], base, dist, seed, n, experiments, workers, progress=progress)
+    assert holdable(results, experiments, used) == keep
     for c in live:
         c.result = score(records_of(results, profile_ref(c.profile)), keep)
     best = min(live, key=lambda c: (c.score, c.index))
+    if best.index != 0 and cands[0].status == "scored" and not best.score < (1.0 - min_gain) * cands[0].score:
+        best = cands[0]     # not better by the margin: the default gains stay
     n_hold = len({p for p, _ in keep})
-    return Tuning(name, kind, base, grid, cands, best, seed, n, budget, used, n_hold)
+    return Tuning(name, kind, base, grid, cands, best, seed, n, budget, used, n_hold, min_gain)
 
 
 def check_provable(profile: Profile, what: str) -> None:
