@@ -53,6 +53,12 @@ SLOW = (
     "tests/host/test_calibrate.py::test_calibrated_profile_tracks_e1_as_well_as_the_true_dead_zone",
     "tests/host/test_calibrate.py::test_cli_json_files_and_log_round_trip",
     "tests/host/test_lockstep.py::test_cli_verify_json_and_asan_build",
+    # abcdepth tune end to end (module fixture: two tunings with verification, worker processes), calibrate --tune
+    "tests/host/test_tune.py::test_tune_writes_a_profile_with_the_fitted_dead_zone_that_generates",
+    "tests/host/test_tune.py::test_tune_is_deterministic_whatever_the_workers",
+    "tests/host/test_tune.py::test_the_tuned_profile_scores_no_worse_than_the_default_on_the_fitted_distribution",
+    "tests/host/test_tune.py::test_the_verification_compares_both_on_the_same_other_plants",
+    "tests/host/test_tune.py::test_calibrate_tune_end_to_end_on_the_simulated_vehicle",
     "tests/firmware/test_app_host.py::test_e1_with_the_firmware_meets_the_claims",
     "tests/firmware/test_app_host.py::test_firmware_pwm_equals_c_controller_fed_the_same_depths",
     "tests/firmware/test_contract.py::"
