@@ -155,6 +155,15 @@ def summary(rows, a, skipped, wall) -> str:
     return "\n".join(out)
 
 
+def _keep(r: dict, path) -> None:
+    import json
+
+    print(_line(r), file=sys.stderr, flush=True)
+    if path:
+        with open(path, "a") as f:
+            f.write(json.dumps(r) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100, help="plants that are not infeasible")
@@ -169,7 +178,15 @@ def main(argv=None) -> int:
     ap.add_argument("--dist-period", type=float, nargs=2, default=(15.0, 60.0))
     ap.add_argument("--gain-var-max", type=float, default=0.15)
     ap.add_argument("--gain-period", type=float, nargs=2, default=(60.0, 180.0))
+    ap.add_argument("--rows", default=None, metavar="FILE", help="also write each plant's row to FILE (JSON lines)")
+    ap.add_argument("--summary-of", default=None, metavar="FILE",
+                    help="print the summary of the rows in FILE (a run of --rows, finished or not) and exit")
     a = ap.parse_args(argv)
+    if a.summary_of:
+        import json
+
+        rows = [json.loads(x) for x in Path(a.summary_of).read_text().splitlines() if x.strip()]
+        a.n = len(rows)
     args = {"seed": a.seed, "profile": a.profile, "controller": a.controller, "budget": a.budget, "tune_n": a.tune_n,
             "tune_seed": a.tune_seed, "dist_max": a.dist_max, "dist_period": tuple(a.dist_period),
             "gain_var_max": a.gain_var_max, "gain_period": tuple(a.gain_period)}
@@ -182,6 +199,9 @@ def main(argv=None) -> int:
         else:
             idx.append(i)
         i += 1
+    if a.summary_of:
+        print(summary(rows, a, skipped, float("nan")))
+        return 0
     t0 = time.time()
     jobs = [(args, i) for i in idx]
     rows = []
@@ -191,11 +211,11 @@ def main(argv=None) -> int:
         with get_context("spawn").Pool(a.jobs) as pool:
             for r in pool.imap(one, jobs):
                 rows.append(r)
-                print(_line(r), file=sys.stderr, flush=True)
+                _keep(r, a.rows)
     else:
         for j in jobs:
             rows.append(one(j))
-            print(_line(rows[-1]), file=sys.stderr, flush=True)
+            _keep(rows[-1], a.rows)
     print(summary(rows, a, skipped, time.time() - t0))
     return 0
 

@@ -315,4 +315,9 @@ def _value(p: Profile, key: str):
         return (p.raw["bounds"]["omega1"], p.raw["bounds"]["omega2"])
     if key == "fuzzy.sets":
         return (p.raw["fuzzy"]["centres"][0][-1], p.raw["fuzzy"]["widths"][0])
-    return p.raw.get(sec, {}).get(k)
+    v = p.raw.get(sec, {}).get(k)
+    if v is None:       # a key the law reads with a default of its own (L.tunable(..., default=))
+        from codegen.law.design import graph
+
+        v = next((d.value for d in graph(p, p.law).decls("tunable") if d.key == key), None)
+    return v
