@@ -433,9 +433,11 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
     tun_raw = data.get("tunable", {})
     # tables no schema here knows may belong to the law (its parameters' sections): checked after
     # the law is traced (_check_law_sections)
-    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable")
+    # [preview]: the schedule generator's section, checked by host.preview (docs/preview.md)
+    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable", "preview")
                     and isinstance(v, dict)}
-    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable") and k not in law_sections},
+    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable", "preview")
+                  and k not in law_sections},
                  SCHEMA, src)
     law_path = _law_path(data.get("law", ""), base, src)
     ext = _check_extensions(ext_raw, src)

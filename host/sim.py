@@ -106,7 +106,7 @@ def _apply_gain(ctl, param, value: float) -> None:
 
 def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0: float,
              schedule: Schedule, duration: float, progress=None, warmup: float = 0.0, scenario=None,
-             gain_changes=()) -> Run:
+             gain_changes=(), preview=None) -> Run:
     """Run one closed loop for `duration` s; the controller runs at the profile's rate.
 
     `controller` is a CLI name (abc, abc-woc, pid, ardusub, c) or an object with
@@ -117,7 +117,9 @@ def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0:
     (host.plant.Scenario, times in run time) makes the plant change under way (E4).
     `gain_changes`: (t, param, value) tuples, a tunable gain (its parameter id, "ABC_LAMBDA", or
     index) set to value from the first step at or after run time t (`tunable_set`; a value the
-    controller refuses is an error).
+    controller refuses is an error).  `preview` (host.preview.Preview): per control period the raw
+    set-point to record (steps and ramps) and the controller's set-point input (the planned reference
+    fed through the law's front end when the schedule is known ahead); `schedule` is then unused.
     """
     ctl = make_controller(controller, profile) if isinstance(controller, str) else controller
     pl = Plant(plant, z0=z0) if scenario is None else make_plant(plant, z0, scenario.shifted(warmup))
@@ -146,11 +148,14 @@ def simulate(profile: Profile, plant: PlantParams, controller: str | object, z0:
         if t + 1e-9 >= t_sensor:
             z_meas = pl.measure()
             t_sensor += sensor_dt * max(1, int((t - t_sensor) / sensor_dt + 1e-9) + 1)
-        z_d = setpoint_at(schedule, t)
+        if preview is None:
+            z_d = z_in = setpoint_at(schedule, t)
+        else:
+            z_d, z_in = float(preview.z_d[k]), float(preview.command[k])
         while pending and pending[0][0] <= t + 1e-9:
             _, param, value = pending.pop(0)
             _apply_gain(ctl, param, value)
-        st, out = ctl.step(st, z_meas, z_d)
+        st, out = ctl.step(st, z_meas, z_in)
         rec["t"][k], rec["z"][k], rec["zm"][k], rec["zd"][k], rec["zr"][k] = t, pl.z, z_meas, z_d, out.z_ref
         rec["u"][k], rec["pwm"][k], rec["s"][k], rec["se"][k] = out.u, out.pwm, out.s, out.s_eps
         rec["th"][k], rec["dm"][k] = out.theta_norm, out.d_m
