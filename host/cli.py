@@ -52,7 +52,19 @@ def cmd_sim(a) -> int:
         parse_gain_change(x)   # a bad one: one line before any work
     check_output(a.out, "--out")
     check_output(a.plot, "--plot")
-    sched = parse_setpoint(a.setpoint)
+    from host import preview as pv
+
+    changes = pv.cli_changes(a.schedule, a.setpoint, prof, a.preview)
+    if changes is not None and (a.controller == "elf" or is_firmware(a.controller)):
+        raise ValueError(f"--schedule / --preview need a controller the host steps (got {a.controller}): the "
+                         "firmware has no schedule table yet; use abc, pid, law, c, fixed, ...")
+    sched = parse_setpoint(a.setpoint if a.setpoint is not None else "0.65")
+    pre = None
+    if changes is not None:
+        env = pv.envelope(prof, plant)
+        pre = pv.make_preview(changes, prof, plant, a.initial_depth, a.duration, known=a.preview, env=env)
+        if a.preview:
+            prof = pv.preview_profile(prof, env)
     fault_report = None
     if a.fault:
         from host.faults import parse_faults
@@ -77,7 +89,7 @@ def cmd_sim(a) -> int:
             run = simulate_firmware(fprof, plant, a.initial_depth, sched, a.duration, warmup=a.warmup)
     else:
         run = simulate(prof, plant, make_controller(a.controller, prof), a.initial_depth, sched, a.duration,
-                       warmup=a.warmup, gain_changes=[parse_gain_change(x) for x in a.set_gain or ()])
+                       warmup=a.warmup, gain_changes=[parse_gain_change(x) for x in a.set_gain or ()], preview=pre)
     if a.out:
         with atomic_path(a.out) as tmp:
             run.write_csv(tmp)
@@ -112,7 +124,15 @@ def cmd_experiments(a) -> int:
     if a.controller == "c":
         ctls = {"abc": make_controller("c", prof), "abc-woc": make_controller("c-woc", prof)}
         note = "generated fixed-point C (host build) for ABC; PID and ArduSub in Python"
-    metrics, runs = run_all(prof, plant, controllers=ctls, warmup=WARMUP_S if a.warmup is None else a.warmup)
+    pctls = None
+    if a.preview:
+        from host import preview as pv
+
+        pprof = pv.preview_profile(prof, pv.envelope(prof, plant))   # a bad [preview]: one line before any run
+        if a.controller == "c":
+            pctls = {"abc": make_controller("c", pprof)}
+    metrics, runs = run_all(prof, plant, controllers=ctls, warmup=WARMUP_S if a.warmup is None else a.warmup,
+                            preview=a.preview, preview_controllers=pctls)
     rep = write_outputs(out, metrics, runs, prof, plant, controller_note=note)
     print(f"report: {rep}", file=sys.stderr)
     print(str(rep))
@@ -303,7 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "elf: the flashed image on the virtual STM32F429 board (--elf)")
     s.add_argument("--elf", default=None, help="firmware image for --controller elf (default: build/firmware/abc-depth.elf)")
     s.add_argument("--initial-depth", type=DEPTH, default=0.5, help="z(0), m")
-    s.add_argument("--setpoint", default="0.65", help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65")
+    s.add_argument("--setpoint", default=None, help="depth in m, or time:depth pairs, e.g. 0:0.5,10:0.65 (default 0.65)")
+    s.add_argument("--schedule", default=None, metavar="FILE",
+                   help="a schedule of steps and ramps, TOML [[change]] tables (docs/preview.md)")
+    s.add_argument("--preview", action="store_true",
+                   help="the schedule (--setpoint pairs, --schedule, or the profile's) is known ahead: fly the preview "
+                        "generator's plan, which starts each move before its change (docs/preview.md)")
     s.add_argument("--duration", type=DURATION, default=85.0, help="s")
     s.add_argument("--warmup", type=WARMUP, default=0.0, help="depth hold at z(0) before t = 0, s")
     s.add_argument("--fault", action="append", metavar="SPEC",
@@ -326,6 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--warmup", type=WARMUP, default=None, help="depth hold before each run, s (default 120)")
     e.add_argument("--controller", choices=("python", "c"), default="python",
                    help="ABC implementation: the float64 reference or the generated C")
+    e.add_argument("--preview", action="store_true",
+                   help="also E2 with its schedule known ahead and E5 (a scheduled dive of steps and ramps) both ways "
+                        "(docs/preview.md)")
     e.set_defaults(func=cmd_experiments)
 
     g = sub.add_parser("generate", help="render the controller into C (fixed point, or float32 with --numeric f32)",

@@ -38,6 +38,9 @@ E4_RELEASE_WINDOW = (60.0, 110.0)   # from the release to just before the next s
 #: Read as +1.0 N upward (a sinker released), the default plant would need 1.8 N + 0.2 N of forward
 #: thrust where it has 1.53 N (0.95 N after the sag): every controller surfaces (docs/model.md, "E4").
 E4_BUOYANCY_STEP_N = -1.0
+#: E5 (not in the paper): a scheduled dive of steps and ramps, (t, depth[, ramp s]); 270 s from 0.5 m
+E5_SCHEDULE = [(0.0, 0.5), (10.0, 1.5, 40.0), (80.0, 1.2), (120.0, 2.0), (170.0, 0.8, 30.0), (230.0, 0.5)]
+E5_DURATION_S = 270.0
 E4_SCENARIO = Scenario(t_drop=E4_CHANGE_S, buoyancy_step_n=E4_BUOYANCY_STEP_N, t_ramp0=E4_CHANGE_S, t_ramp1=180.0,
                        slope_sag=0.30, edge_drift_us=3.0)
 
@@ -64,11 +67,15 @@ def _progress(label: str, i: int, n: int) -> None:
 
 
 def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | None = None,
-            warmup: float = WARMUP_S, quiet: bool = False):
-    """Run E1-E3; return (metrics dict, runs dict).
+            warmup: float = WARMUP_S, quiet: bool = False, preview: bool = False, preview_controllers=None):
+    """Run E1-E4; return (metrics dict, runs dict).
 
     `controllers` maps roles to controller names, e.g. {"abc": "abc", "abc-woc": "abc-woc",
     "pid": "pid", "ardusub": "ardusub"} (the C build substitutes its own names).
+    `preview`: also E2 with the schedule known ahead ("E2_preview") and E5, the scheduled dive, both
+    ways ("E5": not known, "E5_preview": known); the plan uses `plant` as the nominal model
+    (host/preview.py); `preview_controllers` overrides roles for the known-ahead runs (controller
+    objects built for host.preview.preview_profile).
     """
     c = {"abc": "abc", "abc-woc": "abc-woc", "pid": "pid", "ardusub": "ardusub", "ardusub-default": "ardusub-stock"}
     c.update(controllers or {})
@@ -106,9 +113,48 @@ def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | 
             m = window_metrics(r, 0.0, dur, z0)
             m["deadzone_samples"] = in_deadzone_count(r, profile.u_l, profile.u_r)
             metrics["E3"][label] = {"ABC_wic": {"all": m, "last20s_max_abs_error_m": last_max_abs_error(r)}}
+    if preview:
+        _run_preview(profile, plant, c, warmup, quiet, preview_controllers or {}, metrics, runs)
     if not quiet:
         sys.stderr.write("\n")
     return metrics, runs
+
+
+def e5_metrics(r) -> dict:
+    """E5's metrics: the whole run ("all": RMSE, max |e| over the 2 Hz samples)."""
+    from .metrics import telemetry_indices
+
+    m = window_metrics(r, 0.0, E5_DURATION_S)
+    idx = telemetry_indices(r.t, 0.0, E5_DURATION_S)
+    m["max_abs_error_m"] = float(abs(r.z_meas[idx] - r.z_d[idx]).max())
+    return {"all": m}
+
+
+def _run_preview(profile, plant, c, warmup, quiet, pctl, metrics, runs) -> None:
+    """E2 with its schedule known ahead, and E5 (steps and ramps) both ways."""
+    from . import preview as pv
+
+    env = pv.envelope(profile, plant)
+    pprof = pv.preview_profile(profile, env)
+    e2, e5 = pv.from_pairs(E2_SCHEDULE), pv.from_pairs(E5_SCHEDULE)
+    jobs = []
+    for label, role in (("ABC", "abc"), ("PID", "pid"), ("ArduSub", "ardusub")):
+        jobs.append(("E2_preview", label, pctl.get(role, c[role]), e2, 267.0, True))
+        jobs.append(("E5", label, c[role], e5, E5_DURATION_S, False))
+        jobs.append(("E5_preview", label, pctl.get(role, c[role]), e5, E5_DURATION_S, True))
+    for i, (exp, label, ctl, ch, dur, known) in enumerate(jobs):
+        if not quiet:
+            _progress(f"{exp} {label}", i + 1, len(jobs))
+        pre = pv.make_preview(ch, profile, plant, 0.5, dur, known=known, env=env)
+        r = simulate(pprof if known else profile, plant, ctl, 0.5, E2_SCHEDULE, dur, warmup=warmup, preview=pre)
+        r.meta["plan_starts"] = pre.plan.starts if pre.plan else None
+        runs[(exp, label)] = r
+        if exp == "E2_preview":
+            m2 = {f"T{k + 1}": window_metrics(r, a, b, f) for k, (a, b, f) in enumerate(E2_WINDOWS)}
+            m2["all"] = window_metrics(r, 0.0, dur)
+            metrics.setdefault(exp, {})[label] = m2
+        else:
+            metrics.setdefault(exp, {})[label] = e5_metrics(r)
 
 
 def read_paper_tables(path: Path = PAPER_TABLES) -> list[dict]:
@@ -168,6 +214,23 @@ def report_md(metrics: dict, profile: Profile, plant: PlantParams, controller_no
             a, c4, rl = m4["all"], m4["after_change"], m4["release"]
             L.append(f"| {lab} | {a['rmse_m'] * 100:.2f} | {a['max_abs_error_m'] * 100:.2f} | {c4['rmse_m'] * 100:.2f} "
                      f"| {c4['max_abs_error_m'] * 100:.2f} | {rl['max_abs_error_m'] * 100:.2f} | {a['du_rms_us']:.2f} |")
+    if metrics.get("E2_preview"):
+        L += ["", "## E2 with the schedule known ahead (docs/preview.md): the preview generator's plan", "",
+              "| controller | T1 RMSE cm | T2 RMSE cm | T3 RMSE cm | all RMSE cm | not known: T1 / T2 / T3 / all cm | PWM range µs |",
+              "|---|---|---|---|---|---|---|"]
+        for lab, m2 in metrics["E2_preview"].items():
+            o = metrics["E2"].get(lab)
+            old_s = " / ".join(f"{o[w]['rmse_m'] * 100:.2f}" for w in ("T1", "T2", "T3", "all")) if o else "–"
+            L.append(f"| {lab} | " + " | ".join(f"{m2[w]['rmse_m'] * 100:.2f}" for w in ("T1", "T2", "T3", "all"))
+                     + f" | {old_s} | {m2['all']['pwm_min_us']:.1f}–{m2['all']['pwm_max_us']:.1f} |")
+    if metrics.get("E5"):
+        L += ["", "## E5: a scheduled dive, steps and ramps (not in the paper; host/experiments.py E5_SCHEDULE)", "",
+              "| controller | RMSE not known cm | max abs(e) not known cm | RMSE known cm | max abs(e) known cm |",
+              "|---|---|---|---|---|"]
+        for lab, m5 in metrics["E5"].items():
+            k5 = metrics.get("E5_preview", {}).get(lab)
+            L.append(f"| {lab} | {m5['all']['rmse_m'] * 100:.2f} | {m5['all']['max_abs_error_m'] * 100:.2f} | "
+                     + (f"{k5['all']['rmse_m'] * 100:.2f} | {k5['all']['max_abs_error_m'] * 100:.2f} |" if k5 else "– | – |"))
     L += ["", "## The paper's qualitative claims, checked on these runs and on the paper's own tables", "",
           "| claim | holds here | numbers | holds in the paper's tables |", "|---|---|---|---|"]
     in_paper = paper_claims(paper)
@@ -229,7 +292,7 @@ def write_outputs(out: Path, metrics: dict, runs: dict, profile: Profile, plant:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
     for (exp, label), r in runs.items():
         r.write_csv(out / f"{exp.lower()}_{label.replace('.', 'p').replace('-', 'm')}.csv")
-    for exp in [e for e in ("E1", "E2", "E3", "E4") if any(k[0] == e for k in runs)]:
+    for exp in [e for e in ("E1", "E2", "E3", "E4", "E2_preview", "E5", "E5_preview") if any(k[0] == e for k in runs)]:
         plot_experiment({lab: r for (e, lab), r in runs.items() if e == exp}, profile, out / f"{exp.lower()}.png",
                         title=f"{exp} ({controller_note})")
     rep = out / "report.md"

@@ -34,10 +34,10 @@ from codegen.errors import AbcDepthError
 
 #: the most changes a schedule may hold: what the firmware's schedule table is sized for
 MAX_ITEMS = 32
-DEFAULTS = {"margin": 0.7, "lead": "optimal", "jerk_time_s": None, "feedforward": True}
+DEFAULTS = {"margin": 0.7, "lead": "optimal", "after_weight": 2.0, "jerk_time_s": None, "feedforward": True}
 ENVELOPE_KEYS = {"mass_kg": "pos", "net_buoyancy_n": "num", "linear_damping_n_s_per_m": "nonneg",
                  "quadratic_damping_n_s2_per_m2": "nonneg", "gain_n_per_us": "pair_pos", "time_constant_s": "pos"}
-PREVIEW_KEYS = {"margin", "lead", "jerk_time_s", "feedforward", "schedule"} | set(ENVELOPE_KEYS)
+PREVIEW_KEYS = {"margin", "lead", "after_weight", "jerk_time_s", "feedforward", "schedule"} | set(ENVELOPE_KEYS)
 
 
 class ScheduleError(AbcDepthError):
@@ -127,14 +127,19 @@ class Envelope:
     u_r: float
     u_cl: float
     u_cr: float
-    margin: float         # share of the band beyond each dead-zone edge the plan may use
+    margin: float         # share of the net force (band beyond the dead-zone edge, after buoyancy) the plan uses
     jerk_time: float      # the plan's acceleration is averaged over this many s
 
     def force(self, direction: int) -> float:
-        """The net force (N) the plan may use to accelerate downward (+1) or upward (-1) from rest."""
+        """The net force (N) the plan may use to accelerate downward (+1) or upward (-1) from rest:
+        `margin` of what the band beyond the dead-zone edge gives after the net buoyancy."""
+        return self.margin * self.full_force(direction)
+
+    def full_force(self, direction: int) -> float:
+        """The net force (N) the whole band beyond the dead-zone edge gives, after buoyancy."""
         if direction > 0:
-            return self.g_r * self.margin * (self.u_cr - self.u_r) - self.buoyancy
-        return self.g_l * self.margin * (self.u_l - self.u_cl) + self.buoyancy
+            return self.g_r * (self.u_cr - self.u_r) - self.buoyancy
+        return self.g_l * (self.u_l - self.u_cl) + self.buoyancy
 
     def drag(self, w: float) -> float:
         return self.d_lin * w + self.d_quad * w * w
@@ -176,6 +181,9 @@ def settings(profile) -> dict:
         raise ScheduleError(f"{src}: [preview] margin {m!r} must be in [0.05, 1] (the share of the PWM band the plan uses)")
     if out["lead"] not in ("optimal", "none"):
         raise ScheduleError(f"{src}: [preview] lead {out['lead']!r}: use \"optimal\" (start early) or \"none\"")
+    w = out["after_weight"]
+    if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w <= 10.0:
+        raise ScheduleError(f"{src}: [preview] after_weight {w!r} must be in [0, 10]")
     if out["jerk_time_s"] is not None:
         out["jerk_time_s"] = _opt(out, "jerk_time_s", src, "pos")
     if not isinstance(out["feedforward"], bool):
@@ -205,9 +213,9 @@ def envelope(profile, plant=None) -> Envelope:
     jt = s["jerk_time_s"] if s["jerk_time_s"] is not None else max(3.0 * env.tau, 2.0 * profile.dt)
     env = Envelope(**{**env.__dict__, "jerk_time": jt})
     for d, name in ((1, "downward"), (-1, "upward")):
-        if env.force(d) <= 0:
-            raise ScheduleError(f"{profile.name}: the thrust envelope has no {name} force left at [preview] margin "
-                                f"{env.margin:g} (net buoyancy {env.buoyancy:g} N); raise the margin or check the model")
+        if env.full_force(d) <= 0:
+            raise ScheduleError(f"{profile.name}: the thrust envelope has no {name} force left after the net buoyancy "
+                                f"{env.buoyancy:g} N; check the model ([preview] or the plant)")
     return env
 
 
@@ -328,8 +336,14 @@ def check(changes: list[Change], profile, env: Envelope, z0: float | None = None
     return changes
 
 
-def plan(changes: list[Change], profile, env: Envelope, z0: float, duration: float, lead: str = "optimal") -> Plan:
-    """The planned reference on the control grid t_k = k dt, k = 0 .. duration/dt - 1 (run time)."""
+def plan(changes: list[Change], profile, env: Envelope, z0: float, duration: float, lead: str = "optimal",
+         after_weight: float = 2.0) -> Plan:
+    """The planned reference on the control grid t_k = k dt, k = 0 .. duration/dt - 1 (run time).
+
+    lead = "optimal": each move starts by the lead minimising the squared error of r against the raw
+    set-point, the error after the change weighted `after_weight` (2: it counts in the whole run and
+    again in a window that starts at the change, as E2's T1-T3), plus the thruster lag; "none": at
+    the change."""
     check(changes, profile, env, z0)
     dt = profile.dt
     n = int(round(duration / dt))
@@ -353,9 +367,11 @@ def plan(changes: list[Change], profile, env: Envelope, z0: float, duration: flo
             best, t0 = math.inf, c.t
             for lag in np.arange(0.0, dur + 1e-9, dt / 4):   # start `lag` s before the change
                 pos = np.interp(fine_t, tf - lag, xs, left=prev, right=c.depth)
-                cost = float(np.sum((pos - raw) ** 2))
+                sq = (pos - raw) ** 2
+                cost = float(np.sum(sq[fine_t < 0]) + after_weight * np.sum(sq[fine_t >= 0]))
                 if cost < best:
                     best, t0 = cost, c.t - lag
+            t0 = t0 - env.tau      # the thrust follows the command a lag later
             t0 = max(t0, earliest)
         seg = (t >= t0 - 1e-12)
         r = np.where(seg, np.interp(t - t0, tf, xs, left=prev, right=c.depth), r)
@@ -412,7 +428,8 @@ def make_preview(changes: list[Change], profile, plant, z0: float, duration: flo
         n = int(round(duration / profile.dt))
         zd = raw_at(changes, z0, np.arange(n) * profile.dt)
         return Preview(zd, zd.copy(), None)
-    p = plan(changes, profile, env, z0, duration, lead=settings(profile)["lead"])
+    st = settings(profile)
+    p = plan(changes, profile, env, z0, duration, lead=st["lead"], after_weight=st["after_weight"])
     return Preview(p.z_d, feed(profile, p.r, z0), p)
 
 
@@ -422,3 +439,22 @@ def profile_schedule(profile) -> list[Change] | None:
     if "schedule" not in s:
         return None
     return from_pairs(s["schedule"], f"{profile.name}: [preview] schedule")
+
+
+def cli_changes(schedule_file: str | None, setpoint: str | None, profile, preview: bool):
+    """The schedule a command line gives: --schedule FILE, else --setpoint pairs, else the profile's
+    [preview] schedule; None when none of them asks for this path (no --schedule, no --preview, no
+    profile schedule: the run is today's, unchanged)."""
+    from host.sim import parse_setpoint
+
+    if schedule_file:
+        if setpoint is not None:
+            raise ScheduleError("--schedule and --setpoint both given; give one of them")
+        return load_schedule(schedule_file)
+    if setpoint is None:
+        own = profile_schedule(profile)
+        if own is not None:
+            return own
+    if not preview:
+        return None
+    return from_pairs(parse_setpoint(setpoint if setpoint is not None else "0.65"))
