@@ -20,7 +20,9 @@ def add_sweep_parser(sub, func) -> None:
     g.add_argument("--seed", type=number(0, 2**63 - 1, integer=True), default=1, help="plant i is a function of (file, seed, i)")
     g.add_argument("--controllers", default="abc,abc-woc,pid,ardusub",
                    help="names sim --controller takes, comma separated; NAME@PROFILE uses another profile")
-    g.add_argument("--experiments", default="e1,e2", help="e1, e2, e3, e4, comma separated")
+    g.add_argument("--experiments", default="e1,e2", help="e1, e2, e3, e4, e5 (a scheduled dive), comma separated")
+    g.add_argument("--preview", action="store_true",
+                   help="every experiment's schedule known ahead: the preview generator's plan (docs/preview.md)")
     g.add_argument("--profile", default="paper", help="profile of bare controller names and of the feasibility band")
     g.add_argument("--law", default=None, metavar="PATH", help="a law file of your own: the bare names' profile flies it")
     g.add_argument("--chunk", type=number(1, 100_000, integer=True), default=100,
@@ -58,8 +60,22 @@ def build_spec(a):
             raise ProfileError(f"--law {a.law}: no law file there; give the path of a .py law module (docs/laws.md)")
         ref = f"{a.profile}|law={law.resolve()}"
     load_profile_ref(ref)
-    return SweepSpec(dist, a.seed, a.n, parse_controllers(a.controllers, ref), parse_experiments(a.experiments),
-                     profile=ref, chunk=a.chunk)
+    exps = parse_experiments(a.experiments)
+    preview = bool(getattr(a, "preview", False))
+    if preview:
+        import dataclasses
+
+        from host import preview as pv
+
+        exps = [dataclasses.replace(e, preview=True) for e in exps]
+        for _, _, r in parse_controllers(a.controllers, ref):    # a bad [preview] or schedule: one line, no output
+            prof = load_profile_ref(r)
+            env = pv.envelope(prof, dist.base)
+            for e in exps:
+                for z0 in e.z0s:
+                    pv.check(pv.from_pairs(e.schedule), prof, env, z0)
+    return SweepSpec(dist, a.seed, a.n, parse_controllers(a.controllers, ref), exps,
+                     profile=ref, chunk=a.chunk, preview=preview)
 
 
 def _remove_started(out: Path, fresh: bool) -> None:

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from host.experiments import E1_SCHEDULE, E2_SCHEDULE, E2_WINDOWS, E3_ERRORS, E4_DURATION_S, E4_SCENARIO, \
-    E4_SCHEDULE, WARMUP_S
+    E4_SCHEDULE, E5_DURATION_S, E5_SCHEDULE, WARMUP_S
 from host.sim import Schedule, setpoint_at
 
 from .batchctl import batch_controller
@@ -34,10 +34,16 @@ class Experiment:
     duration: float
     warmup: float = WARMUP_S
     scenario: object = None   # host.plant.Scenario in run time (E4), or None
+    preview: bool = False     # the schedule known ahead: the preview generator's plan (docs/preview.md)
 
     @property
     def deepest(self) -> float:
-        return max(d for _, d in self.schedule)
+        return max(x[1] for x in self.schedule)
+
+    @property
+    def planned(self) -> bool:
+        """Run through host.preview (known ahead, or a schedule with ramps): per-lane set-point inputs."""
+        return self.preview or any(len(x) > 2 for x in self.schedule)
 
 
 EXPERIMENTS = {
@@ -45,6 +51,7 @@ EXPERIMENTS = {
     "e2": Experiment("e2", (0.5,), E2_SCHEDULE, E2_DURATION_S),
     "e3": Experiment("e3", tuple(0.65 + e0 for e0 in E3_ERRORS), E1_SCHEDULE, E1_DURATION_S),
     "e4": Experiment("e4", (0.5,), E4_SCHEDULE, E4_DURATION_S, scenario=E4_SCENARIO),
+    "e5": Experiment("e5", (0.5,), E5_SCHEDULE, E5_DURATION_S),
 }
 
 
@@ -99,11 +106,13 @@ class LaneRecord:
                                pwm=self.neutral[lane] + u)
 
 
-def run_lanes(profile_dt: float, plants, noise, lane_noise, z0, groups, ex: Experiment) -> LaneRecord:
+def run_lanes(profile_dt: float, plants, noise, lane_noise, z0, groups, ex: Experiment, feed=None) -> LaneRecord:
     """Run experiment `ex` on every lane.
 
     plants[lane] (PlantParams), z0[lane] (m), noise (plants, draws) with lane_noise[lane] its row;
     groups: list of (controller object, lane slice), the slices covering the lanes in order.
+    feed: (z_d, commands) for a planned experiment (host.preview): the raw set-point (periods) that is
+    recorded and each lane's set-point input (lanes, periods); None: the schedule, as `simulate`.
     """
     dt = profile_dt
     n = int(round(ex.duration / dt))
@@ -137,8 +146,11 @@ def run_lanes(profile_dt: float, plants, noise, lane_noise, z0, groups, ex: Expe
             z_d = z0
         else:
             t = k * dt
-            zd = setpoint_at(ex.schedule, t)
-            z_d = np.full(lanes, zd)
+            if feed is None:
+                zd = setpoint_at(ex.schedule, t)
+                z_d = np.full(lanes, zd)
+            else:
+                zd, z_d = feed[0][k], feed[1][:, k]
             t_rec[k], zd_rec[k] = t, zd
             rec_z[:, k] = pb.z
             rec_zm[:, k] = z_meas

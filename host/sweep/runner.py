@@ -34,6 +34,7 @@ class SweepSpec:
     experiments: list[Experiment]
     profile: str = "paper"                    # --profile: feasibility band, bare controller names
     chunk: int = 100
+    preview: bool = False                     # --preview: every experiment's schedule known ahead
 
     def chunks(self) -> list[range]:
         return [range(a, min(a + self.chunk, self.n)) for a in range(0, self.n, self.chunk)]
@@ -45,6 +46,7 @@ class SweepSpec:
                 "profiles_sha256": {r: get_profile(r).sha256 for r in refs},
                 "base_plant_sha256": self.dist.base.raw and _sha(self.dist.base.raw),
                 "controllers": [c[0] for c in self.controllers], "profile": self.profile, "chunk": self.chunk,
+                **({"preview": True} if self.preview else {}),
                 "experiments": [{"name": e.name, "z0s": list(e.z0s), "schedule": [list(x) for x in e.schedule],
                                  "duration": e.duration, "warmup": e.warmup,
                                  **({} if e.scenario is None else {"scenario": vars(e.scenario)})}
@@ -68,14 +70,37 @@ def get_profile(ref: str):
     return _PROFILE_CACHE[ref]
 
 
-def get_controller(kind: str, ref: str):
-    """The controller object (built once per process: the C is compiled once and then loaded)."""
+def get_controller(kind: str, ref: str, env=None):
+    """The controller object (built once per process: the C is compiled once and then loaded); with a
+    preview envelope `env`, built for host.preview.preview_profile (the nominal inverse switched on)."""
     from host.controllers import make_controller
 
-    key = (kind, ref)
+    key = (kind, ref, env)
     if key not in _CTL_CACHE:
-        _CTL_CACHE[key] = make_controller(kind, get_profile(ref))
+        prof = get_profile(ref)
+        if env is not None:
+            from host.preview import preview_profile
+
+            prof = preview_profile(prof, env)
+        _CTL_CACHE[key] = make_controller(kind, prof)
     return _CTL_CACHE[key]
+
+
+def _feed(ex, ctls, meta, dist, n: int):
+    """(z_d, commands) of a planned experiment: each lane's plan from its controller's profile and the
+    distribution's base plant as the nominal model (the controller does not know the drawn plant)."""
+    from host import preview as pv
+
+    cache, rows = {}, []
+    for ci, _, z0 in meta:
+        key = (ci, z0)
+        if key not in cache:
+            prof = ctls[ci][2]
+            pre = pv.make_preview(pv.from_pairs(ex.schedule), prof, dist.base, z0, ex.duration, known=ex.preview,
+                                  env=pv.envelope(prof, dist.base))
+            cache[key] = pre
+        rows.append(cache[key].command[:n])
+    return cache[(meta[0][0], meta[0][2])].z_d[:n], np.array(rows)
 
 
 def plant_columns(dist: Distribution, data: dict) -> dict:
@@ -105,7 +130,13 @@ def run_chunk(spec: SweepSpec, cid: int) -> dict:
         for ex in spec.experiments:  # a plant that changes under way (E4) is feasible if it stays holdable
             if ex.scenario is not None:
                 plants_out[-1][f"feasibility_{ex.name}"] = feasibility_under(p, band, ex.scenario)[0]
-    ctls = [(key, get_controller(kind, ref), get_profile(ref)) for key, kind, ref in spec.controllers]
+    if spec.preview:
+        from host.preview import envelope
+
+        ctls = [(key, get_controller(kind, ref, envelope(get_profile(ref), spec.dist.base)), get_profile(ref))
+                for key, kind, ref in spec.controllers]
+    else:
+        ctls = [(key, get_controller(kind, ref), get_profile(ref)) for key, kind, ref in spec.controllers]
     rows, records = [], []
     by_dt: dict[float, list[int]] = {}
     for ci, (_, _, prof) in enumerate(ctls):
@@ -125,7 +156,8 @@ def run_chunk(spec: SweepSpec, cid: int) -> dict:
                         z0s.append(z0)
                         meta.append((ci, pi, z0))
                 groups.append((ctls[ci][1], slice(start, len(lanes))))
-            rec = run_lanes(dt, lanes, noise, lane_noise, z0s, groups, ex)
+            feed = _feed(ex, ctls, meta, spec.dist, int(round(ex.duration / dt))) if ex.planned else None
+            rec = run_lanes(dt, lanes, noise, lane_noise, z0s, groups, ex, feed)
             for lane, (ci, pi, z0) in enumerate(meta):
                 prof = ctls[ci][2]
                 band_pwm = (rec.neutral[lane] + prof.u_cl, rec.neutral[lane] + prof.u_cr)
