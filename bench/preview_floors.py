@@ -1,19 +1,18 @@
 """Oracle floors of E2 on a plant (default: the default plant, paper_vehicle) and the preview's ratio to them.
 
-    .venv/bin/python bench/preview_floors.py [--plant paper_vehicle] [--profile paper] [--windows T1,T2,T3,all]
+    .venv/bin/python bench/preview_floors.py [--plant paper_vehicle] [--profile paper] [--windows all,T1]
 
-The floor of a window is the least RMSE of the metric (measured depth - raw set-point at the 2 Hz
-telemetry samples of the window, host/metrics.py) that any command sequence inside the profile's PWM
-band can give when the whole schedule, the plant and its disturbance are known ahead (the oracle).
-It is found by direct multiple shooting on host.plant's own equations (the same RK4 with the same
-substeps, slopes and disturbance of the plant's seed; scipy.optimize.least_squares with a sparse
-Jacobian: the states at every control period and the commands are the unknowns, the shooting defects
-weighted residuals), started from the PID's run with the preview; the optimum is then replayed open
-loop through host.sim.simulate (the real Plant, its sensor model and noise) and that replay's RMSE is
-the figure printed.  Each window is its own optimum (the horizon from t = 0 to its end), as is "all".
-Then E2 with the schedule known (host.preview) for the PID and the extended ABC (profile robust),
-each window's RMSE and its ratio to the floor.  No warm-up: the oracle starts at rest at 0.5 m; the
-laws' runs have the experiments' 120 s warm-up.  Takes minutes (four solves of up to 5,340 periods).
+The oracle knows everything ahead: the schedule, the plant, its disturbance, slope variation and the
+sensor's noise sequence (the plant's seed).  Its floor is the least RMSE of the metric (measured depth -
+raw set-point at the 2 Hz telemetry samples, host/metrics.py) over command sequences inside the
+profile's PWM band.  Found by direct multiple shooting on host.plant's own equations (its RK4 with its
+substeps; the slopes and the disturbance at every stage time from the plant's seed), CasADi + IPOPT,
+the dead-zone edges and |w| rounded over 0.5 µs / 1 mm/s for the solver's derivatives, started from
+the PID's run with the preview; every optimum is then replayed open loop through host.sim.simulate
+(the real Plant, dead-zone, sensor and noise) and the replay's figure is the one printed.  "all" is
+the whole-run optimum (its T1-T3 are the windows of that one run); a window's own optimum (--windows
+T1) can also pre-position for it alone.  No warm-up: the oracle starts at rest at 0.5 m; the laws'
+runs (E2 with the schedule known, host.preview) have the experiments' 120 s warm-up.  Minutes.
 """
 from __future__ import annotations
 
@@ -24,8 +23,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -38,9 +35,7 @@ from host.plant import Plant, load_plant  # noqa: E402
 from host.sim import setpoint_at, simulate  # noqa: E402
 
 WINDOWS = {"T1": E2_WINDOWS[0][:2], "T2": E2_WINDOWS[1][:2], "T3": E2_WINDOWS[2][:2], "all": (0.0, 267.0)}
-DEFECT_WEIGHT = 1e2
-XSCALE = 1.0
-VERB = 1
+SMOOTH = 0.5
 
 
 class OpenLoop:
@@ -59,38 +54,57 @@ class OpenLoop:
         return k + 1, StepOut(0, 0, 0, 0, 0, u, u, self.neutral + u, 0, 0, z_meas, z_d)
 
 
-def dynamics(pl: Plant, t, z, w, v, u):
-    """host.plant.Plant._deriv on arrays (below the surface; the runs here stay deep)."""
+def stage_params(pl: Plant, tk: np.ndarray, dt: float) -> np.ndarray:
+    """(9 x substeps, intervals): the slopes g_l, g_r and the disturbance at each RK4 stage time
+    (t, t + h/2, t + h of every substep) of every control period, as host.plant computes them."""
     p = pl.p
-    wv = 2.0 * math.pi / p.gain_period
-    g_l = p.g_l * (1.0 + p.gain_var * np.sin(wv * t + pl._phase_l))
-    g_r = p.g_r * (1.0 + p.gain_var * np.sin(wv * t + pl._phase_r))
-    thrust = np.where(v > p.u_r, g_r * (v - p.u_r), np.where(v < p.u_l, g_l * (v - p.u_l), 0.0))
-    dist = p.dist * np.sin(2.0 * math.pi * t / p.dist_period + pl._phase_d)
-    f = thrust - p.d_lin * w - p.d_quad * w * np.abs(w) - p.buoyancy + dist
-    return w, f / (p.mass + p.added_mass), (u - v) / p.tau
-
-
-def shoot(pl: Plant, t0, x, u, dt):
-    """One control period of RK4 from every node at once (substeps as host.plant)."""
-    n = pl.p.substeps
+    n = p.substeps
     h = dt / n
-    z, w, v = x
-    t = t0.copy()
-    for _ in range(n):
-        k1 = dynamics(pl, t, z, w, v, u)
-        k2 = dynamics(pl, t + h / 2, z + h / 2 * k1[0], w + h / 2 * k1[1], v + h / 2 * k1[2], u)
-        k3 = dynamics(pl, t + h / 2, z + h / 2 * k2[0], w + h / 2 * k2[1], v + h / 2 * k2[2], u)
-        k4 = dynamics(pl, t + h, z + h * k3[0], w + h * k3[1], v + h * k3[2], u)
-        z = z + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        w = w + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        v = v + h / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        t = t + h
-    return z, w, v
+    wv = 2.0 * math.pi / p.gain_period
+    rows = []
+    for j in range(n):
+        for off in (0.0, 0.5 * h, h):
+            t = tk + j * h + off
+            rows += [p.g_l * (1.0 + p.gain_var * np.sin(wv * t + pl._phase_l)),
+                     p.g_r * (1.0 + p.gain_var * np.sin(wv * t + pl._phase_r)),
+                     p.dist * np.sin(2.0 * math.pi * t / p.dist_period + pl._phase_d)]
+    return np.array(rows)
 
 
-def solve(plant, prof, window, init_run, noise, max_nfev):
-    """The oracle optimum for one window: (u sequence, the solver's RMSE)."""
+def interval_function(plant, dt: float):
+    """One control period of host.plant's RK4 (its substeps) as a CasADi function of the state, the
+    command and the stage parameters; the dead-zone edges and |w| rounded over SMOOTH µs / 1 mm/s
+    so that the solver has derivatives (the replay has the plant's own)."""
+    import casadi as ca
+
+    p = plant
+    x, u, par = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("par", 9 * p.substeps)
+    sm = SMOOTH
+
+    def f(z, w, v, gl, gr, d):
+        thrust = gr * sm * ca.log1p(ca.exp((v - p.u_r) / sm)) - gl * sm * ca.log1p(ca.exp((p.u_l - v) / sm))
+        force = thrust - p.d_lin * w - p.d_quad * w * ca.sqrt(w * w + 1e-6) - p.buoyancy + d
+        return ca.vertcat(w, force / (p.mass + p.added_mass), (u - v) / p.tau)
+
+    h = dt / p.substeps
+    y = x
+    for j in range(p.substeps):
+        q = [par[9 * j + 3 * s: 9 * j + 3 * s + 3] for s in range(3)]
+        k1 = f(y[0], y[1], y[2], *ca.vertsplit(q[0]))
+        m = y + h / 2 * k1
+        k2 = f(m[0], m[1], m[2], *ca.vertsplit(q[1]))
+        m = y + h / 2 * k2
+        k3 = f(m[0], m[1], m[2], *ca.vertsplit(q[1]))
+        m = y + h * k3
+        k4 = f(m[0], m[1], m[2], *ca.vertsplit(q[2]))
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("F", [x, u, par], [y])
+
+
+def solve(plant, prof, window, init_run, noise, max_iter):
+    """The oracle optimum for one window (direct multiple shooting, CasADi + IPOPT): (u, solver RMSE)."""
+    import casadi as ca
+
     a, b = WINDOWS[window]
     dt = prof.dt
     n = int(round(b / dt)) + 1
@@ -98,56 +112,45 @@ def solve(plant, prof, window, init_run, noise, max_nfev):
     tk = np.arange(n) * dt
     idx = telemetry_indices(tk, a, b)
     zd = np.array([setpoint_at(E2_SCHEDULE, t) for t in tk])
-    x0 = np.stack([init_run["z"][:n], init_run["w"][:n], init_run["v"][:n]])
-    u0 = init_run["u"][:n]
-
-    def unpack(y):
-        return y[:3 * n].reshape(3, n), y[3 * n:]
-
-    def resid(y):
-        x, u = unpack(y)
-        nz, nw, nv = shoot(pl, tk[:-1], x[:, :-1], u[:-1], dt)
-        d = np.concatenate([[x[0, 0] - 0.5, x[1, 0], x[2, 0]],
-                            (x[0, 1:] - nz) * 10.0, x[1, 1:] - nw, (x[2, 1:] - nv) * 1e-3]) * DEFECT_WEIGHT
-        e = (x[0, idx] + noise[idx] - zd[idx]) / math.sqrt(len(idx))
-        return np.concatenate([d, e])
-
-    m = 3 + 3 * (n - 1) + len(idx)
-    S = lil_matrix((m, 4 * n), dtype=np.int8)
-    for s in range(3):
-        S[s, s * n] = 1
-    for k in range(n - 1):
-        for s in range(3):
-            row = 3 + s * (n - 1) + k
-            for q in range(3):
-                S[row, q * n + k] = 1
-            S[row, s * n + k + 1] = 1
-            S[row, 3 * n + k] = 1
-    for j, i in enumerate(idx):
-        S[3 + 3 * (n - 1) + j, i] = 1
-    lo = np.concatenate([np.full(3 * n, -np.inf), np.full(n, prof.u_cl)])
-    hi = np.concatenate([np.full(3 * n, np.inf), np.full(n, prof.u_cr)])
-    y0 = np.clip(np.concatenate([x0.ravel(), u0]), lo + 1e-9, hi - 1e-9)
-    sol = least_squares(resid, y0, jac_sparsity=S.tocsr(), bounds=(lo, hi), method="trf", x_scale=XSCALE, verbose=VERB,
-                        max_nfev=max_nfev, tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 20000}, xtol=1e-15, ftol=1e-12, gtol=1e-10)
-    x, u = unpack(sol.x)
-    print(f"  {window}: least_squares {sol.nfev} evaluations, status {sol.status} ({sol.message})", flush=True)
-    e = x[0, idx] + noise[idx] - zd[idx]
-    return u, float(np.sqrt(np.mean(e ** 2)))
+    F = interval_function(plant, dt).map(n - 1)
+    P = stage_params(pl, tk[:-1], dt)
+    opti = ca.Opti()
+    X = opti.variable(3, n)
+    U = opti.variable(1, n)
+    opti.subject_to(X[:, 0] == np.array([0.5, 0.0, 0.0]))
+    opti.subject_to(X[:, 1:] == F(X[:, :-1], U[:, :-1], P))
+    opti.subject_to(opti.bounded(prof.u_cl, U, prof.u_cr))
+    e = X[0, idx.tolist()] + (noise[idx] - zd[idx]).reshape(1, -1)
+    opti.minimize(ca.sumsqr(e) / len(idx))
+    opti.set_initial(X, np.stack([init_run["z"][:n], init_run["w"][:n], init_run["v"][:n]]))
+    opti.set_initial(U, np.clip(init_run["u"][:n], prof.u_cl, prof.u_cr).reshape(1, -1))
+    opti.solver("ipopt", {"print_time": False}, {"max_iter": max_iter, "print_level": 0, "tol": 1e-10,
+                                                 "acceptable_tol": 1e-8})
+    try:
+        sol = opti.solve()
+        u, x = np.asarray(sol.value(U)).ravel(), np.asarray(sol.value(X))
+        status = "solved"
+    except RuntimeError:       # not converged in max_iter: the iterate is still a command sequence
+        u, x = np.asarray(opti.debug.value(U)).ravel(), np.asarray(opti.debug.value(X))
+        status = "not converged (max_iter)"
+    print(f"  {window}: IPOPT {status}", flush=True)
+    ee = x[0, idx] + noise[idx] - zd[idx]
+    return u, float(np.sqrt(np.mean(ee ** 2)))
 
 
-def replay(plant, prof, u, window) -> float:
-    a, b = WINDOWS[window]
+def replay(plant, prof, u) -> dict:
+    """The command sequence played open loop through host.sim.simulate (the real Plant, sensor and noise):
+    the metric of every window of that one run."""
     r = simulate(prof, plant, OpenLoop(u, prof.neutral_us), 0.5, E2_SCHEDULE, 267.0)
-    return window_metrics(r, a, b)["rmse_m"]
+    return {w: window_metrics(r, a, b)["rmse_m"] for w, (a, b) in WINDOWS.items()}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--plant", default="paper_vehicle")
     ap.add_argument("--profile", default="paper", help="the PWM band (and the PID)")
-    ap.add_argument("--windows", default="T1,T2,T3,all")
-    ap.add_argument("--max-nfev", type=int, default=60)
+    ap.add_argument("--windows", default="all", help="whose optimum to solve: all (the whole run), T1, T2, T3")
+    ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iterations per solve")
     a = ap.parse_args()
     plant, prof = load_plant(a.plant), load_profile(a.profile)
     # the laws with the schedule known (E2, 120 s warm-up, as `experiments --preview`)
@@ -181,16 +184,22 @@ def main() -> int:
     floors = {}
     for w in [x.strip() for x in a.windows.split(",")]:
         t0 = time.time()
-        u, fig = solve(plant, prof, w, rec, noise, a.max_nfev)
-        floors[w] = (fig, replay(plant, prof, u, w))
-        print(f"{w}: solver {fig * 100:.2f} cm, replayed open loop through host.plant {floors[w][1] * 100:.2f} cm "
-              f"({time.time() - t0:.0f} s)", flush=True)
+        u, fig = solve(plant, prof, w, rec, noise, a.max_iter)
+        floors[w] = replay(plant, prof, np.concatenate([u, np.full(max(0, n - len(u)), u[-1])]))
+        print(f"{w} optimum: solver {fig * 100:.2f} cm, replayed open loop through host.plant "
+              f"{floors[w][w] * 100:.2f} cm; its windows " + ", ".join(f"{k} {v * 100:.2f}" for k, v in floors[w].items())
+              + f" cm ({time.time() - t0:.0f} s)", flush=True)
     print()
-    print("| window | oracle floor cm (replayed) | " + " | ".join(f"{k} known cm | ratio" for k in laws) + " |")
-    print("|---|---|" + "---|---|" * len(laws))
-    for w, (_, rep) in floors.items():
-        print(f"| {w} | {rep * 100:.2f} | " + " | ".join(f"{laws[k][w] * 100:.2f} | {laws[k][w] / rep:.2f}"
-                                                        for k in laws) + " |")
+    print("The floor of each window: the whole-run optimum's figure in it (\"of all\"), and the window's own optimum "
+          "where it was solved (\"own\").")
+    print("| window | oracle floor cm (of all) | own optimum cm | " + " | ".join(f"{k} known cm | ratio to floor" for k in laws) + " |")
+    print("|---|---|---|" + "---|---|" * len(laws))
+    for w in WINDOWS:
+        ref = floors.get("all", floors.get(w, {})).get(w)
+        own = floors[w][w] if w in floors else None
+        cells = " | ".join(f"{laws[k][w] * 100:.2f} | " + (f"{laws[k][w] / ref:.2f}" if ref else "–") for k in laws)
+        print(f"| {w} | " + (f"{ref * 100:.2f}" if ref else "–") + " | " + (f"{own * 100:.2f}" if own else "–")
+              + f" | {cells} |")
     return 0
 
 
