@@ -84,3 +84,37 @@ def test_sweep_equals_sim_e4(chunk_e4, key):
                 assert got[win][k] == m[k], (win, k)
             else:
                 assert abs(got[win][k] - m[k]) <= 1e-9 * max(1.0, abs(m[k])), (win, k)
+
+
+P_KINDS = ("pid", "abc@robust")
+
+
+@pytest.fixture(scope="module")
+def chunk_preview(default_dist):
+    import dataclasses
+
+    spec = SweepSpec(default_dist, 11, 1, [("pid", "pid", "paper"), ("abc@robust", "abc", "robust")],
+                     [dataclasses.replace(EXPERIMENTS[e], preview=True) for e in ("e2", "e5")], chunk=1, preview=True)
+    return spec, run_chunk(spec, 0)
+
+
+@pytest.mark.parametrize("key", P_KINDS)
+def test_sweep_equals_sim_preview(chunk_preview, key):
+    """sweep --preview: a lane is simulate with the same plan (built on the distribution's base plant)."""
+    from host import preview as pv
+    from host.experiments import E5_DURATION_S
+
+    spec, res = chunk_preview
+    kind, _, ref = key.partition("@")
+    prof = load_profile(ref or "paper")
+    plant = spec.dist.plant(spec.seed, 0)
+    env = pv.envelope(prof, spec.dist.base)
+    for ex, dur, known in ((EXPERIMENTS["e2"], 267.0, True), (EXPERIMENTS["e5"], E5_DURATION_S, True)):
+        pre = pv.make_preview(pv.from_pairs(ex.schedule), prof, spec.dist.base, 0.5, dur, known=known, env=env)
+        r = simulate(pv.preview_profile(prof, env), plant, kind, 0.5, ex.schedule, dur, warmup=WARMUP_S, preview=pre)
+        got = _rows(res, 0, key, ex.name)
+        if ex.name == "e2":
+            for k, (a, b, f) in enumerate(E2_WINDOWS):
+                assert abs(got[f"T{k + 1}"]["rmse_m"] - window_metrics(r, a, b, f)["rmse_m"]) <= 1e-9
+        else:
+            assert abs(got["all"]["rmse_m"] - window_metrics(r, 0.0, dur, 0.5)["rmse_m"]) <= 1e-9
