@@ -101,8 +101,22 @@ def interval_function(plant, dt: float):
     return ca.Function("F", [x, u, par], [y])
 
 
-def solve(plant, prof, window, init_run, noise, max_iter):
-    """The oracle optimum for one window (direct multiple shooting, CasADi + IPOPT): (u, solver RMSE)."""
+def solve(plant, prof, window, init_run, noise, max_iter, smooth=(0.5, 0.05)):
+    """The oracle optimum for one window (direct multiple shooting, CasADi + IPOPT), the dead-zone's
+    rounding taken down through `smooth` (each solve started from the one before): (u, the solver's
+    RMSE of every window)."""
+    global SMOOTH
+    run = dict(init_run)
+    for sm in smooth:
+        SMOOTH = sm
+        u, x, figs = _solve_once(plant, prof, window, run, noise, max_iter)
+        print(f"  {window}: rounding {sm:g} µs: solver " + ", ".join(f"{k} {v * 100:.2f}" for k, v in figs.items())
+              + " cm", flush=True)
+        run = {"z": x[0], "w": x[1], "v": x[2], "u": u}
+    return u, figs
+
+
+def _solve_once(plant, prof, window, init_run, noise, max_iter):
     import casadi as ca
 
     a, b = WINDOWS[window]
@@ -134,8 +148,12 @@ def solve(plant, prof, window, init_run, noise, max_iter):
         u, x = np.asarray(opti.debug.value(U)).ravel(), np.asarray(opti.debug.value(X))
         status = "not converged (max_iter)"
     print(f"  {window}: IPOPT {status}", flush=True)
-    ee = x[0, idx] + noise[idx] - zd[idx]
-    return u, float(np.sqrt(np.mean(ee ** 2)))
+    figs = {}
+    for w, (wa, wb) in WINDOWS.items():
+        if wb <= b + 1e-9:
+            j = telemetry_indices(tk, wa, wb)
+            figs[w] = float(np.sqrt(np.mean((x[0, j] + noise[j] - zd[j]) ** 2)))
+    return u, x, figs
 
 
 def replay(plant, prof, u) -> dict:
@@ -151,6 +169,7 @@ def main() -> int:
     ap.add_argument("--profile", default="paper", help="the PWM band (and the PID)")
     ap.add_argument("--windows", default="all", help="whose optimum to solve: all (the whole run), T1, T2, T3")
     ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iterations per solve")
+    ap.add_argument("--smooth", default="0.5,0.05", help="the dead-zone edges' rounding (µs), solve after solve")
     a = ap.parse_args()
     plant, prof = load_plant(a.plant), load_profile(a.profile)
     # the laws with the schedule known (E2, 120 s warm-up, as `experiments --preview`)
@@ -184,22 +203,25 @@ def main() -> int:
     floors = {}
     for w in [x.strip() for x in a.windows.split(",")]:
         t0 = time.time()
-        u, fig = solve(plant, prof, w, rec, noise, a.max_iter)
-        floors[w] = replay(plant, prof, np.concatenate([u, np.full(max(0, n - len(u)), u[-1])]))
-        print(f"{w} optimum: solver {fig * 100:.2f} cm, replayed open loop through host.plant "
-              f"{floors[w][w] * 100:.2f} cm; its windows " + ", ".join(f"{k} {v * 100:.2f}" for k, v in floors[w].items())
-              + f" cm ({time.time() - t0:.0f} s)", flush=True)
+        u, figs = solve(plant, prof, w, rec, noise, a.max_iter, tuple(float(x) for x in a.smooth.split(",")))
+        floors[w] = (figs, replay(plant, prof, np.concatenate([u, np.full(max(0, n - len(u)), u[-1])])))
+        print(f"{w} optimum, replayed open loop through host.plant: " + ", ".join(
+            f"{k} {v * 100:.2f}" for k, v in floors[w][1].items()) + f" cm ({time.time() - t0:.0f} s)", flush=True)
     print()
-    print("The floor of each window: the whole-run optimum's figure in it (\"of all\"), and the window's own optimum "
-          "where it was solved (\"own\").")
-    print("| window | oracle floor cm (of all) | own optimum cm | " + " | ".join(f"{k} known cm | ratio to floor" for k in laws) + " |")
-    print("|---|---|---|" + "---|---|" * len(laws))
+    print("Each window of the optimum solved for --windows (\"all\": the whole run's), as the solver computes it "
+          "and as its open-loop replay through host.plant measures it; the laws' E2 with the schedule known, and "
+          "their ratios to the solver's and to the replay's figure.")
+    print("| window | oracle (solver) cm | oracle (replay) cm | " + " | ".join(
+        f"{k} known cm | ratio (solver) | ratio (replay)" for k in laws) + " |")
+    print("|---|---|---|" + "---|---|---|" * len(laws))
+    key = "all" if "all" in floors else next(iter(floors))
+    figs, rep = floors[key]
     for w in WINDOWS:
-        ref = floors.get("all", floors.get(w, {})).get(w)
-        own = floors[w][w] if w in floors else None
-        cells = " | ".join(f"{laws[k][w] * 100:.2f} | " + (f"{laws[k][w] / ref:.2f}" if ref else "–") for k in laws)
-        print(f"| {w} | " + (f"{ref * 100:.2f}" if ref else "–") + " | " + (f"{own * 100:.2f}" if own else "–")
-              + f" | {cells} |")
+        if w not in figs:
+            continue
+        cells = " | ".join(f"{laws[k][w] * 100:.2f} | {laws[k][w] / figs[w]:.2f} | {laws[k][w] / rep[w]:.2f}"
+                           for k in laws)
+        print(f"| {w} | {figs[w] * 100:.2f} | {rep[w] * 100:.2f} | {cells} |")
     return 0
 
 

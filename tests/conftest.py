@@ -35,6 +35,7 @@ SLOW = (
     "tests/host/test_experiments.py",               # E1-E3 on three controllers (module fixture)
     "tests/host/test_cli_json.py",                  # every command end to end, a cross-built ELF
     "tests/sweep/test_sweep_equals_sim.py",         # sweeps against the simulator
+    "tests/host/test_preview.py::test_e2_known_ahead_pid",   # E2 twice, 267 s each with a 120 s warm-up
     "tests/sweep/test_executors.py",                # worker processes, a Dask cluster
     "tests/sweep/test_cli_sweep.py::test_sweep_command_and_write_plant",
     "tests/telemetry/test_ground_stations.py",      # MAVProxy, the QGroundControl start-up sequence
