@@ -124,15 +124,20 @@ def cmd_experiments(a) -> int:
     if a.controller == "c":
         ctls = {"abc": make_controller("c", prof), "abc-woc": make_controller("c-woc", prof)}
         note = "generated fixed-point C (host build) for ABC; PID and ArduSub in Python"
-    pctls = None
+    pctls, own = None, None
+    if a.schedule and not a.preview:
+        raise ValueError("--schedule needs --preview here (the schedule is flown both ways, known and not)")
     if a.preview:
         from host import preview as pv
 
-        pprof = pv.preview_profile(prof, pv.envelope(prof, plant))   # a bad [preview]: one line before any run
+        env = pv.envelope(prof, plant)
+        pprof = pv.preview_profile(prof, env)   # a bad [preview] or schedule: one line before any run
+        if a.schedule:
+            own = pv.check(pv.load_schedule(a.schedule), prof, env)
         if a.controller == "c":
             pctls = {"abc": make_controller("c", pprof)}
     metrics, runs = run_all(prof, plant, controllers=ctls, warmup=WARMUP_S if a.warmup is None else a.warmup,
-                            preview=a.preview, preview_controllers=pctls)
+                            preview=a.preview, preview_controllers=pctls, schedule=own)
     rep = write_outputs(out, metrics, runs, prof, plant, controller_note=note)
     print(f"report: {rep}", file=sys.stderr)
     print(str(rep))
@@ -354,6 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--preview", action="store_true",
                    help="also E2 with its schedule known ahead and E5 (a scheduled dive of steps and ramps) both ways "
                         "(docs/preview.md)")
+    e.add_argument("--schedule", default=None, metavar="FILE",
+                   help="with --preview: one more experiment, this schedule ([[change]] tables) both ways")
     e.set_defaults(func=cmd_experiments)
 
     g = sub.add_parser("generate", help="render the controller into C (fixed point, or float32 with --numeric f32)",

@@ -12,6 +12,7 @@ Every run starts after a WARMUP_S depth hold at z(0) (docs/model.md, "Initial es
 from __future__ import annotations
 
 import csv
+import math
 import json
 import sys
 from pathlib import Path
@@ -67,7 +68,8 @@ def _progress(label: str, i: int, n: int) -> None:
 
 
 def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | None = None,
-            warmup: float = WARMUP_S, quiet: bool = False, preview: bool = False, preview_controllers=None):
+            warmup: float = WARMUP_S, quiet: bool = False, preview: bool = False, preview_controllers=None,
+            schedule=None):
     """Run E1-E4; return (metrics dict, runs dict).
 
     `controllers` maps roles to controller names, e.g. {"abc": "abc", "abc-woc": "abc-woc",
@@ -75,7 +77,8 @@ def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | 
     `preview`: also E2 with the schedule known ahead ("E2_preview") and E5, the scheduled dive, both
     ways ("E5": not known, "E5_preview": known); the plan uses `plant` as the nominal model
     (host/preview.py); `preview_controllers` overrides roles for the known-ahead runs (controller
-    objects built for host.preview.preview_profile).
+    objects built for host.preview.preview_profile).  `schedule` (host.preview changes, --schedule): one
+    more experiment "S" (not known) / "S_preview" (known) from its first depth, to 60 s after its end.
     """
     c = {"abc": "abc", "abc-woc": "abc-woc", "pid": "pid", "ardusub": "ardusub", "ardusub-default": "ardusub-stock"}
     c.update(controllers or {})
@@ -114,24 +117,30 @@ def run_all(profile: Profile, plant: PlantParams, controllers: dict[str, str] | 
             m["deadzone_samples"] = in_deadzone_count(r, profile.u_l, profile.u_r)
             metrics["E3"][label] = {"ABC_wic": {"all": m, "last20s_max_abs_error_m": last_max_abs_error(r)}}
     if preview:
-        _run_preview(profile, plant, c, warmup, quiet, preview_controllers or {}, metrics, runs)
+        _run_preview(profile, plant, c, warmup, quiet, preview_controllers or {}, metrics, runs, schedule)
     if not quiet:
         sys.stderr.write("\n")
     return metrics, runs
 
 
-def e5_metrics(r) -> dict:
-    """E5's metrics: the whole run ("all": RMSE, max |e| over the 2 Hz samples)."""
+def schedule_duration(changes) -> float:
+    """A run for a schedule of one's own (--schedule): to the last change's end, then 60 s of hold."""
+    last = changes[-1]
+    return float(math.ceil(last.t + last.ramp + 60.0))
+
+
+def e5_metrics(r, duration: float = E5_DURATION_S) -> dict:
+    """E5's metrics (and a --schedule run's): the whole run ("all": RMSE, max |e| over the 2 Hz samples)."""
     from .metrics import telemetry_indices
 
-    m = window_metrics(r, 0.0, E5_DURATION_S)
-    idx = telemetry_indices(r.t, 0.0, E5_DURATION_S)
+    m = window_metrics(r, 0.0, duration)
+    idx = telemetry_indices(r.t, 0.0, duration)
     m["max_abs_error_m"] = float(abs(r.z_meas[idx] - r.z_d[idx]).max())
     return {"all": m}
 
 
-def _run_preview(profile, plant, c, warmup, quiet, pctl, metrics, runs) -> None:
-    """E2 with its schedule known ahead, and E5 (steps and ramps) both ways."""
+def _run_preview(profile, plant, c, warmup, quiet, pctl, metrics, runs, own=None) -> None:
+    """E2 with its schedule known ahead, E5 (steps and ramps) both ways, and `own` (--schedule) both ways."""
     from . import preview as pv
 
     env = pv.envelope(profile, plant)
@@ -142,11 +151,15 @@ def _run_preview(profile, plant, c, warmup, quiet, pctl, metrics, runs) -> None:
         jobs.append(("E2_preview", label, pctl.get(role, c[role]), e2, 267.0, True))
         jobs.append(("E5", label, c[role], e5, E5_DURATION_S, False))
         jobs.append(("E5_preview", label, pctl.get(role, c[role]), e5, E5_DURATION_S, True))
+        if own:
+            jobs.append(("S", label, c[role], own, schedule_duration(own), False))
+            jobs.append(("S_preview", label, pctl.get(role, c[role]), own, schedule_duration(own), True))
     for i, (exp, label, ctl, ch, dur, known) in enumerate(jobs):
         if not quiet:
             _progress(f"{exp} {label}", i + 1, len(jobs))
-        pre = pv.make_preview(ch, profile, plant, 0.5, dur, known=known, env=env)
-        r = simulate(pprof if known else profile, plant, ctl, 0.5, E2_SCHEDULE, dur, warmup=warmup, preview=pre)
+        z0 = ch[0].depth if exp.startswith("S") else 0.5
+        pre = pv.make_preview(ch, profile, plant, z0, dur, known=known, env=env)
+        r = simulate(pprof if known else profile, plant, ctl, z0, E2_SCHEDULE, dur, warmup=warmup, preview=pre)
         r.meta["plan_starts"] = pre.plan.starts if pre.plan else None
         runs[(exp, label)] = r
         if exp == "E2_preview":
@@ -154,7 +167,7 @@ def _run_preview(profile, plant, c, warmup, quiet, pctl, metrics, runs) -> None:
             m2["all"] = window_metrics(r, 0.0, dur)
             metrics.setdefault(exp, {})[label] = m2
         else:
-            metrics.setdefault(exp, {})[label] = e5_metrics(r)
+            metrics.setdefault(exp, {})[label] = e5_metrics(r, dur)
 
 
 def read_paper_tables(path: Path = PAPER_TABLES) -> list[dict]:
@@ -223,12 +236,15 @@ def report_md(metrics: dict, profile: Profile, plant: PlantParams, controller_no
             old_s = " / ".join(f"{o[w]['rmse_m'] * 100:.2f}" for w in ("T1", "T2", "T3", "all")) if o else "–"
             L.append(f"| {lab} | " + " | ".join(f"{m2[w]['rmse_m'] * 100:.2f}" for w in ("T1", "T2", "T3", "all"))
                      + f" | {old_s} | {m2['all']['pwm_min_us']:.1f}–{m2['all']['pwm_max_us']:.1f} |")
-    if metrics.get("E5"):
-        L += ["", "## E5: a scheduled dive, steps and ramps (not in the paper; host/experiments.py E5_SCHEDULE)", "",
+    for key, title in (("E5", "E5: a scheduled dive, steps and ramps (not in the paper; host/experiments.py E5_SCHEDULE)"),
+                       ("S", "S: the schedule of --schedule, from its first depth")):
+        if not metrics.get(key):
+            continue
+        L += ["", f"## {title}", "",
               "| controller | RMSE not known cm | max abs(e) not known cm | RMSE known cm | max abs(e) known cm |",
               "|---|---|---|---|---|"]
-        for lab, m5 in metrics["E5"].items():
-            k5 = metrics.get("E5_preview", {}).get(lab)
+        for lab, m5 in metrics[key].items():
+            k5 = metrics.get(f"{key}_preview", {}).get(lab)
             L.append(f"| {lab} | {m5['all']['rmse_m'] * 100:.2f} | {m5['all']['max_abs_error_m'] * 100:.2f} | "
                      + (f"{k5['all']['rmse_m'] * 100:.2f} | {k5['all']['max_abs_error_m'] * 100:.2f} |" if k5 else "– | – |"))
     L += ["", "## The paper's qualitative claims, checked on these runs and on the paper's own tables", "",
@@ -292,7 +308,7 @@ def write_outputs(out: Path, metrics: dict, runs: dict, profile: Profile, plant:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True) + "\n")
     for (exp, label), r in runs.items():
         r.write_csv(out / f"{exp.lower()}_{label.replace('.', 'p').replace('-', 'm')}.csv")
-    for exp in [e for e in ("E1", "E2", "E3", "E4", "E2_preview", "E5", "E5_preview") if any(k[0] == e for k in runs)]:
+    for exp in [e for e in ("E1", "E2", "E3", "E4", "E2_preview", "E5", "E5_preview", "S", "S_preview") if any(k[0] == e for k in runs)]:
         plot_experiment({lab: r for (e, lab), r in runs.items() if e == exp}, profile, out / f"{exp.lower()}.png",
                         title=f"{exp} ({controller_note})")
     rep = out / "report.md"

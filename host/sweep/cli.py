@@ -21,6 +21,8 @@ def add_sweep_parser(sub, func) -> None:
     g.add_argument("--controllers", default="abc,abc-woc,pid,ardusub",
                    help="names sim --controller takes, comma separated; NAME@PROFILE uses another profile")
     g.add_argument("--experiments", default="e1,e2", help="e1, e2, e3, e4, e5 (a scheduled dive), comma separated")
+    g.add_argument("--schedule", default=None, metavar="FILE",
+                   help="one more experiment, 'schedule': this schedule ([[change]] tables) from its first depth")
     g.add_argument("--preview", action="store_true",
                    help="every experiment's schedule known ahead: the preview generator's plan (docs/preview.md)")
     g.add_argument("--profile", default="paper", help="profile of bare controller names and of the feasibility band")
@@ -61,19 +63,30 @@ def build_spec(a):
         ref = f"{a.profile}|law={law.resolve()}"
     load_profile_ref(ref)
     exps = parse_experiments(a.experiments)
+    if getattr(a, "schedule", None):
+        from host import preview as pv
+        from host.experiments import schedule_duration
+
+        from .engine import Experiment
+
+        own = pv.load_schedule(a.schedule)
+        exps.append(Experiment("schedule", (own[0].depth,), [(c.t, c.depth, c.ramp) for c in own],
+                               schedule_duration(own)))
     preview = bool(getattr(a, "preview", False))
     if preview:
         import dataclasses
 
+        exps = [dataclasses.replace(e, preview=True) for e in exps]
+    if preview or getattr(a, "schedule", None):
         from host import preview as pv
 
-        exps = [dataclasses.replace(e, preview=True) for e in exps]
         for _, _, r in parse_controllers(a.controllers, ref):    # a bad [preview] or schedule: one line, no output
             prof = load_profile_ref(r)
             env = pv.envelope(prof, dist.base)
             for e in exps:
-                for z0 in e.z0s:
-                    pv.check(pv.from_pairs(e.schedule), prof, env, z0)
+                if e.planned:
+                    for z0 in e.z0s:
+                        pv.check(pv.from_pairs(e.schedule), prof, env, z0)
     return SweepSpec(dist, a.seed, a.n, parse_controllers(a.controllers, ref), exps,
                      profile=ref, chunk=a.chunk, preview=preview)
 
