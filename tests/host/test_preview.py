@@ -115,3 +115,16 @@ def test_profile_preview_section_checked(capsys):
         pv.settings(prof.with_changes(preview={"bogus": 1}))
     own = prof.with_changes(preview={"schedule": [[0, 0.5], [10, 0.65]]})
     assert [(c.t, c.depth) for c in pv.profile_schedule(own)] == [(0.0, 0.5), (10.0, 0.65)]
+
+
+def test_experiments_and_sweep_refuse_a_bad_schedule_before_any_output(tmp_path, capsys):
+    f = _toml(tmp_path / "s.toml", [(0, 0.5), (20, 0.6), (15, 0.7)])
+    out = tmp_path / "exp"
+    assert main(["experiments", "--preview", "--schedule", f, "--out", str(out)]) == 2
+    assert "times must increase" in capsys.readouterr().err and not out.exists()
+    assert main(["experiments", "--schedule", f, "--out", str(out)]) == 2
+    assert "--preview" in capsys.readouterr().err and not out.exists()
+    sw = tmp_path / "sw"
+    assert main(["sweep", "--n", "2", "--schedule", f, "--out", str(sw)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "times must increase" in err[0] and not sw.exists()
