@@ -101,7 +101,7 @@ def interval_function(plant, dt: float):
     return ca.Function("F", [x, u, par], [y])
 
 
-def solve(plant, prof, window, init_run, noise, max_iter, smooth=(0.5, 0.05)):
+def solve(plant, prof, window, init_run, noise, max_iter, smooth=(0.5,)):
     """The oracle optimum for one window (direct multiple shooting, CasADi + IPOPT), the dead-zone's
     rounding taken down through `smooth` (each solve started from the one before): (u, the solver's
     RMSE of every window)."""
@@ -169,7 +169,7 @@ def main() -> int:
     ap.add_argument("--profile", default="paper", help="the PWM band (and the PID)")
     ap.add_argument("--windows", default="all", help="whose optimum to solve: all (the whole run), T1, T2, T3")
     ap.add_argument("--max-iter", type=int, default=500, help="IPOPT iterations per solve")
-    ap.add_argument("--smooth", default="0.5,0.05", help="the dead-zone edges' rounding (µs), solve after solve")
+    ap.add_argument("--smooth", default="0.5", help="the dead-zone edges' rounding (µs), solve after solve, e.g. 0.5,0.05")
     a = ap.parse_args()
     plant, prof = load_plant(a.plant), load_profile(a.profile)
     # the laws with the schedule known (E2, 120 s warm-up, as `experiments --preview`)
