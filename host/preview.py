@@ -289,9 +289,6 @@ class Plan:
     lead: str
     env: Envelope
 
-    def r1(self, dt):
-        return np.diff(self.r, prepend=self.r[0]) / dt
-
 
 def _duration(env, prev, c, h) -> tuple[np.ndarray, float]:
     D = c.depth - prev
