@@ -399,12 +399,14 @@ def profile_from_dict(data: dict, src: str = "profile", base: str = "") -> Profi
     tun_raw = data.get("tunable", {})
     # tables no schema here knows may belong to the law (its parameters' sections): checked after
     # the law is traced (_check_law_sections)
+    # [preview]: the schedule generator's section, checked by host.preview (docs/preview.md)
     law_path = _law_path(data.get("law", ""), base, src)
     mods = _law_modules(law_path)
     owned = {sec for mod in mods.values() for sec in (getattr(mod, "SECTIONS", None) or {})}
-    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in ("extensions", "tunable")
+    outside = ("extensions", "tunable", "preview")
+    law_sections = {k for k, v in data.items() if k not in SCHEMA and k not in outside
                     and k not in owned and isinstance(v, dict)}
-    check_schema({k: v for k, v in data.items() if k not in ("extensions", "tunable") and k not in law_sections
+    check_schema({k: v for k, v in data.items() if k not in outside and k not in law_sections
                   and k not in owned}, SCHEMA, src)
     ext = _check_extensions(ext_raw, src)
     th = data["thruster"]
@@ -665,6 +667,8 @@ def read_toml(path: Path, kind: str) -> dict:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise ProfileError(f"{kind} {path.name}: not valid TOML ({exc}); fix the syntax") from None
+    except UnicodeDecodeError as exc:
+        raise ProfileError(f"{kind} {path.name}: not UTF-8 text (byte {exc.start}); save it as UTF-8 TOML") from None
     except OSError as exc:
         raise ProfileError(f"{kind} {path}: cannot read ({exc.strerror})") from None
 
