@@ -101,9 +101,6 @@ def test_distribution_loader_takes_or_refuses_in_one_line(tmp_path_factory, raw)
         refused_in_one_line(lambda _: d.plant(1, i), None)
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="codegen/profile.py read_toml lets a file that is not UTF-8 through as UnicodeDecodeError "
-                          "(a traceback from the CLI); that file is the lead's this round")
 @pytest.mark.parametrize("load", [load_profile, load_plant, load_distribution], ids=["profile", "plant", "dist"])
 def test_a_file_that_is_not_utf8_is_refused_in_one_line(tmp_path, load):
     p = tmp_path / "latin1.toml"
