@@ -24,6 +24,7 @@ Conventions
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import operator
@@ -580,18 +581,23 @@ def exp_neg_table_error(table: Sequence[int], frac_bits: int, k: int) -> float:
         table ends at 0 (cut where exp(-x) rounds to 0), inputs past its end
         read 0 and ``exp(-last)`` is added for them.
     """
-    table = np.asarray(table, dtype=np.int64)
+    return _table_error(tuple(int(v) for v in table), int(frac_bits), int(k))
+
+
+@functools.lru_cache(maxsize=64)
+def _table_error(table_t: tuple, frac_bits: int, k: int) -> float:
+    table = np.asarray(table_t, dtype=np.int64)
     n_points = table.size
     last = (n_points - 1) << k
     if last + 1 <= _DENSE_LIMIT:
         x = np.arange(last + 1, dtype=np.int64)
-    else:
+    else:   # a repeated input does not change the maximum: no np.unique (seconds on 2^21 points)
         stride = -(-(last + 1) // _DENSE_LIMIT)
         pts = np.arange(n_points, dtype=np.int64) << k
         parts = [np.arange(0, last + 1, stride, dtype=np.int64), pts]
         if k > 0:
             parts.append(pts[:-1] + (1 << (k - 1)))
-        x = np.unique(np.concatenate(parts))
+        x = np.concatenate(parts)
     y = _interp_u_vec(table, x, k)
     scale = float(1 << frac_bits)
     err = float(np.abs(y / scale - np.exp(-(x / scale))).max())
