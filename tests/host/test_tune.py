@@ -157,7 +157,7 @@ def test_tune_writes_a_profile_with_the_fitted_dead_zone_that_generates(tuned):
         assert (out / f).stat().st_size > 0, f
     p, d = load_profile(out / "profile.toml"), load_profile(out / "default_profile.toml")
     assert (p.u_l, p.u_r) == (-38.5, 7.6) == (d.u_l, d.u_r)
-    assert p.law == "pid" and d.pid == load_profile("pid").pid          # the default keeps the profile's gains
+    assert p.law == "pid" and d.raw["pid"] == load_profile("pid").raw["pid"]          # the default keeps the profile's gains
     render(p)                                                          # what abcdepth generate does
     j = json.loads((out / "tune.json").read_text())
     best = j["best"]

@@ -367,13 +367,15 @@ def test_the_log_rolls_over_and_waits_for_a_neutral_thruster_to_erase(tmp_path):
     lk = Link(param_file=f)
     lk.run(4_000_000)
     lib = lk.fw.lib
+    erases = lambda: lib.host_param_stat(100) - e0   # noqa: E731  (the host port's erase counter is per process)
+    e0 = lib.host_param_stat(100)
     assert lk.fw.get("GATE_NOISE_UM") == round(1e6 * (0.001 + 1e-5 * (2 * per_sector - 1)))   # the newest record
     assert lib.host_param_set(i, 0.0043) == 0  # sector 0 must be erased first: not while the thruster runs
     lk.run(WINDOW_US + 100_000)                # however long it waits
-    assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 1 and lib.host_param_stat(100) == 0
+    assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 1 and erases() == 0
     assert lk.fw.get("GATE_NOISE_UM") == 4300    # in force at once all the same
     lk.ask(cmd(m2.MAV_CMD_DO_SET_MODE, 1, 19), 100_000)   # MANUAL: thruster neutral, the erase may stall
-    assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 0 and lib.host_param_stat(100) == 1
+    assert lib.host_param_stat(lib.PARAMS_STAT_PENDING) == 0 and erases() == 1
     raw = f.read_bytes()
     assert struct.unpack("<3I", raw[:12]) == (0xA5C00000 | layout, 2 * per_sector + 1, n)
     assert raw[4 * words:sector] == b"\xff" * (sector - 4 * words)
