@@ -2,7 +2,8 @@
 that tie them to each other and to the thruster (the paper's Remark 7), and their values for the
 law and for the tests.  codegen/profile.py checks a profile's sections against the SECTIONS of the
 law it flies (and of any bundled law whose section it carries) and runs that law's check_profile:
-the profile schema knows no law's keys.
+the profile schema knows none of these sections ([extensions], the ABC's switches that the PID's
+feed-forward shares, is still there).
 """
 from __future__ import annotations
 
